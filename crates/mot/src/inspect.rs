@@ -1,0 +1,18 @@
+//! `mot inspect`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Arguments of `mot inspect`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A dataset root (with `dataset.json`) or one scene folder.
+    pub path: PathBuf,
+}
+
+/// Validates and prints the report; fails (exit 1) on any problem.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    let report = motfront::validate::inspect(&a.path);
+    print!("{report}");
+    Ok(if report.ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}

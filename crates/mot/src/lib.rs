@@ -1,0 +1,31 @@
+//! The `mot` command line as a library, so that end-to-end tests can drive
+//! it without spawning processes. Each subcommand lives in its own module.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod inspect;
+
+/// 3D multi-object tracking of indoor RGB-D sequences.
+#[derive(Debug, Parser)]
+#[command(name = "mot", version, about)]
+pub struct Cli {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Cmd {
+    /// Validate a dataset root or one scene folder and print its statistics.
+    Inspect(inspect::Args),
+}
+
+/// Runs a parsed command line. Returns the process exit code.
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.cmd {
+        Cmd::Inspect(a) => inspect::run(&a),
+    }
+}

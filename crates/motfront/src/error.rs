@@ -1,0 +1,77 @@
+use std::path::PathBuf;
+
+/// Everything that can go wrong reading or writing the dataset format.
+///
+/// Every variant names the file, and where it applies the field, so that a
+/// user can find the problem without a debugger.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// An I/O failure on a file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A JSON document that does not parse or does not match the schema.
+    #[error("{path}: field `{field}`: {message}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The JSON path of the offending field (`frames[3].objects[0].location`).
+        field: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// An image (PNG or EXR) that cannot be decoded or has the wrong layout.
+    #[error("{path}: {message}")]
+    Image {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
+    /// Data that parses but violates the format's rules.
+    #[error("{path}: field `{field}`: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The offending field, or pixel, or entry.
+        field: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// An unknown class name.
+    #[error("unknown class `{name}`; valid classes are: {valid}")]
+    UnknownClass {
+        /// The name given.
+        name: String,
+        /// The valid names, comma separated.
+        valid: String,
+    },
+    /// A 4x4 matrix that is not a similarity transform.
+    #[error("matrix is not a similarity transform: {0}")]
+    NotSimilarity(String),
+}
+
+/// Result alias for this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io { path: path.into(), source }
+    }
+    pub(crate) fn invalid(
+        path: impl Into<PathBuf>,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Self {
+        Self::Invalid { path: path.into(), field: field.into(), message: message.into() }
+    }
+    pub(crate) fn image(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Self::Image { path: path.into(), message: message.into() }
+    }
+}

@@ -1,0 +1,455 @@
+//! Reading and writing the native on-disk layout (see `docs/dataset-format.md`).
+//!
+//! Every write goes to a temporary file in the target directory and is then
+//! renamed into place, so a reader never sees a half-written file.
+
+use std::fs;
+use std::io::{Cursor, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+use crate::scene::{Sequence, VoxelGrid, VOXEL_RES};
+use crate::{Error, Result};
+
+/// Writes `bytes` to `path` atomically: a temporary sibling file, fsync'd,
+/// then renamed over `path`. Creates the parent directory.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let res = (|| {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    if let Err(e) = res {
+        let _ = fs::remove_file(&tmp);
+        return Err(Error::io(path, e));
+    }
+    Ok(())
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>> {
+    fs::read(path).map_err(|e| Error::io(path, e))
+}
+
+/// Serializes `value` as pretty JSON and writes it atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut s = serde_json::to_vec_pretty(value).map_err(|e| Error::Json {
+        path: path.into(),
+        field: String::new(),
+        message: e.to_string(),
+    })?;
+    s.push(b'\n');
+    write_atomic(path, &s)
+}
+
+/// Reads and strictly parses a JSON file. Errors name the file and the JSON
+/// path of the offending field.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let bytes = read_bytes(path)?;
+    let de = &mut serde_json::Deserializer::from_slice(&bytes);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let field = e.path().to_string();
+        Error::Json { path: path.into(), field, message: e.into_inner().to_string() }
+    })
+}
+
+fn encode_png(
+    path: &Path,
+    w: u32,
+    h: u32,
+    bytes: &[u8],
+    color: image::ExtendedColorType,
+) -> Result<Vec<u8>> {
+    use image::ImageEncoder;
+    let mut out = Vec::with_capacity(bytes.len() / 2 + 1024);
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut out,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Sub,
+    )
+    .write_image(bytes, w, h, color)
+    .map_err(|e| Error::image(path, format!("encoding PNG: {e}")))?;
+    Ok(out)
+}
+
+fn check_len(path: &Path, w: u32, h: u32, channels: usize, len: usize) -> Result<()> {
+    let want = w as usize * h as usize * channels;
+    if len != want {
+        return Err(Error::image(path, format!("buffer has {len} values, {w}x{h}x{channels} needs {want}")));
+    }
+    Ok(())
+}
+
+/// Encodes an 8-bit RGB image (row-major, `3·w·h` bytes) as PNG bytes.
+pub fn encode_rgb8(path: &Path, w: u32, h: u32, rgb: &[u8]) -> Result<Vec<u8>> {
+    check_len(path, w, h, 3, rgb.len())?;
+    encode_png(path, w, h, rgb, image::ExtendedColorType::Rgb8)
+}
+
+/// Encodes a 16-bit single-channel image as PNG bytes.
+pub fn encode_gray16(path: &Path, w: u32, h: u32, v: &[u16]) -> Result<Vec<u8>> {
+    check_len(path, w, h, 1, v.len())?;
+    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_be_bytes()).collect();
+    encode_png(path, w, h, &bytes, image::ExtendedColorType::L16)
+}
+
+/// Encodes a 16-bit RGB image (`3·w·h` values) as PNG bytes.
+pub fn encode_rgb16(path: &Path, w: u32, h: u32, v: &[u16]) -> Result<Vec<u8>> {
+    check_len(path, w, h, 3, v.len())?;
+    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_be_bytes()).collect();
+    encode_png(path, w, h, &bytes, image::ExtendedColorType::Rgb16)
+}
+
+fn decode_png(path: &Path) -> Result<image::DynamicImage> {
+    let bytes = read_bytes(path)?;
+    image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+        .map_err(|e| Error::image(path, format!("decoding PNG: {e}")))
+}
+
+/// Reads an 8-bit RGB PNG: `(width, height, pixels)`.
+pub fn read_rgb8(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
+    match decode_png(path)? {
+        image::DynamicImage::ImageRgb8(im) => Ok((im.width(), im.height(), im.into_raw())),
+        other => Err(Error::image(path, format!("expected 8-bit RGB, found {:?}", other.color()))),
+    }
+}
+
+/// Reads a 16-bit single-channel PNG.
+pub fn read_gray16(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
+    match decode_png(path)? {
+        image::DynamicImage::ImageLuma16(im) => Ok((im.width(), im.height(), im.into_raw())),
+        other => Err(Error::image(path, format!("expected 16-bit grey, found {:?}", other.color()))),
+    }
+}
+
+/// Reads a 16-bit RGB PNG.
+pub fn read_rgb16(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
+    match decode_png(path)? {
+        image::DynamicImage::ImageRgb16(im) => Ok((im.width(), im.height(), im.into_raw())),
+        other => Err(Error::image(path, format!("expected 16-bit RGB, found {:?}", other.color()))),
+    }
+}
+
+/// Name of the depth channel in depth EXR files.
+pub const DEPTH_CHANNEL: &str = "Z";
+
+/// Encodes a depth map (f32 metres, row-major) as a single-channel `Z`
+/// EXR (ZIP-compressed, f32).
+pub fn encode_depth_exr(path: &Path, w: u32, h: u32, depth: &[f32]) -> Result<Vec<u8>> {
+    use exr::prelude::{AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes, WritableImage};
+    check_len(path, w, h, 1, depth.len())?;
+    let (wu, hu) = (w as usize, h as usize);
+    let channel = AnyChannel::new(DEPTH_CHANNEL, FlatSamples::F32(depth.to_vec()));
+    let layer = Layer::new(
+        (wu, hu),
+        LayerAttributes::default(),
+        Encoding::SMALL_LOSSLESS,
+        AnyChannels::sort(std::iter::once(channel).collect()),
+    );
+    let image = Image::from_layer(layer);
+    let mut out = Cursor::new(Vec::new());
+    image
+        .write()
+        .non_parallel()
+        .to_buffered(&mut out)
+        .map_err(|e| Error::image(path, format!("encoding EXR: {e}")))?;
+    Ok(out.into_inner())
+}
+
+/// Reads a depth EXR written by [`encode_depth_exr`] (or any EXR with an
+/// f32 or f16 `Z` channel).
+pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
+    use exr::prelude::{read, FlatSamples, ReadChannels, ReadLayers};
+    let bytes = read_bytes(path)?;
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .non_parallel()
+        .from_buffered(Cursor::new(bytes))
+        .map_err(|e| Error::image(path, format!("decoding EXR: {e}")))?;
+    let layer = &image.layer_data;
+    let size = layer.size;
+    let ch = layer
+        .channel_data
+        .list
+        .iter()
+        .find(|c| c.name.eq(DEPTH_CHANNEL))
+        .ok_or_else(|| Error::image(path, format!("no `{DEPTH_CHANNEL}` channel")))?;
+    let data = match &ch.sample_data {
+        FlatSamples::F32(v) => v.clone(),
+        FlatSamples::F16(v) => v.iter().map(|x| x.to_f32()).collect(),
+        FlatSamples::U32(_) => return Err(Error::image(path, "depth channel is u32, expected f32")),
+    };
+    Ok((size.0 as u32, size.1 as u32, data))
+}
+
+/// Encodes a 32³ voxel grid as a numpy `.npy` (v1.0, `|u1`, C order,
+/// shape `(32, 32, 32)`).
+pub fn encode_voxels_npy(grid: &VoxelGrid) -> Vec<u8> {
+    let mut header = format!(
+        "{{'descr': '|u1', 'fortran_order': False, 'shape': ({VOXEL_RES}, {VOXEL_RES}, {VOXEL_RES}), }}"
+    );
+    // Magic (6) + version (2) + header length (2) + header + '\n' is a multiple of 64.
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + grid.data.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out.extend_from_slice(&grid.data);
+    out
+}
+
+/// Reads a voxel grid written by [`encode_voxels_npy`]. Values must be 0 or 1.
+pub fn read_voxels_npy(path: &Path) -> Result<VoxelGrid> {
+    let bytes = read_bytes(path)?;
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err(Error::image(path, "not a .npy file (bad magic)"));
+    }
+    if bytes[6] != 1 {
+        return Err(Error::image(path, format!("unsupported .npy version {}", bytes[6])));
+    }
+    let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let header = bytes
+        .get(10..10 + hlen)
+        .and_then(|h| std::str::from_utf8(h).ok())
+        .ok_or_else(|| Error::image(path, "truncated .npy header"))?;
+    let compact: String = header.chars().filter(|c| !c.is_whitespace()).collect();
+    if !compact.contains("'descr':'|u1'") && !compact.contains("'descr':'<u1'") {
+        return Err(Error::invalid(path, "descr", format!("expected '|u1', header is {header:?}")));
+    }
+    if !compact.contains("'fortran_order':False") {
+        return Err(Error::invalid(path, "fortran_order", "expected False"));
+    }
+    if !compact.contains(&format!("'shape':({VOXEL_RES},{VOXEL_RES},{VOXEL_RES})")) {
+        return Err(Error::invalid(path, "shape", format!("expected (32, 32, 32), header is {header:?}")));
+    }
+    let data = &bytes[10 + hlen..];
+    let n = VOXEL_RES.pow(3);
+    if data.len() != n {
+        return Err(Error::invalid(path, "data", format!("{} bytes, expected {n}", data.len())));
+    }
+    if let Some(i) = data.iter().position(|&v| v > 1) {
+        return Err(Error::invalid(path, format!("data[{i}]"), format!("value {} is not 0 or 1", data[i])));
+    }
+    Ok(VoxelGrid { data: data.to_vec() })
+}
+
+/// Encodes a NOCS coordinate in [−0.5, 0.5] to its 16-bit PNG value.
+pub fn nocs_to_u16(v: f64) -> u16 {
+    ((v + 0.5).clamp(0.0, 1.0) * 65535.0).round() as u16
+}
+
+/// Decodes a 16-bit NOCS PNG value to a coordinate in [−0.5, 0.5].
+pub fn u16_to_nocs(v: u16) -> f64 {
+    f64::from(v) / 65535.0 - 0.5
+}
+
+/// The images of one frame, decoded. All buffers are row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameImages {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// 8-bit RGB, `3·w·h`.
+    pub rgb: Vec<u8>,
+    /// Depth in metres, `w·h`; 0 = no measurement.
+    pub depth: Vec<f32>,
+    /// Instance ids, `w·h`; 0 = background.
+    pub instance: Vec<u16>,
+    /// NOCS as 16-bit RGB, `3·w·h` (see [`u16_to_nocs`]).
+    pub nocs: Vec<u16>,
+}
+
+impl FrameImages {
+    /// Blank images (black, no depth, background) of the given size.
+    pub fn blank(width: u32, height: u32) -> Self {
+        let n = width as usize * height as usize;
+        Self { width, height, rgb: vec![0; 3 * n], depth: vec![0.0; n], instance: vec![0; n], nocs: vec![0; 3 * n] }
+    }
+}
+
+/// A scene folder and the paths of its files.
+#[derive(Clone, Debug)]
+pub struct SceneDir {
+    root: PathBuf,
+}
+
+impl SceneDir {
+    /// The scene folder at `root`.
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+    /// The folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+    /// `scene.json`; written last, so its presence marks a complete scene.
+    pub fn scene_json(&self) -> PathBuf {
+        self.root.join("scene.json")
+    }
+    /// `rgb/NNNN.png`.
+    pub fn rgb(&self, frame: usize) -> PathBuf {
+        self.root.join("rgb").join(format!("{frame:04}.png"))
+    }
+    /// `depth/NNNN.exr`.
+    pub fn depth(&self, frame: usize) -> PathBuf {
+        self.root.join("depth").join(format!("{frame:04}.exr"))
+    }
+    /// `instance/NNNN.png`.
+    pub fn instance(&self, frame: usize) -> PathBuf {
+        self.root.join("instance").join(format!("{frame:04}.png"))
+    }
+    /// `nocs/NNNN.png`.
+    pub fn nocs(&self, frame: usize) -> PathBuf {
+        self.root.join("nocs").join(format!("{frame:04}.png"))
+    }
+    /// `voxels/<instance>.npy`.
+    pub fn voxels(&self, instance_id: u32) -> PathBuf {
+        self.root.join("voxels").join(format!("{instance_id}.npy"))
+    }
+
+    /// Reads `scene.json` strictly (see [`crate::validate`] for the rules).
+    pub fn read_sequence(&self) -> Result<Sequence> {
+        let path = self.scene_json();
+        let seq: Sequence = read_json(&path)?;
+        crate::validate::check_sequence(&path, &seq)?;
+        Ok(seq)
+    }
+
+    /// Writes `scene.json` atomically. Write it after all other files.
+    pub fn write_sequence(&self, seq: &Sequence) -> Result<()> {
+        write_json(&self.scene_json(), seq)
+    }
+
+    /// Writes the four images of frame `index` atomically.
+    pub fn write_frame(&self, index: usize, im: &FrameImages) -> Result<()> {
+        let (w, h) = (im.width, im.height);
+        let p = self.rgb(index);
+        write_atomic(&p, &encode_rgb8(&p, w, h, &im.rgb)?)?;
+        let p = self.depth(index);
+        write_atomic(&p, &encode_depth_exr(&p, w, h, &im.depth)?)?;
+        let p = self.instance(index);
+        write_atomic(&p, &encode_gray16(&p, w, h, &im.instance)?)?;
+        let p = self.nocs(index);
+        write_atomic(&p, &encode_rgb16(&p, w, h, &im.nocs)?)?;
+        Ok(())
+    }
+
+    /// Reads frame `index`, checking sizes and depth values (finite, ≥ 0).
+    pub fn read_frame(&self, seq: &Sequence, index: usize) -> Result<FrameImages> {
+        let (w, h) = (seq.intrinsics.width, seq.intrinsics.height);
+        let size = |path: &Path, got: (u32, u32)| -> Result<()> {
+            if got != (w, h) {
+                return Err(Error::invalid(
+                    path,
+                    "size",
+                    format!("{}x{}, but scene.json intrinsics say {w}x{h}", got.0, got.1),
+                ));
+            }
+            Ok(())
+        };
+        let p = self.rgb(index);
+        let (rw, rh, rgb) = read_rgb8(&p)?;
+        size(&p, (rw, rh))?;
+        let p = self.depth(index);
+        let (dw, dh, depth) = read_depth_exr(&p)?;
+        size(&p, (dw, dh))?;
+        if let Some(i) = depth.iter().position(|d| !d.is_finite() || *d < 0.0) {
+            return Err(Error::invalid(
+                &p,
+                format!("{DEPTH_CHANNEL}[x={}, y={}]", i % w as usize, i / w as usize),
+                format!("depth {} is not a finite, non-negative distance", depth[i]),
+            ));
+        }
+        let p = self.instance(index);
+        let (iw, ih, instance) = read_gray16(&p)?;
+        size(&p, (iw, ih))?;
+        let p = self.nocs(index);
+        let (nw, nh, nocs) = read_rgb16(&p)?;
+        size(&p, (nw, nh))?;
+        Ok(FrameImages { width: w, height: h, rgb, depth, instance, nocs })
+    }
+
+    /// Writes the voxel grid of an object atomically.
+    pub fn write_voxels(&self, instance_id: u32, grid: &VoxelGrid) -> Result<()> {
+        write_atomic(&self.voxels(instance_id), &encode_voxels_npy(grid))
+    }
+
+    /// Reads the voxel grid of an object.
+    pub fn read_voxels(&self, instance_id: u32) -> Result<VoxelGrid> {
+        read_voxels_npy(&self.voxels(instance_id))
+    }
+}
+
+/// The dataset index, `dataset.json` at the dataset root.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+pub struct DatasetIndex {
+    /// Format version.
+    pub format_version: u32,
+    /// Every scene folder name, sorted.
+    pub scenes: Vec<String>,
+    /// Scene names per split.
+    pub splits: Splits,
+}
+
+/// Train / val / test scene names.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+pub struct Splits {
+    /// Training scenes.
+    pub train: Vec<String>,
+    /// Validation scenes.
+    pub val: Vec<String>,
+    /// Test scenes.
+    pub test: Vec<String>,
+}
+
+/// Path of the dataset index under a root.
+pub fn dataset_json(root: &Path) -> PathBuf {
+    root.join("dataset.json")
+}
+
+/// Whether `dir` is a dataset root (has `dataset.json`).
+pub fn is_dataset_root(dir: &Path) -> bool {
+    dataset_json(dir).is_file()
+}
+
+/// Reads `dataset.json` and checks that the splits only name listed scenes.
+pub fn read_dataset_index(root: &Path) -> Result<DatasetIndex> {
+    let path = dataset_json(root);
+    let idx: DatasetIndex = read_json(&path)?;
+    for (split, names) in [("train", &idx.splits.train), ("val", &idx.splits.val), ("test", &idx.splits.test)] {
+        for (i, n) in names.iter().enumerate() {
+            if !idx.scenes.contains(n) {
+                return Err(Error::invalid(&path, format!("splits.{split}[{i}]"), format!("scene `{n}` is not in `scenes`")));
+            }
+        }
+    }
+    Ok(idx)
+}
+
+/// Writes `dataset.json` atomically.
+pub fn write_dataset_index(root: &Path, idx: &DatasetIndex) -> Result<()> {
+    write_json(&dataset_json(root), idx)
+}
+
+#[derive(Deserialize)]
+struct Probe {}
+
+/// Whether a scene folder is complete: its `scene.json` exists and parses.
+/// Used by resumable writers to skip finished scenes.
+pub fn scene_is_complete(dir: &Path) -> bool {
+    let p = dir.join("scene.json");
+    p.is_file() && read_json::<Probe>(&p).is_ok()
+}

@@ -1,0 +1,299 @@
+//! The shared data model: sequences, frames, object states, detections and
+//! tracks. JSON field names here are the on-disk format of `scene.json`.
+
+use nalgebra::{Isometry3, Matrix4, Point3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{box_corners, Camera, Intrinsics, Pose};
+use crate::{Class, Error, Result};
+
+/// Current version of the on-disk format.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Row-major 4×4 matrix as stored in JSON.
+pub type Mat4 = [[f64; 4]; 4];
+
+/// Converts a nalgebra matrix to row-major nested arrays.
+pub fn mat4_to_rows(m: &Matrix4<f64>) -> Mat4 {
+    let mut out = [[0.0; 4]; 4];
+    for (r, row) in out.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = m[(r, c)];
+        }
+    }
+    out
+}
+
+/// Converts row-major nested arrays to a nalgebra matrix.
+pub fn rows_to_mat4(rows: &Mat4) -> Matrix4<f64> {
+    Matrix4::from_fn(|r, c| rows[r][c])
+}
+
+/// The per-frame state of one object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObjectState {
+    /// Instance id, unique in the sequence and persistent across frames; ≥ 1.
+    pub instance_id: u32,
+    /// Object class.
+    pub class: Class,
+    /// World position of the NOCS origin (the box centre), metres.
+    pub location: [f64; 3],
+    /// NOCS-to-world rotation as a unit quaternion `[w, x, y, z]`.
+    pub rotation: [f64; 4],
+    /// NOCS-to-world scale: the length of the longest box side, metres.
+    pub scale: f64,
+    /// NOCS-to-world similarity as a row-major 4×4 matrix; equals the
+    /// composition of `location`, `rotation` and `scale`.
+    pub nocs_to_world: Mat4,
+    /// Box size along the object's NOCS x, y, z axes, metres.
+    pub extent: [f64; 3],
+    /// The 8 world-space corners of the oriented 3D box (see
+    /// [`box_corners`] for the corner order).
+    pub bbox_3d: [[f64; 3]; 8],
+    /// 2D box of the visible mask, `[x_min, y_min, x_max, y_max]` in
+    /// pixels, max exclusive; `None` when not visible.
+    pub bbox_2d: Option<[u32; 4]>,
+    /// Number of visible pixels in the instance mask.
+    pub visible_pixels: u64,
+    /// Visible pixels over the pixels of an unoccluded render of the object
+    /// alone (0 when it is entirely out of view).
+    pub visible_fraction: f64,
+    /// Whether any pixel of the object is visible.
+    pub visible: bool,
+}
+
+impl ObjectState {
+    /// A state from a NOCS-to-world pose and the object's NOCS-space box
+    /// size (each side ≤ 1, the longest exactly 1). Visibility fields start
+    /// empty; the renderer fills them.
+    pub fn from_pose(instance_id: u32, class: Class, pose: &Pose, nocs_extent: [f64; 3]) -> Self {
+        let half = Vector3::from(nocs_extent) * 0.5;
+        Self {
+            instance_id,
+            class,
+            location: pose.translation.into(),
+            rotation: pose.quaternion_wxyz(),
+            scale: pose.scale,
+            nocs_to_world: mat4_to_rows(&pose.to_matrix()),
+            extent: (Vector3::from(nocs_extent) * pose.scale).into(),
+            bbox_3d: box_corners(pose, &half),
+            bbox_2d: None,
+            visible_pixels: 0,
+            visible_fraction: 0.0,
+            visible: false,
+        }
+    }
+
+    /// The NOCS-to-world pose from `location`, `rotation` and `scale`.
+    pub fn pose(&self) -> Pose {
+        let [w, x, y, z] = self.rotation;
+        Pose::new(
+            Vector3::from(self.location),
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
+            self.scale,
+        )
+    }
+
+    /// The NOCS-to-world matrix as stored.
+    pub fn nocs_to_world_matrix(&self) -> Matrix4<f64> {
+        rows_to_mat4(&self.nocs_to_world)
+    }
+
+    /// Maps a NOCS point to the world through the stored matrix.
+    pub fn nocs_to_world_point(&self, p: &Point3<f64>) -> Point3<f64> {
+        let h = self.nocs_to_world_matrix() * p.to_homogeneous();
+        Point3::new(h.x, h.y, h.z)
+    }
+}
+
+/// Static facts about one object of a sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObjectInfo {
+    /// Instance id (≥ 1).
+    pub instance_id: u32,
+    /// Class.
+    pub class: Class,
+    /// Whether the object moves during the sequence.
+    pub moving: bool,
+    /// Where the mesh came from: `procedural:<class>:<seed>` or an asset path.
+    pub mesh: String,
+    /// NOCS-space box size (longest side 1).
+    pub nocs_extent: [f64; 3],
+}
+
+/// One frame: the camera pose and the state of every object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Frame index, 0-based, equal to its position in `frames`.
+    pub index: usize,
+    /// Camera-to-world rigid transform, row-major 4×4, OpenGL camera axes.
+    pub camera_to_world: Mat4,
+    /// The state of every object of the sequence, in `objects` order.
+    pub objects: Vec<ObjectState>,
+}
+
+impl Frame {
+    /// The camera-to-world transform. Fails if the matrix is not rigid.
+    pub fn cam_to_world(&self) -> Result<Isometry3<f64>> {
+        let p = Pose::from_matrix(&rows_to_mat4(&self.camera_to_world))?;
+        if (p.scale - 1.0).abs() > 1e-6 {
+            return Err(Error::NotSimilarity(format!("camera pose has scale {}", p.scale)));
+        }
+        Ok(Isometry3::from_parts(p.translation.into(), p.rotation))
+    }
+
+    /// The state of the object with `instance_id`, if annotated.
+    pub fn object(&self, instance_id: u32) -> Option<&ObjectState> {
+        self.objects.iter().find(|o| o.instance_id == instance_id)
+    }
+}
+
+/// A sequence (one scene folder's `scene.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sequence {
+    /// Format version, [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Scene name, equal to its folder name.
+    pub name: String,
+    /// The seed the scene was generated from.
+    pub seed: u64,
+    /// Camera intrinsics, shared by all frames.
+    pub intrinsics: Intrinsics,
+    /// Number of frames; equals `frames.len()` and the image counts.
+    pub num_frames: usize,
+    /// Every annotated object.
+    pub objects: Vec<ObjectInfo>,
+    /// Per-frame camera and object states.
+    pub frames: Vec<Frame>,
+    /// The generator configuration that produced the scene (free-form).
+    #[serde(default)]
+    pub generator: serde_json::Value,
+    /// Generator-owned scene description (room, obstacles, materials).
+    #[serde(default)]
+    pub description: serde_json::Value,
+}
+
+impl Sequence {
+    /// The camera of frame `index`.
+    pub fn camera(&self, index: usize) -> Result<Camera> {
+        let f = self.frames.get(index).ok_or_else(|| Error::Invalid {
+            path: self.name.clone().into(),
+            field: format!("frames[{index}]"),
+            message: format!("no such frame (sequence has {})", self.frames.len()),
+        })?;
+        Ok(Camera { intrinsics: self.intrinsics, cam_to_world: f.cam_to_world()? })
+    }
+
+    /// The static info of object `instance_id`.
+    pub fn object_info(&self, instance_id: u32) -> Option<&ObjectInfo> {
+        self.objects.iter().find(|o| o.instance_id == instance_id)
+    }
+}
+
+/// A binary mask over a 2D box of an image.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Mask {
+    /// Left pixel column of the box.
+    pub x0: u32,
+    /// Top pixel row of the box.
+    pub y0: u32,
+    /// Box width.
+    pub width: u32,
+    /// Box height.
+    pub height: u32,
+    /// Row-major `width × height` membership.
+    pub data: Vec<bool>,
+}
+
+/// What a detector emits for one object in one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Detection {
+    /// Frame index.
+    pub frame: usize,
+    /// Predicted class.
+    pub class: Class,
+    /// Confidence in [0, 1].
+    pub score: f32,
+    /// 2D box `[x_min, y_min, x_max, y_max]` in pixels.
+    pub bbox_2d: [f32; 4],
+    /// Instance mask, if predicted.
+    pub mask: Option<Mask>,
+    /// NOCS values for the mask box, row-major, `[x, y, z]` in [−0.5, 0.5].
+    pub nocs: Option<Vec<[f32; 3]>>,
+    /// 32³ occupancy probabilities in NOCS space ([`VoxelGrid`] order).
+    pub voxels: Option<Vec<f32>>,
+    /// NOCS-to-world pose, once estimated.
+    pub pose: Option<Pose>,
+    /// Ground-truth instance id, only for oracle detections used in
+    /// training targets; trackers must never read it.
+    pub gt_instance: Option<u32>,
+}
+
+/// A tracker's output: one object in one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Track {
+    /// Sequence name.
+    pub sequence: String,
+    /// Frame index.
+    pub frame: usize,
+    /// Track id, the tracker's own.
+    pub track_id: u64,
+    /// Class.
+    pub class: Class,
+    /// NOCS-to-world pose.
+    pub pose: Pose,
+    /// Confidence.
+    pub score: f32,
+}
+
+/// Voxel grid resolution.
+pub const VOXEL_RES: usize = 32;
+
+/// A 32³ occupancy grid in NOCS space.
+///
+/// Voxel `(i, j, k)` covers NOCS x ∈ [−0.5 + i/32, −0.5 + (i+1)/32), and
+/// likewise y with `j` and z with `k`; it is stored at `(i·32 + j)·32 + k`,
+/// which is numpy's C order for an array of shape `(32, 32, 32)` indexed
+/// `[x, y, z]`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct VoxelGrid {
+    /// `32³` values, 0 or 1.
+    pub data: Vec<u8>,
+}
+
+impl Default for VoxelGrid {
+    fn default() -> Self {
+        Self { data: vec![0; VOXEL_RES * VOXEL_RES * VOXEL_RES] }
+    }
+}
+
+impl VoxelGrid {
+    /// Flat index of voxel `(i, j, k)`.
+    pub fn index(i: usize, j: usize, k: usize) -> usize {
+        (i * VOXEL_RES + j) * VOXEL_RES + k
+    }
+
+    /// The voxel containing a NOCS point, if inside [−0.5, 0.5]³.
+    pub fn voxel_of(p: &Point3<f64>) -> Option<(usize, usize, usize)> {
+        let f = |v: f64| {
+            let x = ((v + 0.5) * VOXEL_RES as f64).floor();
+            (0.0..VOXEL_RES as f64).contains(&x).then_some(x as usize)
+        };
+        Some((f(p.x)?, f(p.y)?, f(p.z)?))
+    }
+
+    /// NOCS coordinate of a voxel centre along one axis.
+    pub fn center(i: usize) -> f64 {
+        -0.5 + (i as f64 + 0.5) / VOXEL_RES as f64
+    }
+
+    /// Occupancy of voxel `(i, j, k)`.
+    pub fn get(&self, i: usize, j: usize, k: usize) -> bool {
+        self.data[Self::index(i, j, k)] != 0
+    }
+
+    /// Number of occupied voxels.
+    pub fn count(&self) -> usize {
+        self.data.iter().filter(|&&v| v != 0).count()
+    }
+}

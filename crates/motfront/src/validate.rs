@@ -1,0 +1,278 @@
+//! Strict validation of scenes and datasets, and the `mot inspect` report.
+
+use std::collections::{BTreeMap, HashSet};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use crate::io::{is_dataset_root, read_dataset_index, SceneDir};
+use crate::scene::{rows_to_mat4, Sequence, FORMAT_VERSION};
+use crate::{Class, Error, Result};
+
+/// Structural checks on a parsed `scene.json` that need no images.
+pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
+    let bad = |field: String, msg: String| Err(Error::invalid(path, field, msg));
+    if seq.format_version != FORMAT_VERSION {
+        return bad("format_version".into(), format!("{} is not supported (expected {FORMAT_VERSION})", seq.format_version));
+    }
+    let k = &seq.intrinsics;
+    if k.width == 0 || k.height == 0 {
+        return bad("intrinsics".into(), format!("image size {}x{} is empty", k.width, k.height));
+    }
+    for (name, v) in [("fx", k.fx), ("fy", k.fy), ("cx", k.cx), ("cy", k.cy)] {
+        if !v.is_finite() || ((name == "fx" || name == "fy") && v <= 0.0) {
+            return bad(format!("intrinsics.{name}"), format!("invalid value {v}"));
+        }
+    }
+    if seq.num_frames != seq.frames.len() {
+        return bad("num_frames".into(), format!("says {}, but `frames` has {}", seq.num_frames, seq.frames.len()));
+    }
+    let mut ids = HashSet::new();
+    for (i, o) in seq.objects.iter().enumerate() {
+        if o.instance_id == 0 || o.instance_id > u32::from(u16::MAX) {
+            return bad(format!("objects[{i}].instance_id"), format!("{} is outside 1..=65535", o.instance_id));
+        }
+        if !ids.insert(o.instance_id) {
+            return bad(format!("objects[{i}].instance_id"), format!("duplicate id {}", o.instance_id));
+        }
+    }
+    for (fi, f) in seq.frames.iter().enumerate() {
+        if f.index != fi {
+            return bad(format!("frames[{fi}].index"), format!("is {}, expected {fi}", f.index));
+        }
+        if let Err(e) = f.cam_to_world() {
+            return bad(format!("frames[{fi}].camera_to_world"), e.to_string());
+        }
+        for (oi, o) in f.objects.iter().enumerate() {
+            let field = |s: &str| format!("frames[{fi}].objects[{oi}].{s}");
+            let Some(info) = seq.object_info(o.instance_id) else {
+                return bad(field("instance_id"), format!("{} is not listed in `objects`", o.instance_id));
+            };
+            if info.class != o.class {
+                return bad(field("class"), format!("{} disagrees with objects entry ({})", o.class, info.class));
+            }
+            let all = o.location.iter().chain(&o.rotation).chain(&o.extent).chain(std::iter::once(&o.scale));
+            if all.clone().any(|v| !v.is_finite()) {
+                return bad(field("location"), "non-finite pose value".into());
+            }
+            if o.scale <= 0.0 {
+                return bad(field("scale"), format!("{} is not positive", o.scale));
+            }
+            let qn: f64 = o.rotation.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if (qn - 1.0).abs() > 1e-6 {
+                return bad(field("rotation"), format!("quaternion norm {qn} is not 1"));
+            }
+            let m = rows_to_mat4(&o.nocs_to_world);
+            let err = (m - o.pose().to_matrix()).abs().max();
+            if !err.is_finite() || err > 1e-6 * (1.0 + o.scale) {
+                return bad(field("nocs_to_world"), format!("disagrees with location/rotation/scale by {err:.3e}"));
+            }
+            if let Some([x0, y0, x1, y1]) = o.bbox_2d {
+                if x0 >= x1 || y0 >= y1 || x1 > k.width || y1 > k.height {
+                    return bad(field("bbox_2d"), format!("[{x0}, {y0}, {x1}, {y1}] is empty or outside the image"));
+                }
+            }
+            if o.visible != (o.visible_pixels > 0) {
+                return bad(field("visible"), format!("is {}, but visible_pixels is {}", o.visible, o.visible_pixels));
+            }
+            if !(0.0..=1.0 + 1e-9).contains(&o.visible_fraction) {
+                return bad(field("visible_fraction"), format!("{} is outside [0, 1]", o.visible_fraction));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One problem found while inspecting a dataset.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Problem {
+    /// The scene folder.
+    pub scene: PathBuf,
+    /// What is wrong (names the file and field).
+    pub message: String,
+}
+
+/// The statistics and problems of a dataset or scene (`mot inspect`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Report {
+    /// Scenes found.
+    pub scenes: usize,
+    /// Scenes that passed every check.
+    pub valid_scenes: usize,
+    /// Total frames over valid scenes.
+    pub frames: usize,
+    /// Objects per class over valid scenes.
+    pub objects_per_class: BTreeMap<Class, usize>,
+    /// Moving objects per class over valid scenes.
+    pub moving_per_class: BTreeMap<Class, usize>,
+    /// Per-split scene counts, when a `dataset.json` exists.
+    pub splits: Option<(usize, usize, usize)>,
+    /// Every problem found.
+    pub problems: Vec<Problem>,
+}
+
+impl Report {
+    /// Total annotated objects.
+    pub fn objects(&self) -> usize {
+        self.objects_per_class.values().sum()
+    }
+    /// Average number of moving objects per valid scene (the paper's Table 1
+    /// "avg. num obj. per scene"), or 0 for an empty set.
+    pub fn avg_moving_per_scene(&self) -> f64 {
+        if self.valid_scenes == 0 {
+            return 0.0;
+        }
+        self.moving_per_class.values().sum::<usize>() as f64 / self.valid_scenes as f64
+    }
+    /// Whether no problem was found.
+    pub fn ok(&self) -> bool {
+        self.problems.is_empty() && self.scenes > 0
+    }
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "scenes: {} ({} valid)", self.scenes, self.valid_scenes)?;
+        if let Some((tr, va, te)) = self.splits {
+            writeln!(f, "splits: train {tr}, val {va}, test {te}")?;
+        }
+        writeln!(f, "frames: {}", self.frames)?;
+        writeln!(f, "{:<14}{:>9}{:>9}", "class", "objects", "moving")?;
+        for c in Class::ALL {
+            let n = self.objects_per_class.get(&c).copied().unwrap_or(0);
+            let m = self.moving_per_class.get(&c).copied().unwrap_or(0);
+            writeln!(f, "{:<14}{n:>9}{m:>9}", format!("num {}s", c.name()))?;
+        }
+        writeln!(f, "avg. moving obj. per scene: {:.2}", self.avg_moving_per_scene())?;
+        if self.problems.is_empty() {
+            writeln!(f, "problems: none")?;
+        } else {
+            writeln!(f, "problems: {}", self.problems.len())?;
+            for p in &self.problems {
+                writeln!(f, "  {}: {}", p.scene.display(), p.message)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Fully validates one scene folder: `scene.json`, every frame's images,
+/// the instance masks against the annotations, and the voxel grids.
+/// Returns the parsed sequence, or the first problem.
+pub fn validate_scene(dir: &Path) -> Result<Sequence> {
+    let sd = SceneDir::new(dir);
+    let seq = sd.read_sequence()?;
+    if seq.name != dir.file_name().and_then(|n| n.to_str()).unwrap_or_default() {
+        return Err(Error::invalid(sd.scene_json(), "name", format!("`{}` differs from the folder name", seq.name)));
+    }
+    for fi in 0..seq.num_frames {
+        let im = sd.read_frame(&seq, fi)?;
+        let frame = &seq.frames[fi];
+        let w = im.width as usize;
+        let mut counts: BTreeMap<u16, (u64, [u32; 4])> = BTreeMap::new();
+        for (i, &id) in im.instance.iter().enumerate() {
+            if id == 0 {
+                continue;
+            }
+            let (x, y) = ((i % w) as u32, (i / w) as u32);
+            let e = counts.entry(id).or_insert((0, [x, y, x + 1, y + 1]));
+            e.0 += 1;
+            e.1 = [e.1[0].min(x), e.1[1].min(y), e.1[2].max(x + 1), e.1[3].max(y + 1)];
+        }
+        let ipath = sd.instance(fi);
+        for (&id, &(n, bbox)) in &counts {
+            let Some(o) = frame.object(u32::from(id)) else {
+                return Err(Error::invalid(&ipath, format!("instance id {id}"), format!("{n} pixels carry id {id}, which frames[{fi}] does not annotate")));
+            };
+            if o.visible_pixels != n || o.bbox_2d != Some(bbox) {
+                return Err(Error::invalid(
+                    sd.scene_json(),
+                    format!("frames[{fi}].objects[id={id}].visible_pixels/bbox_2d"),
+                    format!("annotation says {} px, {:?}; mask {} has {n} px, {bbox:?}", o.visible_pixels, o.bbox_2d, ipath.display()),
+                ));
+            }
+        }
+        for o in &frame.objects {
+            if o.visible_pixels > 0 && !counts.contains_key(&(o.instance_id as u16)) {
+                return Err(Error::invalid(
+                    sd.scene_json(),
+                    format!("frames[{fi}].objects[id={}].visible_pixels", o.instance_id),
+                    format!("annotation says {} px, but {} has none", o.visible_pixels, ipath.display()),
+                ));
+            }
+        }
+    }
+    for o in &seq.objects {
+        sd.read_voxels(o.instance_id)?;
+    }
+    Ok(seq)
+}
+
+fn scene_dirs(root: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(root).map_err(|e| Error::io(root, e))? {
+        let e = e.map_err(|e| Error::io(root, e))?;
+        let p = e.path();
+        if p.is_dir() && !e.file_name().to_string_lossy().starts_with('.') {
+            out.push(p);
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Inspects a dataset root (with `dataset.json`) or a single scene folder.
+pub fn inspect(path: &Path) -> Report {
+    let mut rep = Report::default();
+    let dirs: Vec<PathBuf> = if is_dataset_root(path) {
+        match read_dataset_index(path) {
+            Ok(idx) => {
+                rep.splits = Some((idx.splits.train.len(), idx.splits.val.len(), idx.splits.test.len()));
+                let listed: HashSet<&String> = idx.scenes.iter().collect();
+                if let Ok(found) = scene_dirs(path) {
+                    for d in found {
+                        let name = d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                        if !listed.contains(&name) {
+                            rep.problems.push(Problem { scene: d.clone(), message: "folder is not listed in dataset.json".into() });
+                        }
+                    }
+                }
+                idx.scenes.iter().map(|s| path.join(s)).collect()
+            }
+            Err(e) => {
+                rep.problems.push(Problem { scene: path.into(), message: e.to_string() });
+                Vec::new()
+            }
+        }
+    } else if path.join("scene.json").exists() || !path.is_dir() {
+        vec![path.to_path_buf()]
+    } else {
+        match scene_dirs(path) {
+            Ok(d) if !d.is_empty() => d,
+            Ok(_) => {
+                rep.problems.push(Problem { scene: path.into(), message: "no dataset.json, scene.json or scene folders".into() });
+                Vec::new()
+            }
+            Err(e) => {
+                rep.problems.push(Problem { scene: path.into(), message: e.to_string() });
+                Vec::new()
+            }
+        }
+    };
+    rep.scenes = dirs.len();
+    for d in dirs {
+        match validate_scene(&d) {
+            Ok(seq) => {
+                rep.valid_scenes += 1;
+                rep.frames += seq.num_frames;
+                for o in &seq.objects {
+                    *rep.objects_per_class.entry(o.class).or_default() += 1;
+                    if o.moving {
+                        *rep.moving_per_class.entry(o.class).or_default() += 1;
+                    }
+                }
+            }
+            Err(e) => rep.problems.push(Problem { scene: d, message: e.to_string() }),
+        }
+    }
+    rep
+}

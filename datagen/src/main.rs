@@ -1,0 +1,3 @@
+//! The `motfront-gen` command line.
+
+fn main() {}
