@@ -3,4 +3,7 @@
 //! Sampling (the paper's Algorithm 1) produces a [`spec::SceneSpec`];
 //! rendering turns it into the dataset layout of the `motfront` crate.
 
+mod error;
 pub mod spec;
+
+pub use error::{Error, Result};

@@ -1,0 +1,38 @@
+use std::path::PathBuf;
+
+/// Errors of the generator.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A dataset-format error (reading or writing scene files).
+    #[error(transparent)]
+    Format(#[from] motfront::Error),
+    /// An I/O failure on a file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A configuration value that is out of range or malformed.
+    #[error("config field `{field}`: {message}")]
+    Config {
+        /// The offending field.
+        field: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// An asset file that cannot be loaded.
+    #[error("asset {path}: {message}")]
+    Asset {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
+}
+
+/// Result alias for this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
