@@ -17,6 +17,7 @@
 
 mod class;
 mod error;
+pub mod fixture;
 pub mod geometry;
 pub mod io;
 mod scene;

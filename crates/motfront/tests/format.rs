@@ -1,0 +1,260 @@
+//! Round trips and one test per class of bad input: each asserts that the
+//! error names the file and the field.
+
+use std::fs;
+use std::path::Path;
+
+use motfront::fixture::{tiny_scene, write_tiny_dataset, write_tiny_scene};
+use motfront::io::{self, SceneDir};
+use motfront::validate::{inspect, validate_scene};
+
+type R = anyhow::Result<()>;
+
+fn err_of(dir: &Path) -> String {
+    match validate_scene(dir) {
+        Ok(_) => panic!("expected {} to be rejected", dir.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn scene_roundtrip_is_exact() -> R {
+    let tmp = tempfile::tempdir()?;
+    let (seq, images) = tiny_scene("scene_00000", 3);
+    write_tiny_scene(tmp.path(), "scene_00000", 3)?;
+    let sd = SceneDir::new(tmp.path().join("scene_00000"));
+    let back = sd.read_sequence()?;
+    assert_eq!(back, seq);
+    for (i, im) in images.iter().enumerate() {
+        assert_eq!(&sd.read_frame(&back, i)?, im);
+    }
+    assert_eq!(validate_scene(sd.root())?, seq);
+    let rep = inspect(tmp.path().join("scene_00000").as_path());
+    assert!(rep.ok(), "{rep}");
+    Ok(())
+}
+
+#[test]
+fn dataset_inspect_reports_table1_statistics() -> R {
+    let tmp = tempfile::tempdir()?;
+    write_tiny_dataset(tmp.path(), 3, 2)?;
+    let rep = inspect(tmp.path());
+    assert!(rep.ok(), "{rep}");
+    assert_eq!((rep.scenes, rep.valid_scenes, rep.frames), (3, 3, 6));
+    assert_eq!(rep.objects(), 6);
+    assert_eq!(rep.splits, Some((2, 0, 1)));
+    assert!((rep.avg_moving_per_scene() - 1.0).abs() < 1e-12);
+    let text = rep.to_string();
+    assert!(text.contains("num chairs") && text.contains("problems: none"), "{text}");
+    Ok(())
+}
+
+#[test]
+fn no_temp_files_are_left_behind() -> R {
+    let tmp = tempfile::tempdir()?;
+    write_tiny_scene(tmp.path(), "s", 1)?;
+    for sub in ["", "rgb", "depth", "instance", "nocs", "voxels"] {
+        for e in fs::read_dir(tmp.path().join("s").join(sub))? {
+            let name = e?.file_name().to_string_lossy().into_owned();
+            assert!(!name.contains(".tmp"), "left {name}");
+        }
+    }
+    Ok(())
+}
+
+fn setup() -> anyhow::Result<(tempfile::TempDir, std::path::PathBuf)> {
+    let tmp = tempfile::tempdir()?;
+    write_tiny_scene(tmp.path(), "s", 2)?;
+    let dir = tmp.path().join("s");
+    Ok((tmp, dir))
+}
+
+#[test]
+fn missing_file_is_named() -> R {
+    let (_t, dir) = setup()?;
+    fs::remove_file(dir.join("depth/0001.exr"))?;
+    let e = err_of(&dir);
+    assert!(e.contains("depth/0001.exr") && e.contains("No such file"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn truncated_png_is_named() -> R {
+    let (_t, dir) = setup()?;
+    let p = dir.join("rgb/0000.png");
+    let bytes = fs::read(&p)?;
+    fs::write(&p, &bytes[..bytes.len() / 2])?;
+    let e = err_of(&dir);
+    assert!(e.contains("rgb/0000.png") && e.contains("PNG"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn truncated_exr_is_named() -> R {
+    let (_t, dir) = setup()?;
+    let p = dir.join("depth/0000.exr");
+    let bytes = fs::read(&p)?;
+    fs::write(&p, &bytes[..bytes.len() / 2])?;
+    let e = err_of(&dir);
+    assert!(e.contains("depth/0000.exr") && e.contains("EXR"), "{e}");
+    Ok(())
+}
+
+fn edit_json(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) -> R {
+    let p = dir.join("scene.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&fs::read(&p)?)?;
+    f(&mut v);
+    fs::write(&p, serde_json::to_vec(&v)?)?;
+    Ok(())
+}
+
+#[test]
+fn wrong_json_type_names_the_field_path() -> R {
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| v["frames"][1]["objects"][0]["location"] = serde_json::json!("here"))?;
+    let e = err_of(&dir);
+    assert!(e.contains("scene.json") && e.contains("frames[1].objects[0].location"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn unknown_class_names_the_field_and_valid_classes() -> R {
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| v["objects"][0]["class"] = serde_json::json!("lamp"))?;
+    let e = err_of(&dir);
+    assert!(e.contains("objects[0].class") && e.contains("lamp") && e.contains("wine_cooler"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn frame_count_mismatch_is_named() -> R {
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| v["num_frames"] = serde_json::json!(3))?;
+    let e = err_of(&dir);
+    assert!(e.contains("scene.json") && e.contains("num_frames"), "{e}");
+    // frames agree with num_frames, but an image is missing
+    let (_t2, dir2) = setup()?;
+    edit_json(&dir2, |v| {
+        let f = v["frames"][1].clone();
+        let mut f2 = f;
+        f2["index"] = serde_json::json!(2);
+        v["frames"].as_array_mut().map(|a| a.push(f2));
+        v["num_frames"] = serde_json::json!(3);
+    })?;
+    let e = err_of(&dir2);
+    assert!(e.contains("rgb/0002.png"), "{e}");
+    Ok(())
+}
+
+fn rewrite_depth(dir: &Path, value: f32) -> R {
+    let sd = SceneDir::new(dir);
+    let seq = sd.read_sequence()?;
+    let mut im = sd.read_frame(&seq, 1)?;
+    im.depth[5 * 64 + 7] = value;
+    let p = sd.depth(1);
+    io::write_atomic(&p, &io::encode_depth_exr(&p, im.width, im.height, &im.depth)?)?;
+    Ok(())
+}
+
+#[test]
+fn nan_depth_is_named_with_pixel() -> R {
+    let (_t, dir) = setup()?;
+    rewrite_depth(&dir, f32::NAN)?;
+    let e = err_of(&dir);
+    assert!(e.contains("depth/0001.exr") && e.contains("x=7, y=5") && e.contains("NaN"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn negative_depth_is_named_with_pixel() -> R {
+    let (_t, dir) = setup()?;
+    rewrite_depth(&dir, -1.0)?;
+    let e = err_of(&dir);
+    assert!(e.contains("depth/0001.exr") && e.contains("x=7, y=5") && e.contains("-1"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn unannotated_instance_id_is_named() -> R {
+    let (_t, dir) = setup()?;
+    let sd = SceneDir::new(&dir);
+    let seq = sd.read_sequence()?;
+    let mut im = sd.read_frame(&seq, 0)?;
+    im.instance[0] = 9;
+    let p = sd.instance(0);
+    io::write_atomic(&p, &io::encode_gray16(&p, im.width, im.height, &im.instance)?)?;
+    let e = err_of(&dir);
+    assert!(e.contains("instance/0000.png") && e.contains("instance id 9"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn mask_and_annotation_disagreement_is_named() -> R {
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| {
+        let n = v["frames"][0]["objects"][0]["visible_pixels"].as_u64().unwrap_or(0);
+        v["frames"][0]["objects"][0]["visible_pixels"] = serde_json::json!(n + 1);
+    })?;
+    let e = err_of(&dir);
+    assert!(e.contains("frames[0].objects[id=1].visible_pixels"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn inconsistent_nocs_to_world_is_named() -> R {
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| v["frames"][0]["objects"][1]["nocs_to_world"][0][3] = serde_json::json!(42.0))?;
+    let e = err_of(&dir);
+    assert!(e.contains("frames[0].objects[1].nocs_to_world"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn corrupt_voxels_are_named() -> R {
+    let (_t, dir) = setup()?;
+    let p = dir.join("voxels/2.npy");
+    let mut bytes = fs::read(&p)?;
+    bytes.truncate(bytes.len() - 10);
+    fs::write(&p, &bytes)?;
+    let e = err_of(&dir);
+    assert!(e.contains("voxels/2.npy") && e.contains("data"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn wrong_image_size_is_named() -> R {
+    let (_t, dir) = setup()?;
+    let p = dir.join("nocs/0001.png");
+    io::write_atomic(&p, &io::encode_rgb16(&p, 2, 2, &[0; 12])?)?;
+    let e = err_of(&dir);
+    assert!(e.contains("nocs/0001.png") && e.contains("size") && e.contains("64x48"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn inspect_collects_problems_and_keeps_going() -> R {
+    let tmp = tempfile::tempdir()?;
+    write_tiny_dataset(tmp.path(), 3, 2)?;
+    fs::remove_file(tmp.path().join("scene_00001/rgb/0000.png"))?;
+    fs::create_dir(tmp.path().join("stray"))?;
+    let rep = inspect(tmp.path());
+    assert!(!rep.ok());
+    assert_eq!((rep.scenes, rep.valid_scenes), (3, 2));
+    assert_eq!(rep.problems.len(), 2, "{rep}");
+    let text = rep.to_string();
+    assert!(text.contains("scene_00001") && text.contains("rgb/0000.png") && text.contains("stray"), "{text}");
+    Ok(())
+}
+
+#[test]
+fn dataset_split_naming_unknown_scene_is_named() -> R {
+    let tmp = tempfile::tempdir()?;
+    write_tiny_dataset(tmp.path(), 2, 1)?;
+    let p = tmp.path().join("dataset.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&fs::read(&p)?)?;
+    v["splits"]["val"] = serde_json::json!(["ghost"]);
+    fs::write(&p, serde_json::to_vec(&v)?)?;
+    let e = io::read_dataset_index(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains("dataset.json") && e.contains("splits.val[0]") && e.contains("ghost"), "{e}");
+    Ok(())
+}
