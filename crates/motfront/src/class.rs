@@ -72,7 +72,11 @@ impl Class {
     }
 
     fn valid_names() -> String {
-        Self::ALL.iter().map(|c| c.name()).collect::<Vec<_>>().join(", ")
+        Self::ALL
+            .iter()
+            .map(|c| c.name())
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
@@ -89,7 +93,10 @@ impl FromStr for Class {
             .iter()
             .copied()
             .find(|c| c.name() == s)
-            .ok_or_else(|| Error::UnknownClass { name: s.to_string(), valid: Self::valid_names() })
+            .ok_or_else(|| Error::UnknownClass {
+                name: s.to_string(),
+                valid: Self::valid_names(),
+            })
     }
 }
 
@@ -124,6 +131,9 @@ mod tests {
     #[test]
     fn unknown_name_lists_valid_ones() {
         let e = "lamp".parse::<Class>().unwrap_err().to_string();
-        assert!(e.contains("lamp") && e.contains("tv_stand") && e.contains("nightstand"), "{e}");
+        assert!(
+            e.contains("lamp") && e.contains("tv_stand") && e.contains("nightstand"),
+            "{e}"
+        );
     }
 }

@@ -62,16 +62,26 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
+        Self::Io {
+            path: path.into(),
+            source,
+        }
     }
     pub(crate) fn invalid(
         path: impl Into<PathBuf>,
         field: impl Into<String>,
         message: impl Into<String>,
     ) -> Self {
-        Self::Invalid { path: path.into(), field: field.into(), message: message.into() }
+        Self::Invalid {
+            path: path.into(),
+            field: field.into(),
+            message: message.into(),
+        }
     }
     pub(crate) fn image(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
-        Self::Image { path: path.into(), message: message.into() }
+        Self::Image {
+            path: path.into(),
+            message: message.into(),
+        }
     }
 }

@@ -7,10 +7,10 @@ use std::path::Path;
 use nalgebra::{Point3, Vector3};
 
 use crate::geometry::{upright_pose, Camera, Intrinsics};
-use crate::io::{
-    nocs_to_u16, write_dataset_index, DatasetIndex, FrameImages, SceneDir, Splits,
+use crate::io::{nocs_to_u16, write_dataset_index, DatasetIndex, FrameImages, SceneDir, Splits};
+use crate::scene::{
+    mat4_to_rows, Frame, ObjectInfo, ObjectState, Sequence, VoxelGrid, FORMAT_VERSION,
 };
-use crate::scene::{mat4_to_rows, Frame, ObjectInfo, ObjectState, Sequence, VoxelGrid, FORMAT_VERSION};
 use crate::{Class, Pose, Result};
 
 /// Builds the sequence and images of a small scene: `frames` frames of
@@ -19,7 +19,10 @@ use crate::{Class, Pose, Result};
 /// rectangle and the annotations agree with it exactly.
 pub fn tiny_scene(name: &str, frames: usize) -> (Sequence, Vec<FrameImages>) {
     let k = Intrinsics::from_hfov(64, 48, 1.0);
-    let objs = [(1u32, Class::Chair, true, [0.8, 1.0, 0.7]), (2, Class::Table, false, [1.0, 0.6, 0.9])];
+    let objs = [
+        (1u32, Class::Chair, true, [0.8, 1.0, 0.7]),
+        (2, Class::Table, false, [1.0, 0.6, 0.9]),
+    ];
     let infos: Vec<ObjectInfo> = objs
         .iter()
         .map(|&(id, class, moving, ext)| ObjectInfo {
@@ -52,7 +55,10 @@ pub fn tiny_scene(name: &str, frames: usize) -> (Sequence, Vec<FrameImages>) {
             if let Some((u, v, d)) = cam.world_to_pixel(&Point3::from(pose.translation)) {
                 let (cu, cv) = (u.round() as i64, v.round() as i64);
                 let (x0, y0) = ((cu - 4).max(0) as u32, (cv - 3).max(0) as u32);
-                let (x1, y1) = (((cu + 4).max(0) as u32).min(k.width), ((cv + 3).max(0) as u32).min(k.height));
+                let (x1, y1) = (
+                    ((cu + 4).max(0) as u32).min(k.width),
+                    ((cv + 3).max(0) as u32).min(k.height),
+                );
                 let mut n = 0;
                 for y in y0..y1 {
                     for xx in x0..x1 {
@@ -83,7 +89,12 @@ pub fn tiny_scene(name: &str, frames: usize) -> (Sequence, Vec<FrameImages>) {
                 if v == id {
                     let (x, y) = ((p as u32) % k.width, (p as u32) / k.width);
                     n += 1;
-                    bb = [bb[0].min(x), bb[1].min(y), bb[2].max(x + 1), bb[3].max(y + 1)];
+                    bb = [
+                        bb[0].min(x),
+                        bb[1].min(y),
+                        bb[2].max(x + 1),
+                        bb[3].max(y + 1),
+                    ];
                 }
             }
             st.visible_pixels = n;
@@ -120,7 +131,11 @@ pub fn box_voxels(nocs_extent: [f64; 3]) -> VoxelGrid {
     for i in 0..crate::VOXEL_RES {
         for j in 0..crate::VOXEL_RES {
             for k in 0..crate::VOXEL_RES {
-                let c = [VoxelGrid::center(i), VoxelGrid::center(j), VoxelGrid::center(k)];
+                let c = [
+                    VoxelGrid::center(i),
+                    VoxelGrid::center(j),
+                    VoxelGrid::center(k),
+                ];
                 if (0..3).all(|a| c[a].abs() <= 0.5 * nocs_extent[a]) {
                     g.data[VoxelGrid::index(i, j, k)] = 1;
                 }
@@ -158,7 +173,11 @@ pub fn write_tiny_dataset(root: &Path, n: usize, frames: usize) -> Result<Vec<Se
     let idx = DatasetIndex {
         format_version: FORMAT_VERSION,
         scenes: names.clone(),
-        splits: Splits { train: names[..split].to_vec(), val: Vec::new(), test: names[split..].to_vec() },
+        splits: Splits {
+            train: names[..split].to_vec(),
+            val: Vec::new(),
+            test: names[split..].to_vec(),
+        },
     };
     write_dataset_index(root, &idx)?;
     Ok(seqs)

@@ -9,7 +9,9 @@
 //! - NOCS: Y up, the object's tight box centred at the origin and scaled so
 //!   that its longest side is 1, i.e. fitted in `[-0.5, 0.5]³`.
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -36,7 +38,14 @@ impl Default for Intrinsics {
     /// MOTFront's 320×240 camera: fx = fy = 292.878, cx = 159.5, cy = 119.5
     /// (a horizontal field of view of 1 rad).
     fn default() -> Self {
-        Self { fx: 292.878, fy: 292.878, cx: 159.5, cy: 119.5, width: 320, height: 240 }
+        Self {
+            fx: 292.878,
+            fy: 292.878,
+            cx: 159.5,
+            cy: 119.5,
+            width: 320,
+            height: 240,
+        }
     }
 }
 
@@ -72,12 +81,19 @@ impl Intrinsics {
 
     /// Back-projects pixel coordinates and a z-distance to a camera-frame point.
     pub fn unproject(&self, u: f64, v: f64, depth: f64) -> Point3<f64> {
-        Point3::new((u - self.cx) * depth / self.fx, -(v - self.cy) * depth / self.fy, -depth)
+        Point3::new(
+            (u - self.cx) * depth / self.fx,
+            -(v - self.cy) * depth / self.fy,
+            -depth,
+        )
     }
 
     /// Whether `(u, v)` lies inside the image.
     pub fn contains(&self, u: f64, v: f64) -> bool {
-        u >= -0.5 && v >= -0.5 && u < f64::from(self.width) - 0.5 && v < f64::from(self.height) - 0.5
+        u >= -0.5
+            && v >= -0.5
+            && u < f64::from(self.width) - 0.5
+            && v < f64::from(self.height) - 0.5
     }
 }
 
@@ -93,7 +109,8 @@ pub struct Camera {
 impl Camera {
     /// World point to `(u, v, depth)`; `None` behind the camera.
     pub fn world_to_pixel(&self, p: &Point3<f64>) -> Option<(f64, f64, f64)> {
-        self.intrinsics.project(&self.cam_to_world.inverse_transform_point(p))
+        self.intrinsics
+            .project(&self.cam_to_world.inverse_transform_point(p))
     }
 
     /// Pixel and z-distance to a world point.
@@ -142,12 +159,20 @@ impl Default for Pose {
 impl Pose {
     /// The identity.
     pub fn identity() -> Self {
-        Self { translation: Vector3::zeros(), rotation: UnitQuaternion::identity(), scale: 1.0 }
+        Self {
+            translation: Vector3::zeros(),
+            rotation: UnitQuaternion::identity(),
+            scale: 1.0,
+        }
     }
 
     /// From parts.
     pub fn new(translation: Vector3<f64>, rotation: UnitQuaternion<f64>, scale: f64) -> Self {
-        Self { translation, rotation, scale }
+        Self {
+            translation,
+            rotation,
+            scale,
+        }
     }
 
     /// From a rigid transform, with unit scale.
@@ -168,7 +193,11 @@ impl Pose {
     /// The inverse similarity.
     pub fn inverse(&self) -> Self {
         let rinv = self.rotation.inverse();
-        Self::new(-(rinv * self.translation) / self.scale, rinv, 1.0 / self.scale)
+        Self::new(
+            -(rinv * self.translation) / self.scale,
+            rinv,
+            1.0 / self.scale,
+        )
     }
 
     /// `self ∘ other`: apply `other` first, then `self`.
@@ -203,12 +232,16 @@ impl Pose {
         }
         let last = m.row(3);
         if (last[0].abs() + last[1].abs() + last[2].abs() + (last[3] - 1.0).abs()) > 1e-9 {
-            return Err(Error::NotSimilarity(format!("last row is {last}, expected [0 0 0 1]")));
+            return Err(Error::NotSimilarity(format!(
+                "last row is {last}, expected [0 0 0 1]"
+            )));
         }
         let a: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
         let det = a.determinant();
         if det <= 0.0 {
-            return Err(Error::NotSimilarity(format!("determinant {det} is not positive")));
+            return Err(Error::NotSimilarity(format!(
+                "determinant {det} is not positive"
+            )));
         }
         let scale = det.cbrt();
         let r = a / scale;
@@ -219,7 +252,11 @@ impl Pose {
             )));
         }
         let rot = UnitQuaternion::from_matrix(&r);
-        Ok(Self::new(m.fixed_view::<3, 1>(0, 3).into_owned(), rot, scale))
+        Ok(Self::new(
+            m.fixed_view::<3, 1>(0, 3).into_owned(),
+            rot,
+            scale,
+        ))
     }
 
     /// Euler angles `(rx, ry, rz)` in radians with `R = Rz · Ry · Rx`

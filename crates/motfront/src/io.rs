@@ -15,7 +15,10 @@ use crate::{Error, Result};
 /// Writes `bytes` to `path` atomically: a temporary sibling file, fsync'd,
 /// then renamed over `path`. Creates the parent directory.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
@@ -54,7 +57,11 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let de = &mut serde_json::Deserializer::from_slice(&bytes);
     serde_path_to_error::deserialize(de).map_err(|e| {
         let field = e.path().to_string();
-        Error::Json { path: path.into(), field, message: e.into_inner().to_string() }
+        Error::Json {
+            path: path.into(),
+            field,
+            message: e.into_inner().to_string(),
+        }
     })
 }
 
@@ -80,7 +87,10 @@ fn encode_png(
 fn check_len(path: &Path, w: u32, h: u32, channels: usize, len: usize) -> Result<()> {
     let want = w as usize * h as usize * channels;
     if len != want {
-        return Err(Error::image(path, format!("buffer has {len} values, {w}x{h}x{channels} needs {want}")));
+        return Err(Error::image(
+            path,
+            format!("buffer has {len} values, {w}x{h}x{channels} needs {want}"),
+        ));
     }
     Ok(())
 }
@@ -94,14 +104,14 @@ pub fn encode_rgb8(path: &Path, w: u32, h: u32, rgb: &[u8]) -> Result<Vec<u8>> {
 /// Encodes a 16-bit single-channel image as PNG bytes.
 pub fn encode_gray16(path: &Path, w: u32, h: u32, v: &[u16]) -> Result<Vec<u8>> {
     check_len(path, w, h, 1, v.len())?;
-    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_be_bytes()).collect();
+    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_ne_bytes()).collect();
     encode_png(path, w, h, &bytes, image::ExtendedColorType::L16)
 }
 
 /// Encodes a 16-bit RGB image (`3·w·h` values) as PNG bytes.
 pub fn encode_rgb16(path: &Path, w: u32, h: u32, v: &[u16]) -> Result<Vec<u8>> {
     check_len(path, w, h, 3, v.len())?;
-    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_be_bytes()).collect();
+    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_ne_bytes()).collect();
     encode_png(path, w, h, &bytes, image::ExtendedColorType::Rgb16)
 }
 
@@ -115,7 +125,10 @@ fn decode_png(path: &Path) -> Result<image::DynamicImage> {
 pub fn read_rgb8(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
     match decode_png(path)? {
         image::DynamicImage::ImageRgb8(im) => Ok((im.width(), im.height(), im.into_raw())),
-        other => Err(Error::image(path, format!("expected 8-bit RGB, found {:?}", other.color()))),
+        other => Err(Error::image(
+            path,
+            format!("expected 8-bit RGB, found {:?}", other.color()),
+        )),
     }
 }
 
@@ -123,7 +136,10 @@ pub fn read_rgb8(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 pub fn read_gray16(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
     match decode_png(path)? {
         image::DynamicImage::ImageLuma16(im) => Ok((im.width(), im.height(), im.into_raw())),
-        other => Err(Error::image(path, format!("expected 16-bit grey, found {:?}", other.color()))),
+        other => Err(Error::image(
+            path,
+            format!("expected 16-bit grey, found {:?}", other.color()),
+        )),
     }
 }
 
@@ -131,7 +147,10 @@ pub fn read_gray16(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
 pub fn read_rgb16(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
     match decode_png(path)? {
         image::DynamicImage::ImageRgb16(im) => Ok((im.width(), im.height(), im.into_raw())),
-        other => Err(Error::image(path, format!("expected 16-bit RGB, found {:?}", other.color()))),
+        other => Err(Error::image(
+            path,
+            format!("expected 16-bit RGB, found {:?}", other.color()),
+        )),
     }
 }
 
@@ -141,7 +160,10 @@ pub const DEPTH_CHANNEL: &str = "Z";
 /// Encodes a depth map (f32 metres, row-major) as a single-channel `Z`
 /// EXR (ZIP-compressed, f32).
 pub fn encode_depth_exr(path: &Path, w: u32, h: u32, depth: &[f32]) -> Result<Vec<u8>> {
-    use exr::prelude::{AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes, WritableImage};
+    use exr::prelude::{
+        AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes,
+        WritableImage,
+    };
     check_len(path, w, h, 1, depth.len())?;
     let (wu, hu) = (w as usize, h as usize);
     let channel = AnyChannel::new(DEPTH_CHANNEL, FlatSamples::F32(depth.to_vec()));
@@ -186,7 +208,9 @@ pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
     let data = match &ch.sample_data {
         FlatSamples::F32(v) => v.clone(),
         FlatSamples::F16(v) => v.iter().map(|x| x.to_f32()).collect(),
-        FlatSamples::U32(_) => return Err(Error::image(path, "depth channel is u32, expected f32")),
+        FlatSamples::U32(_) => {
+            return Err(Error::image(path, "depth channel is u32, expected f32"))
+        }
     };
     Ok((size.0 as u32, size.1 as u32, data))
 }
@@ -217,7 +241,10 @@ pub fn read_voxels_npy(path: &Path) -> Result<VoxelGrid> {
         return Err(Error::image(path, "not a .npy file (bad magic)"));
     }
     if bytes[6] != 1 {
-        return Err(Error::image(path, format!("unsupported .npy version {}", bytes[6])));
+        return Err(Error::image(
+            path,
+            format!("unsupported .npy version {}", bytes[6]),
+        ));
     }
     let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
     let header = bytes
@@ -226,23 +253,41 @@ pub fn read_voxels_npy(path: &Path) -> Result<VoxelGrid> {
         .ok_or_else(|| Error::image(path, "truncated .npy header"))?;
     let compact: String = header.chars().filter(|c| !c.is_whitespace()).collect();
     if !compact.contains("'descr':'|u1'") && !compact.contains("'descr':'<u1'") {
-        return Err(Error::invalid(path, "descr", format!("expected '|u1', header is {header:?}")));
+        return Err(Error::invalid(
+            path,
+            "descr",
+            format!("expected '|u1', header is {header:?}"),
+        ));
     }
     if !compact.contains("'fortran_order':False") {
         return Err(Error::invalid(path, "fortran_order", "expected False"));
     }
     if !compact.contains(&format!("'shape':({VOXEL_RES},{VOXEL_RES},{VOXEL_RES})")) {
-        return Err(Error::invalid(path, "shape", format!("expected (32, 32, 32), header is {header:?}")));
+        return Err(Error::invalid(
+            path,
+            "shape",
+            format!("expected (32, 32, 32), header is {header:?}"),
+        ));
     }
     let data = &bytes[10 + hlen..];
     let n = VOXEL_RES.pow(3);
     if data.len() != n {
-        return Err(Error::invalid(path, "data", format!("{} bytes, expected {n}", data.len())));
+        return Err(Error::invalid(
+            path,
+            "data",
+            format!("{} bytes, expected {n}", data.len()),
+        ));
     }
     if let Some(i) = data.iter().position(|&v| v > 1) {
-        return Err(Error::invalid(path, format!("data[{i}]"), format!("value {} is not 0 or 1", data[i])));
+        return Err(Error::invalid(
+            path,
+            format!("data[{i}]"),
+            format!("value {} is not 0 or 1", data[i]),
+        ));
     }
-    Ok(VoxelGrid { data: data.to_vec() })
+    Ok(VoxelGrid {
+        data: data.to_vec(),
+    })
 }
 
 /// Encodes a NOCS coordinate in [−0.5, 0.5] to its 16-bit PNG value.
@@ -276,7 +321,14 @@ impl FrameImages {
     /// Blank images (black, no depth, background) of the given size.
     pub fn blank(width: u32, height: u32) -> Self {
         let n = width as usize * height as usize;
-        Self { width, height, rgb: vec![0; 3 * n], depth: vec![0.0; n], instance: vec![0; n], nocs: vec![0; 3 * n] }
+        Self {
+            width,
+            height,
+            rgb: vec![0; 3 * n],
+            depth: vec![0.0; n],
+            instance: vec![0; n],
+            nocs: vec![0; 3 * n],
+        }
     }
 }
 
@@ -369,7 +421,11 @@ impl SceneDir {
         if let Some(i) = depth.iter().position(|d| !d.is_finite() || *d < 0.0) {
             return Err(Error::invalid(
                 &p,
-                format!("{DEPTH_CHANNEL}[x={}, y={}]", i % w as usize, i / w as usize),
+                format!(
+                    "{DEPTH_CHANNEL}[x={}, y={}]",
+                    i % w as usize,
+                    i / w as usize
+                ),
                 format!("depth {} is not a finite, non-negative distance", depth[i]),
             ));
         }
@@ -379,7 +435,14 @@ impl SceneDir {
         let p = self.nocs(index);
         let (nw, nh, nocs) = read_rgb16(&p)?;
         size(&p, (nw, nh))?;
-        Ok(FrameImages { width: w, height: h, rgb, depth, instance, nocs })
+        Ok(FrameImages {
+            width: w,
+            height: h,
+            rgb,
+            depth,
+            instance,
+            nocs,
+        })
     }
 
     /// Writes the voxel grid of an object atomically.
@@ -429,10 +492,18 @@ pub fn is_dataset_root(dir: &Path) -> bool {
 pub fn read_dataset_index(root: &Path) -> Result<DatasetIndex> {
     let path = dataset_json(root);
     let idx: DatasetIndex = read_json(&path)?;
-    for (split, names) in [("train", &idx.splits.train), ("val", &idx.splits.val), ("test", &idx.splits.test)] {
+    for (split, names) in [
+        ("train", &idx.splits.train),
+        ("val", &idx.splits.val),
+        ("test", &idx.splits.test),
+    ] {
         for (i, n) in names.iter().enumerate() {
             if !idx.scenes.contains(n) {
-                return Err(Error::invalid(&path, format!("splits.{split}[{i}]"), format!("scene `{n}` is not in `scenes`")));
+                return Err(Error::invalid(
+                    &path,
+                    format!("splits.{split}[{i}]"),
+                    format!("scene `{n}` is not in `scenes`"),
+                ));
             }
         }
     }

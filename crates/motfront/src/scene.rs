@@ -137,7 +137,10 @@ impl Frame {
     pub fn cam_to_world(&self) -> Result<Isometry3<f64>> {
         let p = Pose::from_matrix(&rows_to_mat4(&self.camera_to_world))?;
         if (p.scale - 1.0).abs() > 1e-6 {
-            return Err(Error::NotSimilarity(format!("camera pose has scale {}", p.scale)));
+            return Err(Error::NotSimilarity(format!(
+                "camera pose has scale {}",
+                p.scale
+            )));
         }
         Ok(Isometry3::from_parts(p.translation.into(), p.rotation))
     }
@@ -181,7 +184,10 @@ impl Sequence {
             field: format!("frames[{index}]"),
             message: format!("no such frame (sequence has {})", self.frames.len()),
         })?;
-        Ok(Camera { intrinsics: self.intrinsics, cam_to_world: f.cam_to_world()? })
+        Ok(Camera {
+            intrinsics: self.intrinsics,
+            cam_to_world: f.cam_to_world()?,
+        })
     }
 
     /// The static info of object `instance_id`.
@@ -263,7 +269,9 @@ pub struct VoxelGrid {
 
 impl Default for VoxelGrid {
     fn default() -> Self {
-        Self { data: vec![0; VOXEL_RES * VOXEL_RES * VOXEL_RES] }
+        Self {
+            data: vec![0; VOXEL_RES * VOXEL_RES * VOXEL_RES],
+        }
     }
 }
 

@@ -12,11 +12,20 @@ use crate::{Class, Error, Result};
 pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
     let bad = |field: String, msg: String| Err(Error::invalid(path, field, msg));
     if seq.format_version != FORMAT_VERSION {
-        return bad("format_version".into(), format!("{} is not supported (expected {FORMAT_VERSION})", seq.format_version));
+        return bad(
+            "format_version".into(),
+            format!(
+                "{} is not supported (expected {FORMAT_VERSION})",
+                seq.format_version
+            ),
+        );
     }
     let k = &seq.intrinsics;
     if k.width == 0 || k.height == 0 {
-        return bad("intrinsics".into(), format!("image size {}x{} is empty", k.width, k.height));
+        return bad(
+            "intrinsics".into(),
+            format!("image size {}x{} is empty", k.width, k.height),
+        );
     }
     for (name, v) in [("fx", k.fx), ("fy", k.fy), ("cx", k.cx), ("cy", k.cy)] {
         if !v.is_finite() || ((name == "fx" || name == "fy") && v <= 0.0) {
@@ -24,20 +33,36 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
         }
     }
     if seq.num_frames != seq.frames.len() {
-        return bad("num_frames".into(), format!("says {}, but `frames` has {}", seq.num_frames, seq.frames.len()));
+        return bad(
+            "num_frames".into(),
+            format!(
+                "says {}, but `frames` has {}",
+                seq.num_frames,
+                seq.frames.len()
+            ),
+        );
     }
     let mut ids = HashSet::new();
     for (i, o) in seq.objects.iter().enumerate() {
         if o.instance_id == 0 || o.instance_id > u32::from(u16::MAX) {
-            return bad(format!("objects[{i}].instance_id"), format!("{} is outside 1..=65535", o.instance_id));
+            return bad(
+                format!("objects[{i}].instance_id"),
+                format!("{} is outside 1..=65535", o.instance_id),
+            );
         }
         if !ids.insert(o.instance_id) {
-            return bad(format!("objects[{i}].instance_id"), format!("duplicate id {}", o.instance_id));
+            return bad(
+                format!("objects[{i}].instance_id"),
+                format!("duplicate id {}", o.instance_id),
+            );
         }
     }
     for (fi, f) in seq.frames.iter().enumerate() {
         if f.index != fi {
-            return bad(format!("frames[{fi}].index"), format!("is {}, expected {fi}", f.index));
+            return bad(
+                format!("frames[{fi}].index"),
+                format!("is {}, expected {fi}", f.index),
+            );
         }
         if let Err(e) = f.cam_to_world() {
             return bad(format!("frames[{fi}].camera_to_world"), e.to_string());
@@ -45,12 +70,23 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
         for (oi, o) in f.objects.iter().enumerate() {
             let field = |s: &str| format!("frames[{fi}].objects[{oi}].{s}");
             let Some(info) = seq.object_info(o.instance_id) else {
-                return bad(field("instance_id"), format!("{} is not listed in `objects`", o.instance_id));
+                return bad(
+                    field("instance_id"),
+                    format!("{} is not listed in `objects`", o.instance_id),
+                );
             };
             if info.class != o.class {
-                return bad(field("class"), format!("{} disagrees with objects entry ({})", o.class, info.class));
+                return bad(
+                    field("class"),
+                    format!("{} disagrees with objects entry ({})", o.class, info.class),
+                );
             }
-            let all = o.location.iter().chain(&o.rotation).chain(&o.extent).chain(std::iter::once(&o.scale));
+            let all = o
+                .location
+                .iter()
+                .chain(&o.rotation)
+                .chain(&o.extent)
+                .chain(std::iter::once(&o.scale));
             if all.clone().any(|v| !v.is_finite()) {
                 return bad(field("location"), "non-finite pose value".into());
             }
@@ -64,18 +100,33 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
             let m = rows_to_mat4(&o.nocs_to_world);
             let err = (m - o.pose().to_matrix()).abs().max();
             if !err.is_finite() || err > 1e-6 * (1.0 + o.scale) {
-                return bad(field("nocs_to_world"), format!("disagrees with location/rotation/scale by {err:.3e}"));
+                return bad(
+                    field("nocs_to_world"),
+                    format!("disagrees with location/rotation/scale by {err:.3e}"),
+                );
             }
             if let Some([x0, y0, x1, y1]) = o.bbox_2d {
                 if x0 >= x1 || y0 >= y1 || x1 > k.width || y1 > k.height {
-                    return bad(field("bbox_2d"), format!("[{x0}, {y0}, {x1}, {y1}] is empty or outside the image"));
+                    return bad(
+                        field("bbox_2d"),
+                        format!("[{x0}, {y0}, {x1}, {y1}] is empty or outside the image"),
+                    );
                 }
             }
             if o.visible != (o.visible_pixels > 0) {
-                return bad(field("visible"), format!("is {}, but visible_pixels is {}", o.visible, o.visible_pixels));
+                return bad(
+                    field("visible"),
+                    format!(
+                        "is {}, but visible_pixels is {}",
+                        o.visible, o.visible_pixels
+                    ),
+                );
             }
             if !(0.0..=1.0 + 1e-9).contains(&o.visible_fraction) {
-                return bad(field("visible_fraction"), format!("{} is outside [0, 1]", o.visible_fraction));
+                return bad(
+                    field("visible_fraction"),
+                    format!("{} is outside [0, 1]", o.visible_fraction),
+                );
             }
         }
     }
@@ -142,7 +193,11 @@ impl fmt::Display for Report {
             let m = self.moving_per_class.get(&c).copied().unwrap_or(0);
             writeln!(f, "{:<14}{n:>9}{m:>9}", format!("num {}s", c.name()))?;
         }
-        writeln!(f, "avg. moving obj. per scene: {:.2}", self.avg_moving_per_scene())?;
+        writeln!(
+            f,
+            "avg. moving obj. per scene: {:.2}",
+            self.avg_moving_per_scene()
+        )?;
         if self.problems.is_empty() {
             writeln!(f, "problems: none")?;
         } else {
@@ -162,7 +217,11 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
     let sd = SceneDir::new(dir);
     let seq = sd.read_sequence()?;
     if seq.name != dir.file_name().and_then(|n| n.to_str()).unwrap_or_default() {
-        return Err(Error::invalid(sd.scene_json(), "name", format!("`{}` differs from the folder name", seq.name)));
+        return Err(Error::invalid(
+            sd.scene_json(),
+            "name",
+            format!("`{}` differs from the folder name", seq.name),
+        ));
     }
     for fi in 0..seq.num_frames {
         let im = sd.read_frame(&seq, fi)?;
@@ -176,18 +235,32 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
             let (x, y) = ((i % w) as u32, (i / w) as u32);
             let e = counts.entry(id).or_insert((0, [x, y, x + 1, y + 1]));
             e.0 += 1;
-            e.1 = [e.1[0].min(x), e.1[1].min(y), e.1[2].max(x + 1), e.1[3].max(y + 1)];
+            e.1 = [
+                e.1[0].min(x),
+                e.1[1].min(y),
+                e.1[2].max(x + 1),
+                e.1[3].max(y + 1),
+            ];
         }
         let ipath = sd.instance(fi);
         for (&id, &(n, bbox)) in &counts {
             let Some(o) = frame.object(u32::from(id)) else {
-                return Err(Error::invalid(&ipath, format!("instance id {id}"), format!("{n} pixels carry id {id}, which frames[{fi}] does not annotate")));
+                return Err(Error::invalid(
+                    &ipath,
+                    format!("instance id {id}"),
+                    format!("{n} pixels carry id {id}, which frames[{fi}] does not annotate"),
+                ));
             };
             if o.visible_pixels != n || o.bbox_2d != Some(bbox) {
                 return Err(Error::invalid(
                     sd.scene_json(),
                     format!("frames[{fi}].objects[id={id}].visible_pixels/bbox_2d"),
-                    format!("annotation says {} px, {:?}; mask {} has {n} px, {bbox:?}", o.visible_pixels, o.bbox_2d, ipath.display()),
+                    format!(
+                        "annotation says {} px, {:?}; mask {} has {n} px, {bbox:?}",
+                        o.visible_pixels,
+                        o.bbox_2d,
+                        ipath.display()
+                    ),
                 ));
             }
         }
@@ -196,7 +269,11 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
                 return Err(Error::invalid(
                     sd.scene_json(),
                     format!("frames[{fi}].objects[id={}].visible_pixels", o.instance_id),
-                    format!("annotation says {} px, but {} has none", o.visible_pixels, ipath.display()),
+                    format!(
+                        "annotation says {} px, but {} has none",
+                        o.visible_pixels,
+                        ipath.display()
+                    ),
                 ));
             }
         }
@@ -226,20 +303,33 @@ pub fn inspect(path: &Path) -> Report {
     let dirs: Vec<PathBuf> = if is_dataset_root(path) {
         match read_dataset_index(path) {
             Ok(idx) => {
-                rep.splits = Some((idx.splits.train.len(), idx.splits.val.len(), idx.splits.test.len()));
+                rep.splits = Some((
+                    idx.splits.train.len(),
+                    idx.splits.val.len(),
+                    idx.splits.test.len(),
+                ));
                 let listed: HashSet<&String> = idx.scenes.iter().collect();
                 if let Ok(found) = scene_dirs(path) {
                     for d in found {
-                        let name = d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                        let name = d
+                            .file_name()
+                            .map(|n| n.to_string_lossy().into_owned())
+                            .unwrap_or_default();
                         if !listed.contains(&name) {
-                            rep.problems.push(Problem { scene: d.clone(), message: "folder is not listed in dataset.json".into() });
+                            rep.problems.push(Problem {
+                                scene: d.clone(),
+                                message: "folder is not listed in dataset.json".into(),
+                            });
                         }
                     }
                 }
                 idx.scenes.iter().map(|s| path.join(s)).collect()
             }
             Err(e) => {
-                rep.problems.push(Problem { scene: path.into(), message: e.to_string() });
+                rep.problems.push(Problem {
+                    scene: path.into(),
+                    message: e.to_string(),
+                });
                 Vec::new()
             }
         }
@@ -249,11 +339,17 @@ pub fn inspect(path: &Path) -> Report {
         match scene_dirs(path) {
             Ok(d) if !d.is_empty() => d,
             Ok(_) => {
-                rep.problems.push(Problem { scene: path.into(), message: "no dataset.json, scene.json or scene folders".into() });
+                rep.problems.push(Problem {
+                    scene: path.into(),
+                    message: "no dataset.json, scene.json or scene folders".into(),
+                });
                 Vec::new()
             }
             Err(e) => {
-                rep.problems.push(Problem { scene: path.into(), message: e.to_string() });
+                rep.problems.push(Problem {
+                    scene: path.into(),
+                    message: e.to_string(),
+                });
                 Vec::new()
             }
         }
@@ -271,7 +367,10 @@ pub fn inspect(path: &Path) -> Report {
                     }
                 }
             }
-            Err(e) => rep.problems.push(Problem { scene: d, message: e.to_string() }),
+            Err(e) => rep.problems.push(Problem {
+                scene: d,
+                message: e.to_string(),
+            }),
         }
     }
     rep

@@ -45,7 +45,10 @@ fn dataset_inspect_reports_table1_statistics() -> R {
     assert_eq!(rep.splits, Some((2, 0, 1)));
     assert!((rep.avg_moving_per_scene() - 1.0).abs() < 1e-12);
     let text = rep.to_string();
-    assert!(text.contains("num chairs") && text.contains("problems: none"), "{text}");
+    assert!(
+        text.contains("num chairs") && text.contains("problems: none"),
+        "{text}"
+    );
     Ok(())
 }
 
@@ -74,7 +77,10 @@ fn missing_file_is_named() -> R {
     let (_t, dir) = setup()?;
     fs::remove_file(dir.join("depth/0001.exr"))?;
     let e = err_of(&dir);
-    assert!(e.contains("depth/0001.exr") && e.contains("No such file"), "{e}");
+    assert!(
+        e.contains("depth/0001.exr") && e.contains("No such file"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -111,18 +117,28 @@ fn edit_json(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) -> R {
 #[test]
 fn wrong_json_type_names_the_field_path() -> R {
     let (_t, dir) = setup()?;
-    edit_json(&dir, |v| v["frames"][1]["objects"][0]["location"] = serde_json::json!("here"))?;
+    edit_json(&dir, |v| {
+        v["frames"][1]["objects"][0]["location"] = serde_json::json!("here")
+    })?;
     let e = err_of(&dir);
-    assert!(e.contains("scene.json") && e.contains("frames[1].objects[0].location"), "{e}");
+    assert!(
+        e.contains("scene.json") && e.contains("frames[1].objects[0].location"),
+        "{e}"
+    );
     Ok(())
 }
 
 #[test]
 fn unknown_class_names_the_field_and_valid_classes() -> R {
     let (_t, dir) = setup()?;
-    edit_json(&dir, |v| v["objects"][0]["class"] = serde_json::json!("lamp"))?;
+    edit_json(&dir, |v| {
+        v["objects"][0]["class"] = serde_json::json!("lamp")
+    })?;
     let e = err_of(&dir);
-    assert!(e.contains("objects[0].class") && e.contains("lamp") && e.contains("wine_cooler"), "{e}");
+    assert!(
+        e.contains("objects[0].class") && e.contains("lamp") && e.contains("wine_cooler"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -152,7 +168,10 @@ fn rewrite_depth(dir: &Path, value: f32) -> R {
     let mut im = sd.read_frame(&seq, 1)?;
     im.depth[5 * 64 + 7] = value;
     let p = sd.depth(1);
-    io::write_atomic(&p, &io::encode_depth_exr(&p, im.width, im.height, &im.depth)?)?;
+    io::write_atomic(
+        &p,
+        &io::encode_depth_exr(&p, im.width, im.height, &im.depth)?,
+    )?;
     Ok(())
 }
 
@@ -161,7 +180,10 @@ fn nan_depth_is_named_with_pixel() -> R {
     let (_t, dir) = setup()?;
     rewrite_depth(&dir, f32::NAN)?;
     let e = err_of(&dir);
-    assert!(e.contains("depth/0001.exr") && e.contains("x=7, y=5") && e.contains("NaN"), "{e}");
+    assert!(
+        e.contains("depth/0001.exr") && e.contains("x=7, y=5") && e.contains("NaN"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -170,7 +192,10 @@ fn negative_depth_is_named_with_pixel() -> R {
     let (_t, dir) = setup()?;
     rewrite_depth(&dir, -1.0)?;
     let e = err_of(&dir);
-    assert!(e.contains("depth/0001.exr") && e.contains("x=7, y=5") && e.contains("-1"), "{e}");
+    assert!(
+        e.contains("depth/0001.exr") && e.contains("x=7, y=5") && e.contains("-1"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -182,9 +207,15 @@ fn unannotated_instance_id_is_named() -> R {
     let mut im = sd.read_frame(&seq, 0)?;
     im.instance[0] = 9;
     let p = sd.instance(0);
-    io::write_atomic(&p, &io::encode_gray16(&p, im.width, im.height, &im.instance)?)?;
+    io::write_atomic(
+        &p,
+        &io::encode_gray16(&p, im.width, im.height, &im.instance)?,
+    )?;
     let e = err_of(&dir);
-    assert!(e.contains("instance/0000.png") && e.contains("instance id 9"), "{e}");
+    assert!(
+        e.contains("instance/0000.png") && e.contains("instance id 9"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -192,7 +223,9 @@ fn unannotated_instance_id_is_named() -> R {
 fn mask_and_annotation_disagreement_is_named() -> R {
     let (_t, dir) = setup()?;
     edit_json(&dir, |v| {
-        let n = v["frames"][0]["objects"][0]["visible_pixels"].as_u64().unwrap_or(0);
+        let n = v["frames"][0]["objects"][0]["visible_pixels"]
+            .as_u64()
+            .unwrap_or(0);
         v["frames"][0]["objects"][0]["visible_pixels"] = serde_json::json!(n + 1);
     })?;
     let e = err_of(&dir);
@@ -203,7 +236,9 @@ fn mask_and_annotation_disagreement_is_named() -> R {
 #[test]
 fn inconsistent_nocs_to_world_is_named() -> R {
     let (_t, dir) = setup()?;
-    edit_json(&dir, |v| v["frames"][0]["objects"][1]["nocs_to_world"][0][3] = serde_json::json!(42.0))?;
+    edit_json(&dir, |v| {
+        v["frames"][0]["objects"][1]["nocs_to_world"][0][3] = serde_json::json!(42.0)
+    })?;
     let e = err_of(&dir);
     assert!(e.contains("frames[0].objects[1].nocs_to_world"), "{e}");
     Ok(())
@@ -227,7 +262,10 @@ fn wrong_image_size_is_named() -> R {
     let p = dir.join("nocs/0001.png");
     io::write_atomic(&p, &io::encode_rgb16(&p, 2, 2, &[0; 12])?)?;
     let e = err_of(&dir);
-    assert!(e.contains("nocs/0001.png") && e.contains("size") && e.contains("64x48"), "{e}");
+    assert!(
+        e.contains("nocs/0001.png") && e.contains("size") && e.contains("64x48"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -242,7 +280,10 @@ fn inspect_collects_problems_and_keeps_going() -> R {
     assert_eq!((rep.scenes, rep.valid_scenes), (3, 2));
     assert_eq!(rep.problems.len(), 2, "{rep}");
     let text = rep.to_string();
-    assert!(text.contains("scene_00001") && text.contains("rgb/0000.png") && text.contains("stray"), "{text}");
+    assert!(
+        text.contains("scene_00001") && text.contains("rgb/0000.png") && text.contains("stray"),
+        "{text}"
+    );
     Ok(())
 }
 
@@ -255,6 +296,9 @@ fn dataset_split_naming_unknown_scene_is_named() -> R {
     v["splits"]["val"] = serde_json::json!(["ghost"]);
     fs::write(&p, serde_json::to_vec(&v)?)?;
     let e = io::read_dataset_index(tmp.path()).unwrap_err().to_string();
-    assert!(e.contains("dataset.json") && e.contains("splits.val[0]") && e.contains("ghost"), "{e}");
+    assert!(
+        e.contains("dataset.json") && e.contains("splits.val[0]") && e.contains("ghost"),
+        "{e}"
+    );
     Ok(())
 }
