@@ -1,0 +1,580 @@
+//! The tracks CSV format: ground truth and predictions, one row per object
+//! per frame (see `docs/metrics.md`).
+//!
+//! A header row names the columns, in any order. Required:
+//! `sequence,frame,id,class,x,y,z`. Recognised optional columns are
+//! `qw,qx,qy,qz` (rotation quaternion), `sx,sy,sz` (box extent, metres),
+//! `scale` (NOCS-to-world scale) and `score`; an empty optional field means
+//! "absent". Any other column is ignored. Fields are separated by commas and
+//! never quoted, so a sequence name may not contain a comma, a quote or a
+//! line break.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use motfront::{Class, Track};
+
+use crate::{Error, Result};
+
+/// One object in one frame: a row of a tracks CSV file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackRecord {
+    /// Sequence (scene) name.
+    pub sequence: String,
+    /// 0-based frame index.
+    pub frame: u32,
+    /// Object or track id, unique within its sequence and frame.
+    pub id: u64,
+    /// Class.
+    pub class: Class,
+    /// Centre in world metres.
+    pub position: [f64; 3],
+    /// Rotation quaternion `[w, x, y, z]` (columns `qw,qx,qy,qz`).
+    pub rotation: Option<[f64; 4]>,
+    /// Box extent along the object's axes, metres (columns `sx,sy,sz`).
+    pub extent: Option<[f64; 3]>,
+    /// NOCS-to-world scale (column `scale`).
+    pub scale: Option<f64>,
+    /// Confidence (column `score`).
+    pub score: Option<f64>,
+}
+
+impl TrackRecord {
+    /// A record with only the required fields.
+    pub fn new(
+        sequence: impl Into<String>,
+        frame: u32,
+        id: u64,
+        class: Class,
+        position: [f64; 3],
+    ) -> Self {
+        Self {
+            sequence: sequence.into(),
+            frame,
+            id,
+            class,
+            position,
+            rotation: None,
+            extent: None,
+            scale: None,
+            score: None,
+        }
+    }
+
+    /// The record of a tracker output: position, rotation and scale from the
+    /// pose, and the score.
+    pub fn from_track(t: &Track) -> Self {
+        Self {
+            rotation: Some(t.pose.quaternion_wxyz()),
+            scale: Some(t.pose.scale),
+            score: Some(f64::from(t.score)),
+            ..Self::new(
+                t.sequence.clone(),
+                t.frame as u32,
+                t.track_id,
+                t.class,
+                t.pose.translation.into(),
+            )
+        }
+    }
+}
+
+/// The required columns, in the order the writer emits them.
+pub const REQUIRED_COLUMNS: [&str; 7] = ["sequence", "frame", "id", "class", "x", "y", "z"];
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Col {
+    Sequence,
+    Frame,
+    Id,
+    Class,
+    Pos(usize),
+    Rot(usize),
+    Ext(usize),
+    Scale,
+    Score,
+    Ignored,
+}
+
+fn column_kind(name: &str) -> Col {
+    match name {
+        "sequence" => Col::Sequence,
+        "frame" => Col::Frame,
+        "id" => Col::Id,
+        "class" => Col::Class,
+        "x" => Col::Pos(0),
+        "y" => Col::Pos(1),
+        "z" => Col::Pos(2),
+        "qw" => Col::Rot(0),
+        "qx" => Col::Rot(1),
+        "qy" => Col::Rot(2),
+        "qz" => Col::Rot(3),
+        "sx" => Col::Ext(0),
+        "sy" => Col::Ext(1),
+        "sz" => Col::Ext(2),
+        "scale" => Col::Scale,
+        "score" => Col::Score,
+        _ => Col::Ignored,
+    }
+}
+
+/// Reads a tracks CSV file. See [`parse_tracks`].
+pub fn read_tracks(path: &Path) -> Result<Vec<TrackRecord>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+        path: path.into(),
+        source: e,
+    })?;
+    parse_tracks(&text, path)
+}
+
+/// Parses tracks CSV text; `path` is only used in error messages.
+///
+/// Rejects, naming the line and the column: a missing or duplicated header
+/// column, a row with the wrong number of fields, an empty sequence name, a
+/// frame or id that is not a non-negative integer, an unknown class, a
+/// coordinate (or optional number) that does not parse or is not finite,
+/// and an id that appears twice in one frame of one sequence. Blank lines
+/// are skipped.
+///
+/// ```
+/// let text = "sequence,frame,id,class,x,y,z,score\ns0,0,1,chair,0.5,1,0,0.9\n";
+/// let rows = metrics::parse_tracks(text, "t.csv".as_ref()).unwrap();
+/// assert_eq!(rows[0].position, [0.5, 1.0, 0.0]);
+/// assert_eq!(rows[0].score, Some(0.9));
+/// let bad = "sequence,frame,id,class,x,y,z\ns0,0,1,chair,0.5,nan,0\n";
+/// let e = metrics::parse_tracks(bad, "t.csv".as_ref()).unwrap_err().to_string();
+/// assert!(e.starts_with("t.csv:2: column 6 (y)"), "{e}");
+/// ```
+pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
+    let err = |line: usize, column: String, message: String| Error::Csv {
+        path: path.to_path_buf(),
+        line,
+        column,
+        message,
+    };
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let mut lines = text
+        .split('\n')
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.strip_suffix('\r').unwrap_or(l)));
+    let (hline, header) = loop {
+        match lines.next() {
+            Some((_, l)) if l.trim().is_empty() => continue,
+            Some(h) => break h,
+            None => return Err(err(1, "header".into(), "empty file: no header row".into())),
+        }
+    };
+    let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    let kinds: Vec<Col> = names.iter().map(|n| column_kind(n)).collect();
+    for (i, n) in names.iter().enumerate() {
+        if let Some(k) = names[..i].iter().position(|m| m == n) {
+            return Err(err(
+                hline,
+                format!("{} ({n})", i + 1),
+                format!("duplicate column `{n}` (also column {})", k + 1),
+            ));
+        }
+    }
+    for req in REQUIRED_COLUMNS {
+        if !names.contains(&req) {
+            return Err(err(
+                hline,
+                "header".into(),
+                format!(
+                    "missing required column `{req}` (required: {})",
+                    REQUIRED_COLUMNS.join(",")
+                ),
+            ));
+        }
+    }
+    let colname = |i: usize| format!("{} ({})", i + 1, names[i]);
+
+    let mut out = Vec::new();
+    // (sequence, frame, id) -> line of first occurrence.
+    let mut seen: HashMap<(usize, u32, u64), usize> = HashMap::new();
+    let mut seq_ids: HashMap<String, usize> = HashMap::new();
+    for (lno, line) in lines {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let mut rec = TrackRecord::new(String::new(), 0, 0, Class::Chair, [0.0; 3]);
+        let mut rot = [None; 4];
+        let mut ext = [None; 3];
+        let mut n = 0;
+        for (i, field) in line.split(',').enumerate() {
+            n = i + 1;
+            let Some(&kind) = kinds.get(i) else {
+                return Err(err(
+                    lno,
+                    format!("{}", i + 1),
+                    format!("too many fields: the header has {} columns", names.len()),
+                ));
+            };
+            let f = field.trim();
+            let num = |f: &str| -> Result<f64> {
+                let v: f64 = f
+                    .parse()
+                    .map_err(|_| err(lno, colname(i), format!("`{f}` is not a number")))?;
+                if !v.is_finite() {
+                    return Err(err(
+                        lno,
+                        colname(i),
+                        format!("`{f}` is not a finite number"),
+                    ));
+                }
+                Ok(v)
+            };
+            let opt = |f: &str| -> Result<Option<f64>> {
+                if f.is_empty() {
+                    Ok(None)
+                } else {
+                    num(f).map(Some)
+                }
+            };
+            match kind {
+                Col::Sequence => {
+                    if f.is_empty() {
+                        return Err(err(lno, colname(i), "empty sequence name".into()));
+                    }
+                    rec.sequence = f.to_string();
+                }
+                Col::Frame => {
+                    rec.frame = f.parse().map_err(|_| {
+                        err(
+                            lno,
+                            colname(i),
+                            format!("`{f}` is not a frame index (a non-negative integer)"),
+                        )
+                    })?;
+                }
+                Col::Id => {
+                    rec.id = f.parse().map_err(|_| {
+                        err(
+                            lno,
+                            colname(i),
+                            format!("`{f}` is not an id (a non-negative integer)"),
+                        )
+                    })?;
+                }
+                Col::Class => {
+                    rec.class = f
+                        .parse()
+                        .map_err(|e: motfront::Error| err(lno, colname(i), e.to_string()))?;
+                }
+                Col::Pos(k) => rec.position[k] = num(f)?,
+                Col::Rot(k) => rot[k] = opt(f)?,
+                Col::Ext(k) => ext[k] = opt(f)?,
+                Col::Scale => rec.scale = opt(f)?,
+                Col::Score => rec.score = opt(f)?,
+                Col::Ignored => {}
+            }
+        }
+        if n < names.len() {
+            return Err(err(
+                lno,
+                colname(n),
+                format!(
+                    "missing field: the row has {n} fields, the header has {}",
+                    names.len()
+                ),
+            ));
+        }
+        rec.rotation = group(&rot, lno, &names, &kinds, Col::Rot, path)?;
+        rec.extent = group(&ext, lno, &names, &kinds, Col::Ext, path)?;
+        let next = seq_ids.len();
+        let sid = *seq_ids.entry(rec.sequence.clone()).or_insert(next);
+        if let Some(first) = seen.insert((sid, rec.frame, rec.id), lno) {
+            let i = kinds.iter().position(|k| *k == Col::Id).unwrap_or(0);
+            return Err(err(
+                lno,
+                colname(i),
+                format!(
+                    "duplicate id {} in sequence `{}` frame {} (first on line {first})",
+                    rec.id, rec.sequence, rec.frame
+                ),
+            ));
+        }
+        out.push(rec);
+    }
+    Ok(out)
+}
+
+/// All fields of an optional group (`qw..qz`, `sx..sz`) or none of them.
+fn group<const N: usize>(
+    vals: &[Option<f64>; N],
+    line: usize,
+    names: &[&str],
+    kinds: &[Col],
+    ctor: fn(usize) -> Col,
+    path: &Path,
+) -> Result<Option<[f64; N]>> {
+    if vals.iter().all(Option::is_none) {
+        return Ok(None);
+    }
+    let mut out = [0.0; N];
+    for (k, v) in vals.iter().enumerate() {
+        match v {
+            Some(v) => out[k] = *v,
+            None => {
+                let (column, what) = match kinds.iter().position(|c| *c == ctor(k)) {
+                    Some(i) => (format!("{} ({})", i + 1, names[i]), "is empty"),
+                    None => ("header".to_string(), "is missing"),
+                };
+                return Err(Error::Csv {
+                    path: path.to_path_buf(),
+                    line,
+                    column,
+                    message: format!(
+                        "partial group: field {} {what} while others of its group are set",
+                        k + 1
+                    ),
+                });
+            }
+        }
+    }
+    Ok(Some(out))
+}
+
+/// Formats records as tracks CSV text. The header has the required columns,
+/// then each optional group that any record has (`qw,qx,qy,qz`, `sx,sy,sz`,
+/// `scale`, `score`); records without it leave those fields empty. Numbers
+/// are written in shortest round-trip form, so reading gives back the same
+/// values bit for bit.
+///
+/// Fails if a sequence name is empty or contains a comma, quote or line
+/// break, or a number is not finite.
+pub fn format_tracks(records: &[TrackRecord]) -> Result<String> {
+    let has_rot = records.iter().any(|r| r.rotation.is_some());
+    let has_ext = records.iter().any(|r| r.extent.is_some());
+    let has_scale = records.iter().any(|r| r.scale.is_some());
+    let has_score = records.iter().any(|r| r.score.is_some());
+    let mut s = String::with_capacity(64 * (records.len() + 1));
+    s.push_str(&REQUIRED_COLUMNS.join(","));
+    if has_rot {
+        s.push_str(",qw,qx,qy,qz");
+    }
+    if has_ext {
+        s.push_str(",sx,sy,sz");
+    }
+    if has_scale {
+        s.push_str(",scale");
+    }
+    if has_score {
+        s.push_str(",score");
+    }
+    s.push('\n');
+    let bad = |i: usize, message: String| Error::Config {
+        name: "records",
+        message: format!("record {i}: {message}"),
+    };
+    for (i, r) in records.iter().enumerate() {
+        if r.sequence.is_empty()
+            || r.sequence.contains([',', '"', '\n', '\r'])
+            || r.sequence.trim() != r.sequence
+        {
+            return Err(bad(
+                i,
+                format!("sequence name {:?} cannot be written to CSV", r.sequence),
+            ));
+        }
+        let finite = r.position.iter().all(|v| v.is_finite())
+            && r.rotation.is_none_or(|q| q.iter().all(|v| v.is_finite()))
+            && r.extent.is_none_or(|q| q.iter().all(|v| v.is_finite()))
+            && r.scale.is_none_or(f64::is_finite)
+            && r.score.is_none_or(f64::is_finite);
+        if !finite {
+            return Err(bad(i, "a number is not finite".into()));
+        }
+        let [x, y, z] = r.position;
+        let _ = write!(
+            s,
+            "{},{},{},{},{x},{y},{z}",
+            r.sequence, r.frame, r.id, r.class
+        );
+        let mut opt = |present: bool, vals: Option<&[f64]>, n: usize| {
+            if !present {
+                return;
+            }
+            for k in 0..n {
+                s.push(',');
+                if let Some(v) = vals {
+                    let _ = write!(s, "{}", v[k]);
+                }
+            }
+        };
+        opt(has_rot, r.rotation.as_ref().map(|v| &v[..]), 4);
+        opt(has_ext, r.extent.as_ref().map(|v| &v[..]), 3);
+        opt(has_scale, r.scale.as_ref().map(std::slice::from_ref), 1);
+        opt(has_score, r.score.as_ref().map(std::slice::from_ref), 1);
+        s.push('\n');
+    }
+    Ok(s)
+}
+
+/// Writes records as a tracks CSV file, atomically (see [`format_tracks`]).
+pub fn write_tracks(path: &Path, records: &[TrackRecord]) -> Result<()> {
+    let text = format_tracks(records)?;
+    motfront::io::write_atomic(path, text.as_bytes())?;
+    Ok(())
+}
+
+/// Writes tracker output as a tracks CSV file (pose and score columns), the
+/// format `mot track` emits.
+pub fn write_track_outputs(path: &Path, tracks: &[Track]) -> Result<()> {
+    let recs: Vec<TrackRecord> = tracks.iter().map(TrackRecord::from_track).collect();
+    write_tracks(path, &recs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> Result<Vec<TrackRecord>> {
+        parse_tracks(s, Path::new("f.csv"))
+    }
+
+    fn err(s: &str) -> String {
+        parse(s).unwrap_err().to_string()
+    }
+
+    const H: &str = "sequence,frame,id,class,x,y,z\n";
+
+    #[test]
+    fn columns_in_any_order_and_extras_ignored() {
+        let rows =
+            parse("z,foo,class,id,frame,sequence,y,x\r\n3,bar,sofa,7,2,s1,2,1\r\n\n").unwrap();
+        assert_eq!(
+            rows,
+            vec![TrackRecord::new("s1", 2, 7, Class::Sofa, [1.0, 2.0, 3.0])]
+        );
+    }
+
+    #[test]
+    fn malformed_rows_name_line_and_column() {
+        let cases = [
+            (
+                format!("{H}s,0,1,chair,1,2\n"),
+                "f.csv:2: column 7 (z): missing field",
+            ),
+            (
+                format!("{H}s,0,1,chair,1,2,3,4\n"),
+                "f.csv:2: column 8: too many fields",
+            ),
+            (
+                format!("{H}s,0,1,chair,1,abc,3\n"),
+                "f.csv:2: column 6 (y): `abc` is not a number",
+            ),
+            (
+                format!("{H}s,0,1,chair,NaN,2,3\n"),
+                "f.csv:2: column 5 (x): `NaN` is not a finite",
+            ),
+            (
+                format!("{H}s,0,1,chair,inf,2,3\n"),
+                "f.csv:2: column 5 (x): `inf` is not a finite",
+            ),
+            (
+                format!("{H}s,0,1,lamp,1,2,3\n"),
+                "f.csv:2: column 4 (class): unknown class `lamp`",
+            ),
+            (
+                format!("{H}s,-1,1,chair,1,2,3\n"),
+                "f.csv:2: column 2 (frame): `-1` is not a frame",
+            ),
+            (
+                format!("{H}s,0,1.5,chair,1,2,3\n"),
+                "f.csv:2: column 3 (id): `1.5` is not an id",
+            ),
+            (
+                format!("{H},0,1,chair,1,2,3\n"),
+                "f.csv:2: column 1 (sequence): empty",
+            ),
+            (
+                format!("{H}s,0,1,chair,1,2,3\ns,1,1,chair,1,2,3\n\ns,0,1,bed,1,2,3\n"),
+                "f.csv:5: column 3 (id): duplicate id 1 in sequence `s` frame 0 (first on line 2)",
+            ),
+            (
+                "sequence,frame,id,class,x,y\ns,0,1,chair,1,2\n".into(),
+                "f.csv:1: column header: missing required column `z`",
+            ),
+            (
+                "sequence,frame,id,class,x,y,z,x\n".into(),
+                "f.csv:1: column 8 (x): duplicate column `x`",
+            ),
+            (String::new(), "f.csv:1: column header: empty file"),
+            (
+                "sequence,frame,id,class,x,y,z,qw,qx,qy,qz\ns,0,1,chair,1,2,3,1,0,,0\n".to_string(),
+                "f.csv:2: column 10 (qy): partial group",
+            ),
+        ];
+        for (text, want) in cases {
+            let e = err(&text);
+            assert!(e.starts_with(want), "got `{e}`, want prefix `{want}`");
+        }
+    }
+
+    #[test]
+    fn same_id_in_other_frame_or_sequence_is_fine() {
+        let rows = parse(&format!(
+            "{H}s,0,1,chair,1,2,3\ns,1,1,chair,1,2,3\nt,0,1,chair,1,2,3\n"
+        ))
+        .unwrap();
+        assert_eq!(rows.len(), 3);
+    }
+
+    #[test]
+    fn write_read_roundtrip_is_bit_exact() {
+        let mut a = TrackRecord::new(
+            "scene_0001",
+            3,
+            12,
+            Class::TvStand,
+            [0.1 + 0.2, -1e-300, 123456.789],
+        );
+        a.rotation = Some([0.5f64.sqrt(), 0.0, -(0.5f64.sqrt()), 1e-17]);
+        a.score = Some(0.3);
+        let mut b = TrackRecord::new("scene_0001", 4, 12, Class::Bed, [1.0 / 3.0, 2.0, 3.0]);
+        b.extent = Some([0.7, 0.8, 0.9]);
+        let text = format_tracks(&[a.clone(), b.clone()]).unwrap();
+        assert!(
+            text.starts_with("sequence,frame,id,class,x,y,z,qw,qx,qy,qz,sx,sy,sz,score\n"),
+            "{text}"
+        );
+        assert_eq!(parse(&text).unwrap(), vec![a, b]);
+    }
+
+    #[test]
+    fn writer_rejects_unwritable_names() {
+        let r = TrackRecord::new("a,b", 0, 1, Class::Chair, [0.0; 3]);
+        assert!(format_tracks(&[r]).is_err());
+        let r = TrackRecord::new("a", 0, 1, Class::Chair, [f64::NAN, 0.0, 0.0]);
+        assert!(format_tracks(&[r]).is_err());
+    }
+
+    #[test]
+    fn writes_tracks_with_pose_and_score() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let p = dir.path().join("t.csv");
+        let pose = motfront::Pose::new(
+            nalgebra::Vector3::new(1.0, 2.0, 3.0),
+            nalgebra::UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
+            0.8,
+        );
+        let t = Track {
+            sequence: "s".into(),
+            frame: 2,
+            track_id: 9,
+            class: Class::Chair,
+            pose,
+            score: 0.5,
+        };
+        write_track_outputs(&p, &[t])?;
+        let rows = read_tracks(&p)?;
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0].position, [1.0, 2.0, 3.0]);
+        assert_eq!(rows[0].scale, Some(0.8));
+        assert_eq!(rows[0].rotation, Some(pose.quaternion_wxyz()));
+        assert_eq!(rows[0].score, Some(0.5));
+        Ok(())
+    }
+}

@@ -1,0 +1,69 @@
+//! Ground truth from a generated dataset, as tracks records.
+
+use std::path::Path;
+
+use motfront::io::{is_dataset_root, read_dataset_index, SceneDir};
+use motfront::Sequence;
+
+use crate::{Result, TrackRecord};
+
+/// The ground-truth records of one sequence: one per visible annotated
+/// object per frame, with `id` = instance id, `x,y,z` = the box centre
+/// (`ObjectState::location`), the rotation and the box extent.
+pub fn gt_from_sequence(seq: &Sequence) -> Vec<TrackRecord> {
+    let mut out = Vec::new();
+    for f in &seq.frames {
+        for o in f.objects.iter().filter(|o| o.visible) {
+            let mut r = TrackRecord::new(
+                seq.name.clone(),
+                f.index as u32,
+                u64::from(o.instance_id),
+                o.class,
+                o.location,
+            );
+            r.rotation = Some(o.rotation);
+            r.extent = Some(o.extent);
+            out.push(r);
+        }
+    }
+    out
+}
+
+/// Reads ground truth from a dataset root (`dataset.json`: its scenes, or
+/// only those of `split`, one of `train`, `val`, `test`) or from one scene
+/// folder (`scene.json`; `split` must then be `None`).
+pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackRecord>> {
+    let scenes: Vec<std::path::PathBuf> = if is_dataset_root(path) {
+        let idx = read_dataset_index(path)?;
+        let names = match split {
+            None => &idx.scenes,
+            Some("train") => &idx.splits.train,
+            Some("val") => &idx.splits.val,
+            Some("test") => &idx.splits.test,
+            Some(other) => {
+                return Err(crate::Error::Config {
+                    name: "split",
+                    message: format!("`{other}` is not one of train, val, test"),
+                })
+            }
+        };
+        names.iter().map(|n| path.join(n)).collect()
+    } else {
+        if split.is_some() {
+            return Err(crate::Error::Config {
+                name: "split",
+                message: format!(
+                    "{} is a scene folder, not a dataset root with splits",
+                    path.display()
+                ),
+            });
+        }
+        vec![path.to_path_buf()]
+    };
+    let mut out = Vec::new();
+    for dir in scenes {
+        let seq = SceneDir::new(dir).read_sequence()?;
+        out.extend(gt_from_sequence(&seq));
+    }
+    Ok(out)
+}
