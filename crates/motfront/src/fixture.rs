@@ -66,8 +66,8 @@ pub fn tiny_scene(name: &str, frames: usize) -> (Sequence, Vec<FrameImages>) {
                         im.instance[p] = id as u16;
                         im.depth[p] = d as f32;
                         let nocs = [0.1 * oi as f64, -0.2, 0.3];
-                        for c in 0..3 {
-                            im.nocs[3 * p + c] = nocs_to_u16(nocs[c]);
+                        for (dst, v) in im.nocs[3 * p..3 * p + 3].iter_mut().zip(nocs) {
+                            *dst = nocs_to_u16(v);
                         }
                         n += 1;
                     }

@@ -154,7 +154,9 @@ fn frame_count_mismatch_is_named() -> R {
         let f = v["frames"][1].clone();
         let mut f2 = f;
         f2["index"] = serde_json::json!(2);
-        v["frames"].as_array_mut().map(|a| a.push(f2));
+        if let Some(a) = v["frames"].as_array_mut() {
+            a.push(f2);
+        }
         v["num_frames"] = serde_json::json!(3);
     })?;
     let e = err_of(&dir2);
