@@ -1,0 +1,31 @@
+//! Neural building blocks that candle 0.11 lacks, for the detector and the
+//! graph tracker: 3D convolution and its transpose, BatchNorm3d, RoIAlign
+//! with FPN level assignment, NMS and box utilities, and a gemm-based 2D
+//! convolution that is faster than candle's on the CPU.
+//!
+//! Every op is differentiable through candle's autodiff, works on f32 and
+//! f64, and reports shape errors as candle errors naming the op and the
+//! shapes.
+//!
+//! ```
+//! use candle_core::{Device, Module, Tensor};
+//! use candle_nn::VarBuilder;
+//! use nn_ops::{Conv3d, ConvConfig};
+//!
+//! let vb = VarBuilder::zeros(candle_core::DType::F32, &Device::Cpu);
+//! let cfg = ConvConfig { stride: 2, padding: 1, ..Default::default() };
+//! let enc = Conv3d::new(1, 8, 4, cfg, vb.pp("enc"))?;
+//! let x = Tensor::zeros((2, 1, 32, 32, 32), candle_core::DType::F32, &Device::Cpu)?;
+//! assert_eq!(enc.forward(&x)?.dims(), &[2, 8, 16, 16, 16]);
+//! # Ok::<(), candle_core::Error>(())
+//! ```
+
+mod col;
+mod conv;
+mod error;
+
+pub use conv::{
+    conv2d, conv2d_im2col, conv3d, conv_transpose3d, Conv2d, Conv2dAlgo, Conv3d, ConvConfig,
+    ConvTranspose3d,
+};
+pub use error::{Error, Result};

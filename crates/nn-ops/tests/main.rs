@@ -1,0 +1,5 @@
+//! Public behaviour of nn-ops: every op against a naive f64 loop and a
+//! central finite-difference gradient check.
+
+mod common;
+mod conv;
