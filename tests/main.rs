@@ -1,1 +1,3 @@
-mod format;
+//! End-to-end tests of the mot toolchain, on tiny generated datasets.
+
+mod inspect;
