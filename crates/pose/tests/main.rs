@@ -1,0 +1,8 @@
+//! Public behaviour of the `pose` crate.
+
+mod common;
+mod degenerate;
+mod diff;
+mod fixture;
+mod recovery;
+mod robust;

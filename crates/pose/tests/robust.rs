@@ -1,0 +1,121 @@
+//! Noise and gross outliers: RANSAC is what makes the pose right.
+
+use motfront::Pose;
+use nalgebra::{Point3, Vector3};
+use pose::{fit_correspondences, umeyama, Error, PoseConfig, RansacConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::common::{nocs_box_surface, normal, pose_error, rotation};
+
+const N: usize = 2000;
+const NOISE: f64 = 0.005;
+
+/// A 1 m object 2.5 m in front of the camera, 5 mm Gaussian noise per axis,
+/// and the last 30 % of the pairs replaced by gross outliers.
+fn scene(seed: u64, clustered: bool) -> (Pose, Vec<Point3<f64>>, Vec<Point3<f64>>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let truth = Pose::new(Vector3::new(0.3, -0.2, -2.5), rotation(&mut rng), 1.0);
+    let nocs = nocs_box_surface(&mut rng, N, [1.0, 0.7, 0.5]);
+    let mut obs: Vec<Point3<f64>> = nocs
+        .iter()
+        .map(|p| {
+            let e = Vector3::new(normal(&mut rng), normal(&mut rng), normal(&mut rng)) * NOISE;
+            truth.transform_point(p) + e
+        })
+        .collect();
+    let offset = Vector3::new(0.9, 0.4, -0.6);
+    for o in obs.iter_mut().skip(N * 7 / 10) {
+        if clustered {
+            // A dense far-off patch (a mask leaking onto the wall behind):
+            // outlier removal keeps it, only RANSAC rejects it.
+            *o += offset;
+        } else {
+            // Scattered far off, 1–3 m away in a random direction.
+            let d = rotation(&mut rng) * Vector3::x() * rng.random_range(1.0..3.0);
+            *o += d;
+        }
+    }
+    (truth, nocs, obs)
+}
+
+fn ok(truth: &Pose, est: &Pose) -> bool {
+    let (deg, m) = pose_error(truth, est);
+    deg < 2.0 && m < 0.02
+}
+
+#[test]
+fn ransac_is_within_2deg_2cm_and_plain_umeyama_is_not() -> anyhow::Result<()> {
+    for seed in 0..4 {
+        for clustered in [false, true] {
+            let (truth, nocs, obs) = scene(seed, clustered);
+            let plain = umeyama(&nocs, &obs)?;
+            assert!(
+                !ok(&truth, &plain),
+                "seed {seed}: plain Umeyama {:?}",
+                pose_error(&truth, &plain)
+            );
+            let (est, inliers, ratio) = fit_correspondences(&nocs, &obs, &PoseConfig::default())?;
+            let (deg, m) = pose_error(&truth, &est);
+            assert!(
+                deg < 2.0 && m < 0.02,
+                "seed {seed} clustered {clustered}: {deg}° {m} m"
+            );
+            assert!((est.scale - 1.0).abs() < 0.02, "scale {}", est.scale);
+            // Every reported inlier is a true inlier, and most true inliers are kept.
+            assert!(inliers.iter().all(|&i| i < N * 7 / 10));
+            assert!(
+                inliers.len() > N * 6 / 10 && ratio > 0.6 && ratio < 0.75,
+                "{ratio}"
+            );
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn outlier_removal_alone_does_not_save_a_clustered_outlier_patch() -> anyhow::Result<()> {
+    let (truth, nocs, obs) = scene(7, true);
+    let no_ransac = PoseConfig {
+        ransac: None,
+        ..Default::default()
+    };
+    let (est, kept, _) = fit_correspondences(&nocs, &obs, &no_ransac)?;
+    assert!(
+        kept.iter().any(|&i| i >= N * 7 / 10),
+        "the patch survives outlier removal"
+    );
+    assert!(!ok(&truth, &est), "{:?}", pose_error(&truth, &est));
+    let (est, _, _) = fit_correspondences(&nocs, &obs, &PoseConfig::default())?;
+    assert!(ok(&truth, &est), "{:?}", pose_error(&truth, &est));
+    Ok(())
+}
+
+#[test]
+fn below_a_tenth_of_inliers_there_is_no_pose() {
+    let (_, nocs, mut obs) = scene(3, false);
+    // Shuffle the observed cloud: pairs now agree only by chance.
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for i in (1..obs.len()).rev() {
+        obs.swap(i, rng.random_range(0..=i));
+    }
+    match fit_correspondences(&nocs, &obs, &PoseConfig::default()) {
+        Err(Error::NoPose {
+            inlier_ratio,
+            min_ratio,
+            ..
+        }) => {
+            assert!(inlier_ratio < 0.1 && min_ratio == 0.1, "{inlier_ratio}")
+        }
+        other => panic!("expected NoPose, got {other:?}"),
+    }
+    // A lower bar accepts the same data.
+    let cfg = PoseConfig {
+        ransac: Some(RansacConfig {
+            min_inlier_ratio: 0.0,
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    assert!(fit_correspondences(&nocs, &obs, &cfg).is_ok());
+}
