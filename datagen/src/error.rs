@@ -32,6 +32,24 @@ pub enum Error {
         /// What was wrong.
         message: String,
     },
+    /// A scene for which no room could be completed.
+    #[error("scene {scene}: no complete scene after {attempts} rooms; last reason: {reason}")]
+    Sampling {
+        /// The scene index.
+        scene: u64,
+        /// Rooms tried.
+        attempts: u32,
+        /// Why the last room failed.
+        reason: String,
+    },
+    /// A scene spec that cannot be rendered (inconsistent sizes, bad indices).
+    #[error("scene spec field `{field}`: {message}")]
+    Spec {
+        /// The offending field (`assets[2].mesh.indices[17]`).
+        field: String,
+        /// What was wrong.
+        message: String,
+    },
 }
 
 /// Result alias for this crate.

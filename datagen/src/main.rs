@@ -1,3 +1,175 @@
 //! The `motfront-gen` command line.
 
-fn main() {}
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use motfront_gen::assets::AssetLibrary;
+use motfront_gen::config::GenConfig;
+use rayon::prelude::*;
+
+/// Synthetic MOTFront-style RGB-D multi-object tracking sequences.
+#[derive(Parser)]
+#[command(name = "motfront-gen", version)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Sample scenes (Algorithm 1) and write only their scene.json files,
+    /// without rendering: for inspecting the sampler. Not a dataset.
+    Sample(SampleArgs),
+    /// Print the paper's Table 1 statistics of a generated set.
+    Stats {
+        /// Dataset root, folder of scene folders, or one scene folder.
+        dir: PathBuf,
+    },
+    /// Print the effective configuration as TOML.
+    Config(ConfigArgs),
+}
+
+/// Configuration sources shared by the subcommands.
+#[derive(Args, Clone)]
+struct ConfigArgs {
+    /// TOML config file (missing fields take their defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one parameter, `key=value` with a dotted key and a TOML
+    /// value, e.g. `--set motion.sigma=0.2 --set placement.num_moving=[3,3]`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+impl ConfigArgs {
+    fn load(&self) -> anyhow::Result<GenConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => GenConfig::from_toml_file(p)?,
+            None => GenConfig::default(),
+        };
+        for s in &self.set {
+            cfg.set(s).with_context(|| format!("--set {s}"))?;
+        }
+        Ok(cfg)
+    }
+}
+
+#[derive(Args)]
+struct SampleArgs {
+    /// Output folder (one `scene_NNNNN/scene.json` per scene).
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of scenes.
+    #[arg(long, default_value_t = 10)]
+    scenes: u64,
+    /// Index of the first scene.
+    #[arg(long, default_value_t = 0)]
+    first: u64,
+    /// Dataset seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder with user assets and an `assets.toml` mapping.
+    #[arg(long)]
+    assets: Option<PathBuf>,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Print nothing but errors.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    cfg: ConfigArgs,
+}
+
+fn load_assets(dir: &Option<PathBuf>, quiet: bool) -> anyhow::Result<AssetLibrary> {
+    let Some(dir) = dir else {
+        return Ok(AssetLibrary::procedural());
+    };
+    let (lib, warnings) = AssetLibrary::load_dir(dir)?;
+    for w in &warnings {
+        eprintln!("motfront-gen: warning: {w}");
+    }
+    if !quiet {
+        eprintln!(
+            "motfront-gen: {} user assets from {}",
+            lib.user_assets().len(),
+            dir.display()
+        );
+    }
+    Ok(lib)
+}
+
+fn sample(a: &SampleArgs) -> anyhow::Result<()> {
+    let cfg = a.cfg.load()?;
+    let assets = load_assets(&a.assets, a.quiet)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads)
+        .build()?;
+    let t0 = std::time::Instant::now();
+    let results: Vec<anyhow::Result<()>> = pool.install(|| {
+        (a.first..a.first + a.scenes)
+            .into_par_iter()
+            .map(|i| {
+                let s = motfront_gen::sample::sample_scene_detailed(&cfg, &assets, a.seed, i)?;
+                if !a.quiet {
+                    for r in &s.skipped {
+                        eprintln!(
+                            "motfront-gen: scene_{i:05}: room attempt {} skipped: {}",
+                            r.attempt, r.reason
+                        );
+                    }
+                }
+                let dir = motfront::io::SceneDir::new(a.out.join(&s.spec.sequence.name));
+                dir.write_sequence(&s.spec.sequence)?;
+                Ok(())
+            })
+            .collect()
+    });
+    let mut failed = 0;
+    for r in results {
+        if let Err(e) = r {
+            eprintln!("motfront-gen: {e:#}");
+            failed += 1;
+        }
+    }
+    if !a.quiet {
+        let dt = t0.elapsed().as_secs_f64();
+        eprintln!(
+            "motfront-gen: sampled {} scenes in {dt:.2} s ({:.1} scenes/s)",
+            a.scenes - failed,
+            (a.scenes - failed) as f64 / dt.max(1e-9)
+        );
+    }
+    if failed > 0 {
+        anyhow::bail!("{failed} scenes failed");
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Sample(a) => sample(&a),
+        Cmd::Stats { dir } => {
+            let st = motfront_gen::stats::dataset_stats(&dir)
+                .with_context(|| format!("reading {}", dir.display()))?;
+            print!("{st}");
+            Ok(())
+        }
+        Cmd::Config(c) => {
+            print!("{}", c.load()?.to_toml_string()?);
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("motfront-gen: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
