@@ -5,6 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod eval;
+mod export_gt;
 mod inspect;
 
 /// 3D multi-object tracking of indoor RGB-D sequences.
@@ -21,11 +23,17 @@ pub struct Cli {
 pub enum Cmd {
     /// Validate a dataset root or one scene folder and print its statistics.
     Inspect(inspect::Args),
+    /// Evaluate predictions: CLEAR-MOT, IDF1, per-class and per-sequence tables.
+    Eval(eval::Args),
+    /// Export a dataset's ground truth as a tracks CSV.
+    ExportGt(export_gt::Args),
 }
 
 /// Runs a parsed command line. Returns the process exit code.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Inspect(a) => inspect::run(&a),
+        Cmd::Eval(a) => eval::run(&a),
+        Cmd::ExportGt(a) => export_gt::run(&a),
     }
 }

@@ -1,0 +1,34 @@
+//! Ground truth from a generated dataset.
+
+use metrics::{evaluate, gt_from_dataset, EvalConfig};
+
+#[test]
+fn ground_truth_from_dataset_root_and_scene() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let seqs = motfront::fixture::write_tiny_dataset(dir.path(), 2, 3)?;
+    let gt = gt_from_dataset(dir.path(), None)?;
+    let visible: usize = seqs
+        .iter()
+        .flat_map(|s| &s.frames)
+        .flat_map(|f| &f.objects)
+        .filter(|o| o.visible)
+        .count();
+    assert!(visible > 0);
+    assert_eq!(gt.len(), visible);
+    for r in &gt {
+        let seq = seqs.iter().find(|s| s.name == r.sequence).unwrap();
+        let o = seq.frames[r.frame as usize].object(r.id as u32).unwrap();
+        assert_eq!(r.position, o.location);
+        assert_eq!(r.rotation, Some(o.rotation));
+        assert_eq!(r.extent, Some(o.extent));
+        assert_eq!(r.class, o.class);
+    }
+    // The ground truth evaluated against itself is perfect.
+    let rep = evaluate(&gt, &gt, &EvalConfig::default())?;
+    assert_eq!(rep.overall.mota, 1.0);
+    // One scene folder alone.
+    let one = gt_from_dataset(&dir.path().join(&seqs[0].name), None)?;
+    assert!(one.iter().all(|r| r.sequence == seqs[0].name) && !one.is_empty());
+    assert!(gt_from_dataset(dir.path(), Some("bogus")).is_err());
+    Ok(())
+}

@@ -1,0 +1,35 @@
+//! `mot export-gt`: a generated dataset's annotations as a tracks CSV.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+/// Arguments of `mot export-gt`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A dataset root (with `dataset.json`) or one scene folder.
+    pub dataset: PathBuf,
+    /// The tracks CSV file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Only the scenes of this split (train, val or test).
+    #[arg(long)]
+    pub split: Option<String>,
+}
+
+/// Writes one row per visible annotated object per frame: id = instance id,
+/// x,y,z = box centre, qw..qz = rotation, sx..sz = box extent.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    let rows = metrics::gt_from_dataset(&a.dataset, a.split.as_deref())
+        .with_context(|| format!("reading ground truth from {}", a.dataset.display()))?;
+    metrics::write_tracks(&a.out, &rows)?;
+    let seqs: std::collections::BTreeSet<&str> = rows.iter().map(|r| r.sequence.as_str()).collect();
+    println!(
+        "wrote {} rows of {} sequences to {}",
+        rows.len(),
+        seqs.len(),
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
