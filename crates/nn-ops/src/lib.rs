@@ -20,12 +20,19 @@
 //! # Ok::<(), candle_core::Error>(())
 //! ```
 
+pub mod boxes;
 mod col;
 mod conv;
 mod error;
+mod norm;
+mod roi;
+
+pub use boxes::{batched_nms, box_iou, decode_boxes, encode_boxes, nms};
 
 pub use conv::{
     conv2d, conv2d_im2col, conv3d, conv_transpose3d, Conv2d, Conv2dAlgo, Conv3d, ConvConfig,
     ConvTranspose3d,
 };
 pub use error::{Error, Result};
+pub use norm::{BatchNorm2d, BatchNorm3d};
+pub use roi::{multi_level_roi_align, roi_align, FpnLevels, RoiAlignConfig};
