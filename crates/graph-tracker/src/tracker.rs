@@ -1,0 +1,494 @@
+//! The trackers behind one interface: the graph tracker and the baselines.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use motfront::{Detection, Track};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::assemble::{assemble, AssemblyConfig};
+use crate::baselines::{track_f2f, track_kalman, track_l2, F2fConfig, KalmanConfig, L2Config};
+use crate::graph::{combine_probabilities, BatchGraph, GraphConfig, Nodes};
+use crate::model::{voxel_tensor, GraphTensors, ModelConfig, TrackerNet};
+use crate::{Error, Result};
+
+/// Which tracker.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackerKind {
+    /// The message passing graph tracker.
+    Graph,
+    /// Nearest centre with a gate.
+    L2,
+    /// Frame-to-frame ICP.
+    F2f,
+    /// Constant-velocity Kalman filter (AB3DMOT-style).
+    Kalman,
+}
+
+impl TrackerKind {
+    /// All kinds.
+    pub const ALL: [TrackerKind; 4] = [
+        TrackerKind::Graph,
+        TrackerKind::L2,
+        TrackerKind::F2f,
+        TrackerKind::Kalman,
+    ];
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            TrackerKind::Graph => "graph",
+            TrackerKind::L2 => "l2",
+            TrackerKind::F2f => "f2f",
+            TrackerKind::Kalman => "kalman",
+        }
+    }
+}
+
+impl fmt::Display for TrackerKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for TrackerKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::ALL
+            .iter()
+            .copied()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "tracker",
+                    "name",
+                    format!("unknown tracker `{s}`; valid: graph, l2, f2f, kalman"),
+                )
+            })
+    }
+}
+
+/// `config.json` of a saved graph tracker: everything needed to rebuild it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelFile {
+    /// Network sizes.
+    pub model: ModelConfig,
+    /// Graph construction.
+    pub graph: GraphConfig,
+    /// Trajectory assembly.
+    pub assembly: AssemblyConfig,
+    /// Free-form training provenance.
+    pub info: serde_json::Value,
+}
+
+/// Combined edge probabilities keyed by `(earlier, later)` flat detection indices.
+pub type EdgeProbs = HashMap<(usize, usize), f64>;
+
+/// Name of the weights file in a model folder.
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// Name of the configuration file in a model folder.
+pub const CONFIG_FILE: &str = "config.json";
+
+/// The graph tracker: a network and its graph and assembly settings.
+pub struct GraphTracker {
+    /// The configuration it was built from.
+    pub file: ModelFile,
+    net: TrackerNet,
+    device: Device,
+    dtype: DType,
+}
+
+impl GraphTracker {
+    /// A fresh network with weights drawn from `seed` (uniform in
+    /// `±1/√fan_in`, biases included), and the variables to train.
+    pub fn init(
+        file: ModelFile,
+        seed: u64,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<(Self, VarMap)> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, dtype, device);
+        let net = TrackerNet::new(&file.model, vb)?;
+        let mut vars: Vec<(String, candle_core::Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| Error::invalid("varmap", "lock", "poisoned"))?
+            .clone()
+            .into_iter()
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // Weights are `(out, in, …)`; a bias shares its weight's fan-in.
+        let fan_in: HashMap<String, usize> = vars
+            .iter()
+            .filter(|(n, _)| n.ends_with(".weight"))
+            .map(|(n, v)| {
+                (
+                    n.trim_end_matches(".weight").to_string(),
+                    v.elem_count() / v.dims()[0].max(1),
+                )
+            })
+            .collect();
+        for (name, var) in &vars {
+            let stem = name.trim_end_matches(".weight").trim_end_matches(".bias");
+            let bound = 1.0 / (fan_in.get(stem).copied().unwrap_or(1).max(1) as f64).sqrt();
+            let vals: Vec<f64> = (0..var.elem_count())
+                .map(|_| (rng.random::<f64>() * 2.0 - 1.0) * bound)
+                .collect();
+            var.set(&Tensor::from_vec(vals, var.shape(), device)?.to_dtype(dtype)?)?;
+        }
+        Ok((
+            Self {
+                file,
+                net,
+                device: device.clone(),
+                dtype,
+            },
+            varmap,
+        ))
+    }
+
+    /// Loads `config.json` and `model.safetensors` from a model folder.
+    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let file: ModelFile = motfront::io::read_json(&dir.join(CONFIG_FILE))?;
+        let weights = dir.join(WEIGHTS_FILE);
+        let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
+        let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)?;
+        let net = TrackerNet::new(&file.model, vb).map_err(|e| {
+            Error::invalid(
+                weights.display().to_string(),
+                "weights",
+                format!("do not match {}: {e}", CONFIG_FILE),
+            )
+        })?;
+        Ok(Self {
+            file,
+            net,
+            device: device.clone(),
+            dtype: DType::F32,
+        })
+    }
+
+    /// Saves weights (atomically) and `config.json` into `dir`.
+    pub fn save(dir: &Path, file: &ModelFile, varmap: &VarMap) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let tmp = dir.join(format!(".{WEIGHTS_FILE}.tmp{}", std::process::id()));
+        varmap.save(&tmp)?;
+        std::fs::rename(&tmp, dir.join(WEIGHTS_FILE))
+            .map_err(|e| Error::io(dir.join(WEIGHTS_FILE), e))?;
+        motfront::io::write_json(&dir.join(CONFIG_FILE), file)?;
+        Ok(())
+    }
+
+    /// The network.
+    pub fn net(&self) -> &TrackerNet {
+        &self.net
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The float type.
+    pub fn dtype(&self) -> DType {
+        self.dtype
+    }
+
+    /// Node embeddings of every detection, `(D, node_dim)`.
+    pub fn node_embeddings(&self, name: &str, frames: &[Vec<Detection>]) -> Result<Tensor> {
+        let n: usize = frames.iter().map(Vec::len).sum();
+        if !self.file.model.use_geometry {
+            return Ok(self.net.embed_nodes(None, n, self.dtype, &self.device)?);
+        }
+        let mut grids = Vec::with_capacity(n);
+        for (t, dets) in frames.iter().enumerate() {
+            for (i, d) in dets.iter().enumerate() {
+                let v = d.voxels.as_deref().ok_or_else(|| Error::Detection {
+                    sequence: name.to_string(),
+                    frame: t,
+                    index: i,
+                    message: "has no voxel grid (the graph tracker needs one unless --no-geometry)"
+                        .into(),
+                })?;
+                grids.push(v);
+            }
+        }
+        if grids.is_empty() {
+            return Ok(Tensor::zeros(
+                (0, self.file.model.node_dim),
+                self.dtype,
+                &self.device,
+            )?);
+        }
+        // Encode in chunks to bound memory.
+        let mut parts = Vec::new();
+        for chunk in grids.chunks(256) {
+            let v = voxel_tensor(chunk, self.dtype, &self.device)?;
+            parts.push(
+                self.net
+                    .embed_nodes(Some(&v), chunk.len(), self.dtype, &self.device)?,
+            );
+        }
+        Ok(Tensor::cat(&parts, 0)?)
+    }
+
+    /// Combined edge probabilities of a sequence (mean over the windows
+    /// holding each edge), keyed by flat detection indices.
+    pub fn edge_probabilities(
+        &self,
+        name: &str,
+        frames: &[Vec<Detection>],
+    ) -> Result<(Nodes, EdgeProbs)> {
+        let nodes = Nodes::new(name, frames)?;
+        let g = BatchGraph::sequence(&nodes, &self.file.graph);
+        if g.num_edges() == 0 {
+            return Ok((nodes, HashMap::new()));
+        }
+        let emb = self.node_embeddings(name, frames)?;
+        let gt = GraphTensors::new(&g, self.file.model.use_pose, self.dtype, &self.device)?;
+        let logits = self.net.forward(&emb, &gt)?;
+        let last = logits
+            .last()
+            .ok_or_else(|| Error::invalid("model", "classify_from", "no step is classified"))?;
+        let probs: Vec<f32> = candle_nn::ops::sigmoid(last)?
+            .to_dtype(DType::F32)?
+            .to_vec1()?;
+        Ok((nodes, combine_probabilities(&g, &probs)))
+    }
+}
+
+/// Any tracker.
+pub enum Tracker {
+    /// The graph tracker.
+    Graph(Box<GraphTracker>),
+    /// `l2`.
+    L2(L2Config),
+    /// `f2f`.
+    F2f(F2fConfig),
+    /// `kalman`.
+    Kalman(KalmanConfig),
+}
+
+impl Tracker {
+    /// A baseline with its default settings (the graph tracker needs weights).
+    pub fn baseline(kind: TrackerKind) -> Result<Self> {
+        match kind {
+            TrackerKind::Graph => Err(Error::invalid(
+                "tracker",
+                "graph",
+                "the graph tracker needs a model; use GraphTracker::load",
+            )),
+            TrackerKind::L2 => Ok(Self::L2(L2Config::default())),
+            TrackerKind::F2f => Ok(Self::F2f(F2fConfig::default())),
+            TrackerKind::Kalman => Ok(Self::Kalman(KalmanConfig::default())),
+        }
+    }
+
+    /// Which kind this is.
+    pub fn kind(&self) -> TrackerKind {
+        match self {
+            Tracker::Graph(_) => TrackerKind::Graph,
+            Tracker::L2(_) => TrackerKind::L2,
+            Tracker::F2f(_) => TrackerKind::F2f,
+            Tracker::Kalman(_) => TrackerKind::Kalman,
+        }
+    }
+
+    /// Track ids for every detection, `ids[t][i]` for `frames[t][i]`.
+    /// Never reads `gt_instance`.
+    pub fn associate(&self, name: &str, frames: &[Vec<Detection>]) -> Result<Vec<Vec<u64>>> {
+        let (nodes, flat) = match self {
+            Tracker::Graph(g) => {
+                let (nodes, probs) = g.edge_probabilities(name, frames)?;
+                let ids = assemble(&nodes, &probs, &g.file.assembly);
+                (nodes, ids)
+            }
+            Tracker::L2(c) => {
+                let nodes = Nodes::new(name, frames)?;
+                let ids = track_l2(&nodes, c);
+                (nodes, ids)
+            }
+            Tracker::F2f(c) => {
+                let nodes = Nodes::new(name, frames)?;
+                let ids = track_f2f(&nodes, frames, c);
+                (nodes, ids)
+            }
+            Tracker::Kalman(c) => {
+                let nodes = Nodes::new(name, frames)?;
+                let ids = track_kalman(&nodes, c);
+                (nodes, ids)
+            }
+        };
+        Ok((0..nodes.num_frames())
+            .map(|t| nodes.in_frame(t).map(|d| flat[d]).collect())
+            .collect())
+    }
+
+    /// The tracker's output for a sequence: one [`Track`] per detection.
+    pub fn track(&self, name: &str, frames: &[Vec<Detection>]) -> Result<Vec<Track>> {
+        let ids = self.associate(name, frames)?;
+        let mut out = Vec::new();
+        for (t, (dets, ids)) in frames.iter().zip(&ids).enumerate() {
+            for (d, &id) in dets.iter().zip(ids) {
+                // Nodes::new has checked every pose.
+                let Some(pose) = d.pose else { continue };
+                out.push(Track {
+                    sequence: name.to_string(),
+                    frame: t,
+                    track_id: id,
+                    class: d.class,
+                    pose,
+                    score: d.score,
+                });
+            }
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::oracle::OracleConfig;
+    use crate::source::{DetectionSource, SceneData};
+    use crate::synth::random_sequence;
+
+    /// MOTA of a tracker over scenes, with the metrics crate's standard protocol.
+    pub(crate) fn mota(
+        tracker: &Tracker,
+        scenes: &[SceneData],
+        src: &DetectionSource,
+        seed: u64,
+    ) -> f64 {
+        let mut gt = Vec::new();
+        let mut pred = Vec::new();
+        for s in scenes {
+            let frames = src.detections(s, seed).unwrap();
+            for t in tracker.track(&s.seq.name, &frames).unwrap() {
+                pred.push(metrics::TrackRecord::from_track(&t));
+            }
+            gt.extend(metrics::gt_from_sequence(&s.seq));
+        }
+        metrics::evaluate(&gt, &pred, &metrics::EvalConfig::default())
+            .unwrap()
+            .overall
+            .mota
+    }
+
+    fn scenes(n: usize, seed: u64) -> Vec<SceneData> {
+        (0..n)
+            .map(|k| SceneData::from_sequence(random_sequence(5, 25, 0.05, seed + k as u64)))
+            .collect()
+    }
+
+    #[test]
+    fn baselines_are_perfect_on_exact_detections() {
+        let sc = scenes(4, 100);
+        let src = DetectionSource::Oracle(OracleConfig::none());
+        for kind in [TrackerKind::L2, TrackerKind::F2f, TrackerKind::Kalman] {
+            let m = mota(&Tracker::baseline(kind).unwrap(), &sc, &src, 0);
+            assert_eq!(m, 1.0, "{kind}");
+        }
+    }
+
+    #[test]
+    fn tracker_kind_names_roundtrip() {
+        for k in TrackerKind::ALL {
+            assert_eq!(k.name().parse::<TrackerKind>().unwrap(), k);
+        }
+        assert!("nope"
+            .parse::<TrackerKind>()
+            .unwrap_err()
+            .to_string()
+            .contains("graph, l2"));
+        assert!(Tracker::baseline(TrackerKind::Graph).is_err());
+    }
+
+    #[test]
+    fn training_lowers_the_loss_and_resumes() {
+        let dir = tempfile::tempdir().unwrap();
+        let train_sc = scenes(6, 1000);
+        let val_sc = scenes(1, 2000);
+        let src = DetectionSource::Oracle(OracleConfig::default());
+        let model = crate::model::ModelConfig {
+            use_geometry: false,
+            ..crate::model::ModelConfig::tiny()
+        };
+        let file = ModelFile {
+            model,
+            ..Default::default()
+        };
+        let tc = crate::train::TrainConfig {
+            epochs: 3,
+            lr: 3e-3,
+            ..Default::default()
+        };
+        let state = crate::train::train(
+            file.clone(),
+            &tc,
+            &src,
+            &train_sc,
+            &val_sc,
+            dir.path(),
+            false,
+            &mut |_| {},
+        )
+        .unwrap();
+        assert_eq!(state.epoch, 3);
+        let (first, last) = (state.history[0].train_loss, state.history[2].train_loss);
+        assert!(last < first, "loss {first} -> {last}");
+        assert!(state.history.iter().all(|h| h.val_mota.is_some()));
+        // The saved model loads and tracks.
+        let g = Tracker::Graph(Box::new(
+            GraphTracker::load(dir.path(), &Device::Cpu).unwrap(),
+        ));
+        assert!(mota(&g, &val_sc, &src, 1).is_finite());
+        // Resuming continues from the checkpoint and keeps the history.
+        let tc4 = crate::train::TrainConfig {
+            epochs: 4,
+            ..tc.clone()
+        };
+        let s2 = crate::train::train(
+            file.clone(),
+            &tc4,
+            &src,
+            &train_sc,
+            &val_sc,
+            dir.path(),
+            false,
+            &mut |_| {},
+        )
+        .unwrap();
+        assert_eq!(s2.epoch, 4);
+        assert_eq!(s2.history[..3], state.history[..]);
+        // Resuming gives the same weights as an uninterrupted run.
+        let dir2 = tempfile::tempdir().unwrap();
+        let s3 = crate::train::train(
+            file,
+            &tc4,
+            &src,
+            &train_sc,
+            &val_sc,
+            dir2.path(),
+            false,
+            &mut |_| {},
+        )
+        .unwrap();
+        assert_eq!(
+            s3.history.last().map(|h| h.train_loss),
+            s2.history.last().map(|h| h.train_loss)
+        );
+        let w1 = std::fs::read(dir.path().join(WEIGHTS_FILE)).unwrap();
+        let w2 = std::fs::read(dir2.path().join(WEIGHTS_FILE)).unwrap();
+        assert_eq!(w1, w2);
+    }
+}

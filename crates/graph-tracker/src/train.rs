@@ -1,0 +1,562 @@
+//! Training the graph tracker.
+//!
+//! Targets: each detection is matched to the ground-truth object of its
+//! frame with the largest 3D IoU of their oriented boxes (the detection's
+//! box is its pose with the extent of its occupied voxels); below
+//! `iou_threshold` (τ = 0.05, the paper's) it is unmatched. An edge is
+//! active when both ends match the same instance, inactive when they match
+//! different ones, and, as in the paper, left out of the loss when an end
+//! is unmatched (`unmatched_negative = true` makes such edges inactive
+//! instead). Ground truth is used for nothing else.
+//!
+//! Loss: weighted BCE ([`crate::model::weighted_bce`]) with weight `w_act`
+//! on active edges, averaged over the classified steps. Optimiser: Adam
+//! (β = 0.9, 0.999, ε = 1e-8) with L2 weight decay added to the gradient
+//! (the paper's "L2-regularisation"), lr 1e-3, decay 1e-4.
+//!
+//! Checkpoints: after every epoch, `checkpoint.safetensors` (weights, Adam
+//! moments and the epoch number, in one file written to a temporary name
+//! and renamed) then `state.json` (history), then the inference model
+//! (`model.safetensors` + `config.json`). Training resumes from them.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::{backprop::GradStore, DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use metrics::iou::{box_iou, OrientedBox};
+use motfront::{Detection, Sequence};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::assemble::assemble;
+use crate::geom::nocs_half_extent;
+use crate::graph::{BatchGraph, Nodes};
+use crate::model::{weighted_bce, GraphTensors};
+use crate::source::{DetectionSource, SceneData};
+use crate::tracker::{GraphTracker, ModelFile};
+use crate::{Error, Result};
+
+/// Training settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Epochs (20).
+    pub epochs: usize,
+    /// Learning rate (1e-3).
+    pub lr: f64,
+    /// L2 weight decay (1e-4).
+    pub weight_decay: f64,
+    /// Scenes per optimiser step, each with all its windows (1).
+    pub batch_scenes: usize,
+    /// Weight of active edges; `None` (default) sets it to the ratio of
+    /// inactive to active edges of the first epoch's training graphs.
+    pub w_act: Option<f64>,
+    /// 3D IoU threshold of the target matching (0.05).
+    pub iou_threshold: f64,
+    /// Treat edges with an unmatched end as inactive instead of ignoring
+    /// them (false).
+    pub unmatched_negative: bool,
+    /// Seed of the weights, the scene order and the oracle corruption (0).
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 20,
+            lr: 1e-3,
+            weight_decay: 1e-4,
+            batch_scenes: 1,
+            w_act: None,
+            iou_threshold: 0.05,
+            unmatched_negative: false,
+            seed: 0,
+        }
+    }
+}
+
+/// One epoch's figures.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochStats {
+    /// Epoch, 1-based.
+    pub epoch: usize,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Validation edge F1 at probability 0.5 (`None` when undefined).
+    pub val_edge_f1: Option<f64>,
+    /// Validation MOTA (standard protocol of the metrics crate; `None`
+    /// without validation scenes).
+    pub val_mota: Option<f64>,
+    /// Wall time of the epoch, seconds.
+    pub seconds: f64,
+}
+
+/// `state.json`: the training history, for resuming and the model card.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+pub struct TrainState {
+    /// Completed epochs.
+    pub epoch: usize,
+    /// Optimiser steps taken.
+    pub step: usize,
+    /// The active-edge weight in use.
+    pub w_act: f64,
+    /// Per-epoch figures.
+    pub history: Vec<EpochStats>,
+}
+
+/// Ground-truth instance of each detection by 3D IoU (`None` below `tau`).
+pub fn match_targets(seq: &Sequence, frames: &[Vec<Detection>], tau: f64) -> Vec<Vec<Option<u32>>> {
+    frames
+        .iter()
+        .enumerate()
+        .map(|(t, dets)| {
+            let gt = seq
+                .frames
+                .get(t)
+                .map(|f| f.objects.as_slice())
+                .unwrap_or(&[]);
+            let boxes: Vec<OrientedBox> = gt.iter().map(OrientedBox::from_object_state).collect();
+            dets.iter()
+                .map(|d| {
+                    let pose = d.pose?;
+                    let half = nocs_half_extent(d.voxels.as_deref());
+                    let b =
+                        OrientedBox::from_pose(&pose, [2.0 * half.x, 2.0 * half.y, 2.0 * half.z]);
+                    let mut best: Option<(f64, u32)> = None;
+                    for (o, ob) in gt.iter().zip(&boxes) {
+                        let iou = box_iou(&b, ob).unwrap_or(0.0);
+                        if iou >= tau && best.is_none_or(|(v, _)| iou > v) {
+                            best = Some((iou, o.instance_id));
+                        }
+                    }
+                    best.map(|(_, id)| id)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Edge targets (1 active, 0 inactive) and loss weights of a batch graph.
+fn edge_targets(
+    g: &BatchGraph,
+    ids: &[Option<u32>],
+    w_act: f64,
+    unmatched_negative: bool,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut y = Vec::with_capacity(g.num_edges());
+    let mut w = Vec::with_capacity(g.num_edges());
+    for &(i, j) in &g.pair {
+        match (ids[i], ids[j]) {
+            (Some(a), Some(b)) if a == b => {
+                y.push(1.0);
+                w.push(w_act as f32);
+            }
+            (Some(_), Some(_)) => {
+                y.push(0.0);
+                w.push(1.0);
+            }
+            _ => {
+                y.push(0.0);
+                w.push(if unmatched_negative { 1.0 } else { 0.0 });
+            }
+        }
+    }
+    (y, w)
+}
+
+/// One scene's prepared inputs.
+struct Prepared {
+    name: String,
+    frames: Vec<Vec<Detection>>,
+    graph: BatchGraph,
+    ids: Vec<Option<u32>>,
+}
+
+fn prepare(
+    tracker: &GraphTracker,
+    scene: &SceneData,
+    source: &DetectionSource,
+    seed: u64,
+    tau: f64,
+) -> Result<Prepared> {
+    let frames = source.detections(scene, seed)?;
+    let nodes = Nodes::new(&scene.seq.name, &frames)?;
+    let graph = BatchGraph::sequence(&nodes, &tracker.file.graph);
+    let ids = match_targets(&scene.seq, &frames, tau)
+        .into_iter()
+        .flatten()
+        .collect();
+    Ok(Prepared {
+        name: scene.seq.name.clone(),
+        frames,
+        graph,
+        ids,
+    })
+}
+
+/// Adam with L2 weight decay added to the gradient.
+struct Adam {
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: usize,
+    lr: f64,
+    wd: f64,
+}
+
+impl Adam {
+    fn new(varmap: &VarMap, lr: f64, wd: f64) -> Result<Self> {
+        let mut vars: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| Error::invalid("varmap", "lock", "poisoned"))?
+            .clone()
+            .into_iter()
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let m = vars
+            .iter()
+            .map(|(_, v)| v.zeros_like())
+            .collect::<candle_core::Result<_>>()?;
+        let v = vars
+            .iter()
+            .map(|(_, v)| v.zeros_like())
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Self {
+            vars,
+            m,
+            v,
+            step: 0,
+            lr,
+            wd,
+        })
+    }
+
+    fn apply(&mut self, grads: &GradStore) -> Result<()> {
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
+        self.step += 1;
+        let c1 = 1.0 - b1.powi(self.step as i32);
+        let c2 = 1.0 - b2.powi(self.step as i32);
+        for (k, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let g = (g + var.as_tensor().affine(self.wd, 0.0)?)?;
+            self.m[k] = (self.m[k].affine(b1, 0.0)? + g.affine(1.0 - b1, 0.0)?)?;
+            self.v[k] = (self.v[k].affine(b2, 0.0)? + g.sqr()?.affine(1.0 - b2, 0.0)?)?;
+            let mhat = self.m[k].affine(1.0 / c1, 0.0)?;
+            let vhat = self.v[k].affine(1.0 / c2, 0.0)?;
+            let upd = mhat
+                .div(&vhat.sqrt()?.affine(1.0, eps)?)?
+                .affine(self.lr, 0.0)?;
+            var.set(&var.as_tensor().sub(&upd)?)?;
+        }
+        Ok(())
+    }
+
+    fn save(&self, path: &Path, epoch: usize) -> Result<()> {
+        let dev = self
+            .vars
+            .first()
+            .map(|(_, v)| v.device().clone())
+            .unwrap_or(Device::Cpu);
+        let mut ts: HashMap<String, Tensor> = HashMap::new();
+        for (k, (name, var)) in self.vars.iter().enumerate() {
+            ts.insert(format!("model.{name}"), var.as_tensor().clone());
+            ts.insert(format!("adam_m.{name}"), self.m[k].clone());
+            ts.insert(format!("adam_v.{name}"), self.v[k].clone());
+        }
+        ts.insert("meta.epoch".into(), Tensor::new(&[epoch as i64], &dev)?);
+        ts.insert("meta.step".into(), Tensor::new(&[self.step as i64], &dev)?);
+        let name = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("checkpoint");
+        let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+        candle_core::safetensors::save(&ts, &tmp)?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+        Ok(())
+    }
+
+    /// Restores weights and moments; returns the stored epoch.
+    fn load(&mut self, path: &Path) -> Result<usize> {
+        let dev = self
+            .vars
+            .first()
+            .map(|(_, v)| v.device().clone())
+            .unwrap_or(Device::Cpu);
+        let ts = candle_core::safetensors::load(path, &dev)?;
+        let get = |k: &str| {
+            ts.get(k).ok_or_else(|| {
+                Error::invalid(path.display().to_string(), k, "missing from the checkpoint")
+            })
+        };
+        for (k, (name, var)) in self.vars.iter().enumerate() {
+            var.set(get(&format!("model.{name}"))?)?;
+            self.m[k] = get(&format!("adam_m.{name}"))?.clone();
+            self.v[k] = get(&format!("adam_v.{name}"))?.clone();
+        }
+        let scalar = |k: &str| -> Result<usize> {
+            Ok(get(k)?.to_vec1::<i64>()?.first().copied().unwrap_or(0) as usize)
+        };
+        self.step = scalar("meta.step")?;
+        scalar("meta.epoch")
+    }
+}
+
+/// Concatenates the graphs of several scenes into one disjoint graph, with
+/// detection indices offset scene by scene.
+fn concat(parts: &[&Prepared]) -> (BatchGraph, Vec<Option<u32>>) {
+    let mut g = BatchGraph::default();
+    let mut ids = Vec::new();
+    for p in parts {
+        let det_off = ids.len();
+        let node_off = g.node_det.len() as u32;
+        g.node_det
+            .extend(p.graph.node_det.iter().map(|&d| d + det_off as u32));
+        g.src.extend(p.graph.src.iter().map(|&s| s + node_off));
+        g.dst.extend(p.graph.dst.iter().map(|&s| s + node_off));
+        g.pair.extend(
+            p.graph
+                .pair
+                .iter()
+                .map(|&(a, b)| (a + det_off, b + det_off)),
+        );
+        g.features.extend_from_slice(&p.graph.features);
+        g.num_windows += p.graph.num_windows;
+        ids.extend_from_slice(&p.ids);
+    }
+    (g, ids)
+}
+
+fn loss_of(
+    tracker: &GraphTracker,
+    parts: &[&Prepared],
+    w_act: f64,
+    tc: &TrainConfig,
+) -> Result<Option<Tensor>> {
+    let (g, ids) = concat(parts);
+    if g.num_edges() == 0 {
+        return Ok(None);
+    }
+    let embs = parts
+        .iter()
+        .map(|p| tracker.node_embeddings(&p.name, &p.frames))
+        .collect::<Result<Vec<_>>>()?;
+    let emb = Tensor::cat(&embs, 0)?;
+    let (dev, dt) = (tracker.device(), tracker.dtype());
+    let gt = GraphTensors::new(&g, tracker.file.model.use_pose, dt, dev)?;
+    let (y, w) = edge_targets(&g, &ids, w_act, tc.unmatched_negative);
+    let e = y.len();
+    let y = Tensor::from_vec(y, e, dev)?.to_dtype(dt)?;
+    let w = Tensor::from_vec(w, e, dev)?.to_dtype(dt)?;
+    let logits = tracker.net().forward(&emb, &gt)?;
+    let n = logits.len().max(1) as f64;
+    let mut total: Option<Tensor> = None;
+    for l in &logits {
+        let b = weighted_bce(l, &y, &w)?;
+        total = Some(match total {
+            None => b,
+            Some(t) => (t + b)?,
+        });
+    }
+    Ok(match total {
+        Some(t) => Some(t.affine(1.0 / n, 0.0)?),
+        None => None,
+    })
+}
+
+/// Validation figures: edge F1 at 0.5 and MOTA of the assembled tracks.
+pub fn validate(
+    tracker: &GraphTracker,
+    scenes: &[SceneData],
+    source: &DetectionSource,
+    seed: u64,
+    tau: f64,
+) -> Result<(f64, f64)> {
+    let (mut tp, mut fp, mut fneg) = (0u64, 0u64, 0u64);
+    let mut gt = Vec::new();
+    let mut pred = Vec::new();
+    for s in scenes {
+        let frames = source.detections(s, seed)?;
+        let (nodes, probs) = tracker.edge_probabilities(&s.seq.name, &frames)?;
+        let ids: Vec<Option<u32>> = match_targets(&s.seq, &frames, tau)
+            .into_iter()
+            .flatten()
+            .collect();
+        let g = BatchGraph::sequence(&nodes, &tracker.file.graph);
+        let mut seen = std::collections::HashSet::new();
+        for &(i, j) in &g.pair {
+            if !seen.insert((i, j)) {
+                continue;
+            }
+            let (Some(a), Some(b)) = (ids[i], ids[j]) else {
+                continue;
+            };
+            let active = a == b;
+            let pred_active = probs.get(&(i, j)).copied().unwrap_or(0.0) > 0.5;
+            match (active, pred_active) {
+                (true, true) => tp += 1,
+                (false, true) => fp += 1,
+                (true, false) => fneg += 1,
+                _ => {}
+            }
+        }
+        let track_ids = assemble(&nodes, &probs, &tracker.file.assembly);
+        for (d, det) in frames.iter().flatten().enumerate() {
+            if let Some(p) = det.pose {
+                let t = motfront::Track {
+                    sequence: s.seq.name.clone(),
+                    frame: det.frame,
+                    track_id: track_ids[d],
+                    class: det.class,
+                    pose: p,
+                    score: det.score,
+                };
+                pred.push(metrics::TrackRecord::from_track(&t));
+            }
+        }
+        gt.extend(metrics::gt_from_sequence(&s.seq));
+    }
+    let f1 = metrics::f1_score(tp as f64 / (tp + fp) as f64, tp as f64 / (tp + fneg) as f64);
+    let mota = if gt.is_empty() {
+        f64::NAN
+    } else {
+        metrics::evaluate(&gt, &pred, &metrics::EvalConfig::default())
+            .map_err(|e| Error::invalid("validation", "metrics", e.to_string()))?
+            .overall
+            .mota
+    };
+    Ok((f1, mota))
+}
+
+/// Trains a graph tracker into `out` (resuming from its checkpoint when
+/// one is there) and returns the final state. `log` receives one line per
+/// epoch; `progress` shows a progress bar on stderr.
+#[allow(clippy::too_many_arguments)]
+pub fn train(
+    file: ModelFile,
+    tc: &TrainConfig,
+    source: &DetectionSource,
+    train_scenes: &[SceneData],
+    val_scenes: &[SceneData],
+    out: &Path,
+    progress: bool,
+    log: &mut dyn FnMut(&str),
+) -> Result<TrainState> {
+    if train_scenes.is_empty() {
+        return Err(Error::invalid("training", "data", "no training scenes"));
+    }
+    let dev = Device::Cpu;
+    let (tracker, varmap) = GraphTracker::init(file.clone(), tc.seed, DType::F32, &dev)?;
+    let mut adam = Adam::new(&varmap, tc.lr, tc.weight_decay)?;
+    let ckpt = out.join("checkpoint.safetensors");
+    let state_path = out.join("state.json");
+    let mut state = TrainState::default();
+    if ckpt.is_file() && state_path.is_file() {
+        state = motfront::io::read_json(&state_path)?;
+        let e = adam.load(&ckpt)?;
+        if e != state.epoch {
+            return Err(Error::invalid(
+                state_path.display().to_string(),
+                "epoch",
+                format!(
+                    "{} but {} holds epoch {e}; remove one to restart",
+                    state.epoch,
+                    ckpt.display()
+                ),
+            ));
+        }
+        log(&format!(
+            "resuming after epoch {} (step {})",
+            state.epoch, state.step
+        ));
+    }
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let val_seed = tc.seed ^ 0x005e_ed0f_7a11;
+    for epoch in state.epoch + 1..=tc.epochs {
+        let t0 = Instant::now();
+        let ep_seed = tc.seed.wrapping_add(epoch as u64 * 7919);
+        let prepared = train_scenes
+            .iter()
+            .map(|s| prepare(&tracker, s, source, ep_seed, tc.iou_threshold))
+            .collect::<Result<Vec<_>>>()?;
+        if state.w_act == 0.0 {
+            state.w_act = match tc.w_act {
+                Some(w) => w,
+                None => {
+                    let (mut act, mut inact) = (0usize, 0usize);
+                    for p in &prepared {
+                        let (y, w) = edge_targets(&p.graph, &p.ids, 1.0, tc.unmatched_negative);
+                        for (y, w) in y.iter().zip(&w) {
+                            if *w > 0.0 {
+                                if *y > 0.5 {
+                                    act += 1
+                                } else {
+                                    inact += 1
+                                }
+                            }
+                        }
+                    }
+                    (inact as f64 / act.max(1) as f64).max(1.0)
+                }
+            };
+        }
+        let mut order: Vec<usize> = (0..prepared.len()).collect();
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(ep_seed));
+        let bar = if progress {
+            indicatif::ProgressBar::new(order.len() as u64)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "epoch {prefix} [{bar:30}] {pos}/{len} scenes {msg} ({eta})",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(format!("{epoch}/{}", tc.epochs));
+        let (mut sum, mut count) = (0.0, 0usize);
+        for chunk in order.chunks(tc.batch_scenes.max(1)) {
+            let parts: Vec<&Prepared> = chunk.iter().map(|&k| &prepared[k]).collect();
+            if let Some(loss) = loss_of(&tracker, &parts, state.w_act, tc)? {
+                let grads = loss.backward()?;
+                adam.apply(&grads)?;
+                state.step += 1;
+                sum += f64::from(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?);
+                count += 1;
+                bar.set_message(format!("loss {:.4}", sum / count as f64));
+            }
+            bar.inc(chunk.len() as u64);
+        }
+        bar.finish_and_clear();
+        let (f1, mota) = if val_scenes.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            validate(&tracker, val_scenes, source, val_seed, tc.iou_threshold)?
+        };
+        let stats = EpochStats {
+            epoch,
+            train_loss: sum / count.max(1) as f64,
+            val_edge_f1: f1.is_finite().then_some(f1),
+            val_mota: mota.is_finite().then_some(mota),
+            seconds: t0.elapsed().as_secs_f64(),
+        };
+        log(&format!(
+            "epoch {epoch}/{}: loss {:.4}, val edge F1 {:.3}, val MOTA {:.3} ({:.1} s)",
+            tc.epochs, stats.train_loss, f1, mota, stats.seconds
+        ));
+        state.history.push(stats);
+        state.epoch = epoch;
+        adam.save(&ckpt, epoch)?;
+        motfront::io::write_json(&state_path, &state)?;
+        let mut f = file.clone();
+        f.info = serde_json::json!({ "train": tc, "state": &state });
+        GraphTracker::save(out, &f, &varmap)?;
+    }
+    Ok(state)
+}
