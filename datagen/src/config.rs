@@ -36,6 +36,8 @@ pub struct GenConfig {
     /// Tries of a whole new room (with new furniture) before giving up on
     /// a scene index. Default 20.
     pub max_room_tries: u32,
+    /// Renderer settings (see [`crate::render::RenderConfig`]).
+    pub render: crate::render::RenderConfig,
 }
 
 impl Default for GenConfig {
@@ -48,6 +50,7 @@ impl Default for GenConfig {
             motion: MotionConfig::default(),
             camera: CameraConfig::default(),
             max_room_tries: 20,
+            render: crate::render::RenderConfig::default(),
         }
     }
 }
@@ -124,7 +127,7 @@ impl Default for PlacementConfig {
 pub struct MotionConfig {
     /// σ: half-width of the translation step draw `x_obj ~ U([−σ, σ]³)`,
     /// metres. Only the x and y components are used (furniture stays on
-    /// the floor). Default 0.15.
+    /// the floor). Default 0.2.
     pub sigma: f64,
     /// σ₀: gain of the repulsive weighting, eq. (1). Default 0.5.
     pub sigma0: f64,
@@ -139,8 +142,8 @@ pub struct MotionConfig {
     pub phi_obj: f64,
     /// N_max: tries per object and frame. Default 500 (the paper).
     pub n_max: u32,
-    /// Clearance required between a proposal and every obstacle, metres.
-    /// Default 0.02.
+    /// Clearance required between a proposal and every obstacle, metres
+    /// (a margin for the Bezier smoothing, which cuts corners). Default 0.05.
     pub clearance: f64,
     /// Re-samples of a whole object trajectory when its Bezier-smoothed
     /// version collides, before the room is redrawn. Default 8.
@@ -154,13 +157,13 @@ pub struct MotionConfig {
 impl Default for MotionConfig {
     fn default() -> Self {
         Self {
-            sigma: 0.15,
+            sigma: 0.2,
             sigma0: 0.5,
             d_star: 0.4,
             max_weight: 4.0,
             phi_obj: 0.2,
             n_max: 500,
-            clearance: 0.02,
+            clearance: 0.05,
             resamples: 8,
             min_mean_displacement: 0.1,
         }
@@ -172,7 +175,7 @@ impl Default for MotionConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
     /// ε₀: base half-width of the camera translation draw; try `i` uses
-    /// `ε_i = ε₀ · [1 + ln(i + 1)]`, metres. Default 0.05.
+    /// `ε_i = ε₀ · [1 + ln(i + 1)]`, metres. Default 0.1.
     pub eps0: f64,
     /// φ_cam: half-width of the camera rotation draw
     /// `θ_cam ~ U([−φ_cam, φ_cam]³)`, radians. Default 0.06 (3.4°).
@@ -202,7 +205,7 @@ pub struct CameraConfig {
 impl Default for CameraConfig {
     fn default() -> Self {
         Self {
-            eps0: 0.05,
+            eps0: 0.1,
             phi_cam: 0.06,
             n_max: 500,
             weight_moving: 1.0,

@@ -16,11 +16,14 @@
 
 pub mod assets;
 pub mod config;
-pub mod render;
+pub mod dataset;
 mod error;
+pub mod preview;
+pub mod render;
 pub mod room;
 pub mod sample;
 pub mod spec;
 pub mod stats;
+pub mod voxelize;
 
 pub use error::{Error, Result};
