@@ -9,6 +9,8 @@ use motfront_gen::assets::AssetLibrary;
 use motfront_gen::config::GenConfig;
 use rayon::prelude::*;
 
+mod index_cli;
+
 /// Synthetic MOTFront-style RGB-D multi-object tracking sequences.
 #[derive(Parser)]
 #[command(name = "motfront-gen", version)]
@@ -19,6 +21,20 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Generate a rendered dataset: sample, render and write every scene.
+    Generate(GenerateArgs),
+    /// Write a PNG contact sheet of a generated scene (RGB, depth,
+    /// instances, NOCS, with boxes).
+    Preview {
+        /// The scene folder.
+        scene: PathBuf,
+        /// Output PNG file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of frames in the sheet.
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+    },
     /// Sample scenes (Algorithm 1) and write only their scene.json files,
     /// without rendering: for inspecting the sampler. Not a dataset.
     Sample(SampleArgs),
@@ -29,6 +45,8 @@ enum Cmd {
     },
     /// Print the effective configuration as TOML.
     Config(ConfigArgs),
+    /// Rebuild dataset.json from the complete scenes (after sharded runs).
+    Index(index_cli::IndexArgs),
 }
 
 /// Configuration sources shared by the subcommands.
@@ -54,6 +72,60 @@ impl ConfigArgs {
         }
         Ok(cfg)
     }
+}
+
+#[derive(Args)]
+struct GenerateArgs {
+    /// Dataset root.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of scenes of the dataset (all shards together).
+    #[arg(long)]
+    scenes: usize,
+    /// Dataset seed: scene k's content depends only on (seed, k).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder with user assets and an `assets.toml` mapping.
+    #[arg(long)]
+    assets: Option<PathBuf>,
+    /// Generate only shard K of N (scenes with index mod N = K), `K/N`.
+    #[arg(long)]
+    shard: Option<String>,
+    /// No progress bar or summary.
+    #[arg(long)]
+    quiet: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[command(flatten)]
+    cfg: ConfigArgs,
+}
+
+fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
+    let cfg = a.cfg.load()?;
+    let assets = load_assets(&a.assets, a.quiet)?;
+    let mut opts = motfront_gen::dataset::GenerateOptions::new(&a.out, a.scenes, a.seed);
+    opts.shard = a
+        .shard
+        .as_deref()
+        .map(motfront_gen::dataset::parse_shard)
+        .transpose()?;
+    opts.quiet = a.quiet;
+    opts.threads = a.threads;
+    let summary = motfront_gen::dataset::generate(&cfg, &assets, &opts)
+        .with_context(|| format!("generating into {}", a.out.display()))?;
+    if !a.quiet {
+        eprintln!(
+            "motfront-gen: {} scenes ({} generated, {} already complete), {} frames in {:.1} s ({:.1} frames/s)",
+            summary.scenes,
+            summary.generated,
+            summary.skipped,
+            summary.frames,
+            summary.elapsed.as_secs_f64(),
+            summary.frames_per_second()
+        );
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -150,6 +222,12 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
+        Cmd::Generate(a) => generate(&a),
+        Cmd::Preview { scene, out, frames } => {
+            motfront_gen::preview::write_preview(&scene, &out, frames)
+                .with_context(|| format!("previewing {}", scene.display()))?;
+            Ok(())
+        }
         Cmd::Sample(a) => sample(&a),
         Cmd::Stats { dir } => {
             let st = motfront_gen::stats::dataset_stats(&dir)
@@ -157,6 +235,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{st}");
             Ok(())
         }
+        Cmd::Index(a) => index_cli::index(&a),
         Cmd::Config(c) => {
             print!("{}", c.load()?.to_toml_string()?);
             Ok(())
