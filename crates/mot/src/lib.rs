@@ -5,9 +5,12 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod demo;
 mod eval;
 mod export_gt;
 mod inspect;
+mod track;
+mod train;
 
 /// 3D multi-object tracking of indoor RGB-D sequences.
 #[derive(Debug, Parser)]
@@ -27,6 +30,12 @@ pub enum Cmd {
     Eval(eval::Args),
     /// Export a dataset's ground truth as a tracks CSV.
     ExportGt(export_gt::Args),
+    /// Train a learned stage (`mot train tracker ...`).
+    Train(train::Args),
+    /// Track a dataset or a scene and write a tracks CSV.
+    Track(track::Args),
+    /// Generate 5 scenes, track them with the default model and the baselines, print the MOTA table.
+    Demo(demo::Args),
 }
 
 /// Runs a parsed command line. Returns the process exit code.
@@ -35,5 +44,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Inspect(a) => inspect::run(&a),
         Cmd::Eval(a) => eval::run(&a),
         Cmd::ExportGt(a) => export_gt::run(&a),
+        Cmd::Train(a) => train::run(&a),
+        Cmd::Track(a) => track::run(&a),
+        Cmd::Demo(a) => demo::run(&a),
     }
 }

@@ -1,0 +1,112 @@
+//! `mot demo`: generate a small dataset, track it with the default model
+//! and the baselines, evaluate against ground truth, print the table.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use graph_tracker::TrackerKind;
+
+use crate::track::{
+    default_model_dir, load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs,
+};
+
+/// Arguments of `mot demo`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Number of scenes to generate.
+    #[arg(long, default_value_t = 5)]
+    pub scenes: usize,
+    /// Dataset seed.
+    #[arg(long, default_value_t = 2024)]
+    pub seed: u64,
+    /// Keep the generated dataset here instead of a temporary folder.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+    /// Detection source settings.
+    #[command(flatten)]
+    pub det: DetectionArgs,
+}
+
+/// One table row: the paper's Table 1 columns.
+pub fn table_row(name: &str, s: &metrics::Summary) -> String {
+    format!(
+        "{name:<22} {:>7} {:>7} {:>6} {:>7.3} {:>9.3} {:>7.3} {:>8.1}",
+        s.counts.misses,
+        s.counts.false_positives,
+        s.counts.id_switches,
+        s.f1,
+        s.precision,
+        s.recall,
+        100.0 * s.mota
+    )
+}
+
+/// The table header.
+pub fn table_header() -> String {
+    format!(
+        "{:<22} {:>7} {:>7} {:>6} {:>7} {:>9} {:>7} {:>8}",
+        "tracker", "m", "fp", "mme", "F1", "precision", "recall", "MOTA(%)"
+    )
+}
+
+/// Runs `mot demo`.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    let t0 = std::time::Instant::now();
+    let tmp = tempfile::tempdir().context("creating a temporary folder")?;
+    let root = a.keep.clone().unwrap_or_else(|| tmp.path().join("demo"));
+    let mut opts = motfront_gen::dataset::GenerateOptions::new(&root, a.scenes, a.seed);
+    opts.quiet = true;
+    let cfg = motfront_gen::config::GenConfig::default();
+    let assets = motfront_gen::assets::AssetLibrary::procedural();
+    eprintln!("generating {} scenes into {} ...", a.scenes, root.display());
+    motfront_gen::dataset::generate(&cfg, &assets, &opts)
+        .with_context(|| format!("generating into {}", root.display()))?;
+    let t_gen = t0.elapsed().as_secs_f64();
+    let scenes = read_scenes(&scene_dirs(&root, None)?)?;
+    let gt: Vec<metrics::TrackRecord> = scenes
+        .iter()
+        .flat_map(|s| metrics::gt_from_sequence(&s.seq))
+        .collect();
+    let source = a.det.source();
+    let rows: [(&str, TrackerKind, bool, bool); 6] = [
+        ("graph", TrackerKind::Graph, false, false),
+        ("graph --no-geometry", TrackerKind::Graph, true, false),
+        ("graph --no-pose", TrackerKind::Graph, false, true),
+        ("l2", TrackerKind::L2, false, false),
+        ("f2f", TrackerKind::F2f, false, false),
+        ("kalman", TrackerKind::Kalman, false, false),
+    ];
+    println!(
+        "mot demo: {} generated scenes, {:?} detections ({:?} noise), default model {}",
+        scenes.len(),
+        a.det.detections,
+        a.det.oracle_noise,
+        default_model_dir().display()
+    );
+    println!("{}", table_header());
+    for (name, kind, ng, np) in rows {
+        let tracker = match load_tracker(kind, None, ng, np) {
+            Ok(t) => t,
+            Err(e) if kind == TrackerKind::Graph && (ng || np) => {
+                println!("{name:<22} (skipped: {e:#})");
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed)?;
+        let pred: Vec<metrics::TrackRecord> = tracks
+            .iter()
+            .map(metrics::TrackRecord::from_track)
+            .collect();
+        let r = metrics::evaluate(&gt, &pred, &metrics::EvalConfig::default())?;
+        println!("{}", table_row(name, &r.overall));
+    }
+    println!(
+        "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; generation {:.1} s, total {:.1} s)",
+        gt.len(),
+        t_gen,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,221 @@
+//! `mot track`: run a tracker over a dataset or one scene and write the
+//! tracks CSV (with pose and score columns).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+use graph_tracker::oracle::OracleConfig;
+use graph_tracker::source::{DetectionSource, SceneData};
+use graph_tracker::{GraphTracker, Tracker, TrackerKind};
+use motfront::io::{is_dataset_root, read_dataset_index};
+
+/// Where detections come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DetectionsArg {
+    /// Ground truth with corruption (`--oracle-noise`). The detector's
+    /// output (`model`) is added once the detector lands.
+    Oracle,
+}
+
+/// Oracle corruption presets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum NoiseArg {
+    /// ~10% misses, 0.1 false positives per frame, 3 cm / 3° / 3% pose
+    /// noise, voxel noise (see docs/tracker.md).
+    Moderate,
+    /// Exact ground truth.
+    None,
+}
+
+impl NoiseArg {
+    /// The oracle settings of the preset.
+    pub fn config(self) -> OracleConfig {
+        match self {
+            NoiseArg::Moderate => OracleConfig::default(),
+            NoiseArg::None => OracleConfig::none(),
+        }
+    }
+}
+
+/// Options shared by `mot track`, `mot train tracker` and `mot demo`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DetectionArgs {
+    /// Detection source.
+    #[arg(long, value_enum, default_value = "oracle")]
+    pub detections: DetectionsArg,
+    /// Oracle corruption.
+    #[arg(long, value_enum, default_value = "moderate")]
+    pub oracle_noise: NoiseArg,
+    /// Seed of the oracle corruption.
+    #[arg(long, default_value_t = 0)]
+    pub oracle_seed: u64,
+}
+
+impl DetectionArgs {
+    /// The detection source.
+    pub fn source(&self) -> DetectionSource {
+        match self.detections {
+            DetectionsArg::Oracle => DetectionSource::Oracle(self.oracle_noise.config()),
+        }
+    }
+}
+
+/// Arguments of `mot track`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A dataset root (with `dataset.json`) or one scene folder.
+    pub path: PathBuf,
+    /// Graph tracker model folder [default: models/default/tracker, or its
+    /// ablations/ subfolder with --no-geometry / --no-pose].
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Detection source settings.
+    #[command(flatten)]
+    pub det: DetectionArgs,
+    /// Tracker: graph, l2, f2f or kalman.
+    #[arg(long, default_value = "graph")]
+    pub tracker: String,
+    /// Graph ablation: edge features only (a model trained without geometry).
+    #[arg(long)]
+    pub no_geometry: bool,
+    /// Graph ablation: node features only (a model trained without pose).
+    #[arg(long)]
+    pub no_pose: bool,
+    /// With a dataset root: only the scenes of this split (train, val, test).
+    #[arg(long)]
+    pub split: Option<String>,
+    /// Output tracks CSV.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The shipped default tracker folder: `models/default/tracker` under the
+/// current directory if present, else under the source checkout.
+pub fn default_model_dir() -> PathBuf {
+    let local = PathBuf::from("models/default/tracker");
+    if local.join(graph_tracker::CONFIG_FILE).is_file() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/tracker")
+}
+
+/// The model folder for the graph tracker and its ablations.
+pub fn model_dir(
+    model: Option<&Path>,
+    no_geometry: bool,
+    no_pose: bool,
+) -> anyhow::Result<PathBuf> {
+    if no_geometry && no_pose {
+        bail!("--no-geometry and --no-pose together leave the graph tracker no features");
+    }
+    Ok(match model {
+        Some(m) => m.to_path_buf(),
+        None if no_geometry => default_model_dir().join("ablations/no-geometry"),
+        None if no_pose => default_model_dir().join("ablations/no-pose"),
+        None => default_model_dir(),
+    })
+}
+
+/// Builds a tracker; the graph tracker loads its model and checks that it
+/// matches the requested ablation.
+pub fn load_tracker(
+    kind: TrackerKind,
+    model: Option<&Path>,
+    no_geometry: bool,
+    no_pose: bool,
+) -> anyhow::Result<Tracker> {
+    if kind != TrackerKind::Graph {
+        if no_geometry || no_pose {
+            bail!("--no-geometry / --no-pose apply to --tracker graph only");
+        }
+        return Ok(Tracker::baseline(kind)?);
+    }
+    let dir = model_dir(model, no_geometry, no_pose)?;
+    let g = GraphTracker::load(&dir, &candle_core::Device::Cpu)
+        .with_context(|| format!("loading the graph tracker from {}", dir.display()))?;
+    let m = &g.file.model;
+    if m.use_geometry == no_geometry || m.use_pose == no_pose {
+        bail!(
+            "{}: model has use_geometry = {}, use_pose = {}, which does not match --no-geometry = {no_geometry}, --no-pose = {no_pose}",
+            dir.display(),
+            m.use_geometry,
+            m.use_pose
+        );
+    }
+    Ok(Tracker::Graph(Box::new(g)))
+}
+
+/// Scene folders of a dataset root (all scenes or one split) or a single scene.
+pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBuf>> {
+    if is_dataset_root(path) {
+        let idx = read_dataset_index(path)?;
+        let names = match split {
+            None => &idx.scenes,
+            Some("train") => &idx.splits.train,
+            Some("val") => &idx.splits.val,
+            Some("test") => &idx.splits.test,
+            Some(o) => bail!("--split {o}: expected train, val or test"),
+        };
+        Ok(names.iter().map(|n| path.join(n)).collect())
+    } else if path.join("scene.json").is_file() {
+        if split.is_some() {
+            bail!(
+                "--split needs a dataset root, but {} is a scene folder",
+                path.display()
+            );
+        }
+        Ok(vec![path.to_path_buf()])
+    } else {
+        bail!(
+            "{}: neither a dataset root (dataset.json) nor a scene folder (scene.json)",
+            path.display()
+        )
+    }
+}
+
+/// Reads scene folders.
+pub fn read_scenes(dirs: &[PathBuf]) -> anyhow::Result<Vec<SceneData>> {
+    dirs.iter()
+        .map(|d| SceneData::read(d).with_context(|| format!("reading {}", d.display())))
+        .collect()
+}
+
+/// Tracks every scene.
+pub fn track_scenes(
+    tracker: &Tracker,
+    scenes: &[SceneData],
+    source: &DetectionSource,
+    seed: u64,
+) -> anyhow::Result<Vec<motfront::Track>> {
+    let mut out = Vec::new();
+    for s in scenes {
+        let frames = source.detections(s, seed)?;
+        out.extend(
+            tracker
+                .track(&s.seq.name, &frames)
+                .with_context(|| format!("tracking {}", s.seq.name))?,
+        );
+    }
+    Ok(out)
+}
+
+/// Runs `mot track`.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    let kind: TrackerKind = a.tracker.parse()?;
+    let tracker = load_tracker(kind, a.model.as_deref(), a.no_geometry, a.no_pose)?;
+    let scenes = read_scenes(&scene_dirs(&a.path, a.split.as_deref())?)?;
+    let t0 = std::time::Instant::now();
+    let tracks = track_scenes(&tracker, &scenes, &a.det.source(), a.det.oracle_seed)?;
+    let frames: usize = scenes.iter().map(|s| s.seq.frames.len()).sum();
+    metrics::write_track_outputs(&a.out, &tracks)
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    eprintln!(
+        "{kind}: {} scenes, {frames} frames, {} track rows in {:.2} s -> {}",
+        scenes.len(),
+        tracks.len(),
+        t0.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,126 @@
+//! `mot train ...`: training the learned stages. `mot train tracker` trains
+//! the graph tracker.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use graph_tracker::model::ModelConfig;
+use graph_tracker::train::{train, TrainConfig};
+use graph_tracker::ModelFile;
+
+use crate::track::{read_scenes, scene_dirs, DetectionArgs};
+
+/// Arguments of `mot train`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// What to train.
+    #[command(subcommand)]
+    pub what: What,
+}
+
+/// The trainable stages.
+#[derive(Debug, clap::Subcommand)]
+pub enum What {
+    /// Train the graph tracker on a dataset's train split (validation on its val split).
+    Tracker(TrackerArgs),
+}
+
+/// Arguments of `mot train tracker`.
+#[derive(Debug, clap::Args)]
+pub struct TrackerArgs {
+    /// Dataset root (with `dataset.json`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Detection source settings.
+    #[command(flatten)]
+    pub det: DetectionArgs,
+    /// Output model folder (resumes from its checkpoint when present).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Epochs.
+    #[arg(long, default_value_t = 20)]
+    pub epochs: usize,
+    /// Learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// L2 weight decay.
+    #[arg(long, default_value_t = 1e-4)]
+    pub weight_decay: f64,
+    /// Seed of weights, order and oracle corruption.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Ablation: no voxel node features.
+    #[arg(long)]
+    pub no_geometry: bool,
+    /// Ablation: no relative pose edge features.
+    #[arg(long)]
+    pub no_pose: bool,
+    /// Use at most this many training scenes.
+    #[arg(long)]
+    pub max_scenes: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Runs `mot train`.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    match &a.what {
+        What::Tracker(t) => run_tracker(t),
+    }
+}
+
+fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
+    if a.no_geometry && a.no_pose {
+        anyhow::bail!("--no-geometry and --no-pose together leave the network no features");
+    }
+    let mut train_dirs = scene_dirs(&a.data, Some("train"))?;
+    if let Some(m) = a.max_scenes {
+        train_dirs.truncate(m);
+    }
+    let val_dirs = scene_dirs(&a.data, Some("val"))?;
+    let train_sc = read_scenes(&train_dirs)?;
+    let val_sc = read_scenes(&val_dirs)?;
+    let model = ModelConfig {
+        use_geometry: !a.no_geometry,
+        use_pose: !a.no_pose,
+        ..ModelConfig::default()
+    };
+    let file = ModelFile {
+        model,
+        ..Default::default()
+    };
+    let tc = TrainConfig {
+        epochs: a.epochs,
+        lr: a.lr,
+        weight_decay: a.weight_decay,
+        seed: a.seed,
+        ..Default::default()
+    };
+    eprintln!(
+        "training on {} scenes, validating on {}",
+        train_sc.len(),
+        val_sc.len()
+    );
+    let t0 = std::time::Instant::now();
+    let state = train(
+        file,
+        &tc,
+        &a.det.source(),
+        &train_sc,
+        &val_sc,
+        &a.out,
+        !a.quiet,
+        &mut |l| eprintln!("{l}"),
+    )
+    .with_context(|| format!("training into {}", a.out.display()))?;
+    eprintln!(
+        "done: {} epochs, {} steps, {:.1} s -> {}",
+        state.epoch,
+        state.step,
+        t0.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
