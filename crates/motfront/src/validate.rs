@@ -187,11 +187,11 @@ impl fmt::Display for Report {
             writeln!(f, "splits: train {tr}, val {va}, test {te}")?;
         }
         writeln!(f, "frames: {}", self.frames)?;
-        writeln!(f, "{:<14}{:>9}{:>9}", "class", "objects", "moving")?;
+        writeln!(f, "{:<18}{:>9}{:>9}", "class", "objects", "moving")?;
         for c in Class::ALL {
             let n = self.objects_per_class.get(&c).copied().unwrap_or(0);
             let m = self.moving_per_class.get(&c).copied().unwrap_or(0);
-            writeln!(f, "{:<14}{n:>9}{m:>9}", format!("num {}s", c.name()))?;
+            writeln!(f, "{:<18}{n:>9}{m:>9}", format!("num {}s", c.name()))?;
         }
         writeln!(
             f,
