@@ -165,6 +165,7 @@ pub struct Accumulator {
     hi: Vec<usize>,
     omask: Vec<bool>,
     hmask: Vec<bool>,
+    pairs: Vec<(usize, usize)>,
 }
 
 impl Accumulator {
@@ -187,6 +188,7 @@ impl Accumulator {
             hi: Vec::new(),
             omask: Vec::new(),
             hmask: Vec::new(),
+            pairs: Vec::new(),
         }
     }
 
@@ -202,6 +204,7 @@ impl Accumulator {
     pub fn update(&mut self, objects: &[Point], hypotheses: &[Point]) {
         let (no, nh) = (objects.len(), hypotheses.len());
         self.counts.num_frames += 1;
+        self.pairs.clear();
         self.oi.clear();
         self.hi.clear();
         for o in objects {
@@ -261,6 +264,7 @@ impl Accumulator {
                 };
                 let d = self.cost[i * nh + j];
                 if d.is_finite() {
+                    self.pairs.push((i, j));
                     self.omask[i] = true;
                     self.hmask[j] = true;
                     self.counts.matches += 1;
@@ -306,6 +310,7 @@ impl Accumulator {
                 let hs = &mut self.hyps[hk];
                 hs.ever_matched = true;
                 hs.last_obj = Some(ok);
+                self.pairs.push((i, j));
                 self.omask[i] = true;
                 self.hmask[j] = true;
             }
@@ -321,6 +326,12 @@ impl Accumulator {
             }
         }
         self.counts.false_positives += self.hmask.iter().filter(|m| !**m).count() as u64;
+    }
+
+    /// The `(object, hypothesis)` positions, in the slices given to the
+    /// last [`Accumulator::update`], of that frame's matches and switches.
+    pub fn last_pairs(&self) -> &[(usize, usize)] {
+        &self.pairs
     }
 
     fn tracked(os: &mut ObjState) {

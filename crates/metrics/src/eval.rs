@@ -9,6 +9,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::clear::{Accumulator, Counts, Distance, Point};
+use crate::iou::{aabb_iou, box_iou, IouStats, IouSummary, OrientedBox};
 use crate::{Error, Result, TrackRecord};
 
 /// How precision and recall are aggregated over sequences.
@@ -180,6 +181,12 @@ pub struct EvalReport {
     pub per_class: BTreeMap<String, Summary>,
     /// Per sequence, by name.
     pub per_sequence: BTreeMap<String, Summary>,
+    /// Oriented 3D box IoU of the matched pairs (matches and switches of
+    /// the overall table) where both rows have `qw..qz` and `sx..sz`, per
+    /// ground-truth class and overall; `count` 0 when no pair has boxes.
+    pub box_iou: IouSummary,
+    /// The same for the world-axis-aligned bounding boxes of those boxes.
+    pub aabb_iou: IouSummary,
 }
 
 type FrameRows<'a> = (Vec<&'a TrackRecord>, Vec<&'a TrackRecord>);
@@ -224,17 +231,42 @@ fn group<'a>(
     Ok(seqs)
 }
 
-fn to_points(rows: &[&TrackRecord], class: Option<Class>, out: &mut Vec<Point>) {
+fn to_points<'a>(
+    rows: &[&'a TrackRecord],
+    class: Option<Class>,
+    out: &mut Vec<Point>,
+    recs: &mut Vec<&'a TrackRecord>,
+) {
     out.clear();
-    out.extend(
-        rows.iter()
-            .filter(|r| class.is_none_or(|c| r.class == c))
-            .map(|r| Point {
-                id: r.id,
-                class: r.class.id(),
-                position: r.position,
-            }),
-    );
+    recs.clear();
+    for r in rows.iter().filter(|r| class.is_none_or(|c| r.class == c)) {
+        out.push(Point {
+            id: r.id,
+            class: r.class.id(),
+            position: r.position,
+        });
+        recs.push(r);
+    }
+}
+
+fn oriented_box(r: &TrackRecord) -> Option<OrientedBox> {
+    let [w, x, y, z] = r.rotation?;
+    let q = nalgebra::Quaternion::new(w, x, y, z);
+    if q.norm().is_nan() || q.norm() <= 1e-12 {
+        return None;
+    }
+    Some(OrientedBox {
+        center: r.position.into(),
+        rotation: nalgebra::UnitQuaternion::from_quaternion(q),
+        extent: r.extent?.into(),
+    })
+}
+
+/// One sequence's summary and the box IoUs of its matched pairs.
+struct SeqResult {
+    summary: Summary,
+    boxes: IouStats,
+    aabbs: IouStats,
 }
 
 /// Evaluates one sequence, optionally restricted to a class. Returns `None`
@@ -243,20 +275,33 @@ fn eval_sequence(
     frames: &BTreeMap<u32, FrameRows>,
     class: Option<Class>,
     cfg: &EvalConfig,
-) -> Option<Summary> {
+) -> Option<SeqResult> {
     let mut acc = Accumulator::new(cfg.distance, cfg.threshold, cfg.class_aware);
-    let (mut o, mut h) = (Vec::new(), Vec::new());
+    let (mut o, mut h, mut ro, mut rh) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut boxes, mut aabbs) = (IouStats::default(), IouStats::default());
     let mut any = false;
     for (g, p) in frames.values() {
-        to_points(g, class, &mut o);
-        to_points(p, class, &mut h);
+        to_points(g, class, &mut o, &mut ro);
+        to_points(p, class, &mut h, &mut rh);
         if o.is_empty() && h.is_empty() {
             continue;
         }
         any = true;
         acc.update(&o, &h);
+        if class.is_none() {
+            for &(i, j) in acc.last_pairs() {
+                if let (Some(a), Some(b)) = (oriented_box(ro[i]), oriented_box(rh[j])) {
+                    boxes.add(ro[i].class, box_iou(&a, &b));
+                    aabbs.add(ro[i].class, aabb_iou(&a.aabb(), &b.aabb()));
+                }
+            }
+        }
     }
-    any.then(|| Summary::from_counts(acc.finish()))
+    any.then(|| SeqResult {
+        summary: Summary::from_counts(acc.finish()),
+        boxes,
+        aabbs,
+    })
 }
 
 /// Evaluates predictions against ground truth.
@@ -289,16 +334,19 @@ pub fn evaluate(gt: &[TrackRecord], pred: &[TrackRecord], cfg: &EvalConfig) -> R
     let jobs: Vec<(usize, usize)> = (0..filters.len())
         .flat_map(|f| (0..seq_list.len()).map(move |s| (f, s)))
         .collect();
-    let results: Vec<Option<Summary>> = jobs
+    let results: Vec<Option<SeqResult>> = jobs
         .par_iter()
         .map(|&(f, s)| eval_sequence(seq_list[s].1, filters[f], cfg))
         .collect();
 
     let n = seq_list.len();
     let mut per_sequence = BTreeMap::new();
+    let (mut boxes, mut aabbs) = (IouStats::default(), IouStats::default());
     for (s, r) in results[..n].iter().enumerate() {
         if let Some(r) = r {
-            per_sequence.insert(seq_list[s].0.to_string(), r.clone());
+            per_sequence.insert(seq_list[s].0.to_string(), r.summary.clone());
+            boxes.merge(&r.boxes);
+            aabbs.merge(&r.aabbs);
         }
     }
     let overall_parts: Vec<&Summary> = per_sequence.values().collect();
@@ -311,7 +359,11 @@ pub fn evaluate(gt: &[TrackRecord], pred: &[TrackRecord], cfg: &EvalConfig) -> R
     );
     let mut per_class = BTreeMap::new();
     for (f, c) in filters.iter().enumerate().skip(1) {
-        let parts: Vec<&Summary> = results[f * n..(f + 1) * n].iter().flatten().collect();
+        let parts: Vec<&Summary> = results[f * n..(f + 1) * n]
+            .iter()
+            .flatten()
+            .map(|r| &r.summary)
+            .collect();
         if let Some(c) = c {
             per_class.insert(
                 c.name().to_string(),
@@ -325,6 +377,8 @@ pub fn evaluate(gt: &[TrackRecord], pred: &[TrackRecord], cfg: &EvalConfig) -> R
         averaged_mota,
         per_class,
         per_sequence,
+        box_iou: boxes.summary(),
+        aabb_iou: aabbs.summary(),
     })
 }
 
@@ -409,6 +463,25 @@ impl fmt::Display for EvalReport {
             o.counts.fragmentations,
             pct(self.averaged_mota)
         )?;
+        for (name, s) in [
+            ("oriented", &self.box_iou),
+            ("axis-aligned", &self.aabb_iou),
+        ] {
+            if s.count > 0 {
+                let per: Vec<String> = s
+                    .per_class
+                    .iter()
+                    .map(|(c, (m, _))| format!("{c} {m:.3}"))
+                    .collect();
+                writeln!(
+                    f,
+                    "{name} box IoU of {} matched pairs: {:.3} ({})",
+                    s.count,
+                    s.overall,
+                    per.join(", ")
+                )?;
+            }
+        }
         if !self.per_class.is_empty() {
             writeln!(f)?;
             writeln!(
@@ -559,6 +632,34 @@ mod tests {
         assert!(v["overall"]["precision"].is_null()); // 0/0
         assert_eq!(v["per_class"]["chair"]["misses"], 1);
         assert_eq!(v["per_sequence"]["s"]["gt"], 1);
+    }
+
+    #[test]
+    fn box_iou_of_matched_pairs_per_class() {
+        let mut g = r("s", 0, 1, Class::Sofa, 0.0);
+        g.rotation = Some([1.0, 0.0, 0.0, 0.0]);
+        g.extent = Some([2.0, 1.0, 1.0]);
+        let mut p = g.clone();
+        p.position = [0.2, 0.0, 0.0];
+        p.id = 9;
+        // Rotated by 90° about z: a 1×2×1 box at x = 0.2.
+        let h = std::f64::consts::FRAC_PI_4;
+        p.rotation = Some([h.cos(), 0.0, 0.0, h.sin()]);
+        let rep = evaluate(&[g.clone()], &[p.clone()], &EvalConfig::default()).unwrap();
+        assert_eq!(rep.box_iou.count, 1);
+        let o = rep.box_iou.per_class["sofa"].0;
+        // Overlap: x [-0.3, 0.7], y [-0.5, 0.5], z [-0.5, 0.5]: volume 1, union 2 + 2 - 1.
+        assert!((o - 1.0 / 3.0).abs() < 1e-9, "{o}");
+        assert!((rep.aabb_iou.overall - 1.0 / 3.0).abs() < 1e-9);
+        // Without box columns nothing is reported.
+        let rep = evaluate(
+            &[r("s", 0, 1, Class::Sofa, 0.0)],
+            &[p],
+            &EvalConfig::default(),
+        )
+        .unwrap();
+        assert_eq!(rep.box_iou.count, 0);
+        assert!(rep.box_iou.overall.is_nan());
     }
 
     #[test]

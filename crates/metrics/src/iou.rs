@@ -281,6 +281,14 @@ impl IouStats {
         }
     }
 
+    /// Adds all samples of another aggregator.
+    pub fn merge(&mut self, o: &IouStats) {
+        for k in 0..7 {
+            self.sums[k] += o.sums[k];
+            self.counts[k] += o.counts[k];
+        }
+    }
+
     /// Mean of one class, if it has samples.
     pub fn mean(&self, class: Class) -> Option<f64> {
         let n = self.counts[class.index()];
