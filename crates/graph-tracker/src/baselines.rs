@@ -29,7 +29,7 @@ use crate::graph::Nodes;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct L2Config {
-    /// Largest centre distance of an association, metres (0.5).
+    /// Largest centre distance of an association, metres (1.0).
     pub gate: f64,
     /// Largest frame difference bridged (4, as the graph tracker).
     pub max_gap: usize,
@@ -38,7 +38,7 @@ pub struct L2Config {
 impl Default for L2Config {
     fn default() -> Self {
         Self {
-            gate: 0.5,
+            gate: 1.0,
             max_gap: 4,
         }
     }
@@ -56,7 +56,7 @@ pub fn track_l2(nodes: &Nodes, cfg: &L2Config) -> Vec<u64> {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct F2fConfig {
-    /// Candidates must have centres closer than this, metres (0.5).
+    /// Candidates must have centres closer than this, metres (1.0).
     pub gate: f64,
     /// Largest RMS residual after ICP, metres (0.1).
     pub max_residual: f64,
@@ -71,7 +71,7 @@ pub struct F2fConfig {
 impl Default for F2fConfig {
     fn default() -> Self {
         Self {
-            gate: 0.5,
+            gate: 1.0,
             max_residual: 0.1,
             iterations: 10,
             max_points: 150,
@@ -165,7 +165,7 @@ pub fn track_f2f(nodes: &Nodes, frames: &[Vec<Detection>], cfg: &F2fConfig) -> V
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct KalmanConfig {
-    /// Largest distance between a predicted centre and a detection, metres (0.5).
+    /// Largest distance between a predicted centre and a detection, metres (1.0).
     pub gate: f64,
     /// Frames a track survives without a match (4).
     pub max_age: usize,
@@ -180,7 +180,7 @@ pub struct KalmanConfig {
 impl Default for KalmanConfig {
     fn default() -> Self {
         Self {
-            gate: 0.5,
+            gate: 1.0,
             max_age: 4,
             meas_sigma: 0.03,
             accel_sigma: 0.01,

@@ -11,7 +11,7 @@
 //! later detection, and carry messages both ways. Two optional gates
 //! prune edges that cannot be associations: both detections must have the
 //! same class (`same_class_only`, default on) and centres closer than
-//! `max_edge_dist` metres (default 2.0). Windows start at `s = 0, 1, …,
+//! `max_speed · Δframe` metres (default 1.0 m per frame). Windows start at `s = 0, 1, …,
 //! T − W` (stride 1); a sequence shorter than `W` frames is one window.
 
 use std::collections::HashMap;
@@ -33,9 +33,9 @@ pub struct GraphConfig {
     pub stride: usize,
     /// Only connect detections of the same class (true).
     pub same_class_only: bool,
-    /// Only connect detections whose centres are closer than this, metres
-    /// (2.0); `None` connects all.
-    pub max_edge_dist: Option<f64>,
+    /// Only connect detections whose centres are closer than this many
+    /// metres per frame of time difference (1.0 m/frame); `None` connects all.
+    pub max_speed: Option<f64>,
     /// Multipliers applied to the 8 edge input features before the network
     /// (input normalisation): `[10, 10, 10, 5, 5, 5, 10, 0.5]`, i.e.
     /// translation in decimetres, angles in units of ~11°, log scale ×10
@@ -49,7 +49,7 @@ impl Default for GraphConfig {
             window: 5,
             stride: 1,
             same_class_only: true,
-            max_edge_dist: Some(2.0),
+            max_speed: Some(1.0),
             feature_scale: [10.0, 10.0, 10.0, 5.0, 5.0, 5.0, 10.0, 0.5],
         }
     }
@@ -193,8 +193,9 @@ impl BatchGraph {
                 if cfg.same_class_only && nodes.class[i] != nodes.class[j] {
                     continue;
                 }
-                if let Some(g) = cfg.max_edge_dist {
-                    if (nodes.centre[j] - nodes.centre[i]).norm() > g {
+                if let Some(v) = cfg.max_speed {
+                    let df = (nodes.frame[j] - nodes.frame[i]) as f64;
+                    if (nodes.centre[j] - nodes.centre[i]).norm() > v * df {
                         continue;
                     }
                 }
@@ -273,7 +274,8 @@ mod tests {
         let frames = oracle_detections(&seq, &fixture_voxels(&seq), &OracleConfig::none(), 0);
         let nodes = Nodes::new(&seq.name, &frames).unwrap();
         let cfg = GraphConfig {
-            max_edge_dist: None,
+            max_speed: None,
+            feature_scale: [1.0; 8],
             ..Default::default()
         };
         let mut g = BatchGraph::default();
