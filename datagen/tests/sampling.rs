@@ -17,7 +17,7 @@ use nalgebra::Isometry3;
 use parry3d::query;
 use rayon::prelude::*;
 
-const SEEDS: u64 = 12;
+const SEEDS: u64 = 24;
 
 /// Scenes 0..SEEDS of seed 11, sampled once for all tests.
 fn scenes() -> &'static Vec<SceneSpec> {
@@ -45,7 +45,20 @@ fn every_frame_is_collision_free() -> Result<()> {
     for spec in scenes() {
         let shapes = object_shapes(spec);
         let walls = wall_shapes(&spec.room);
+        let [wx, wy, h] = spec.room.size;
         for f in 0..spec.sequence.num_frames {
+            // Independent of the collision shapes: every mesh vertex is
+            // inside the room box.
+            for (pose, asset) in poses(spec, f).iter().zip(&spec.assets) {
+                for v in &asset.mesh.positions {
+                    let w = pose.transform_point(&nalgebra::Point3::from(v.map(f64::from)));
+                    assert!(
+                        w.x.abs() <= wx / 2.0 && w.y.abs() <= wy / 2.0 && w.z >= -1e-6 && w.z <= h,
+                        "{}: frame {f}: vertex {w:?} outside the room",
+                        spec.sequence.name
+                    );
+                }
+            }
             let isos: Vec<Isometry3<f32>> = poses(spec, f).iter().map(pose_isometry).collect();
             for i in 0..isos.len() {
                 for (wi, ws) in &walls {
@@ -171,7 +184,7 @@ fn camera_stays_in_the_room_and_views_pass_the_interest_threshold() -> Result<()
             .as_array()
             .expect("scores");
         assert_eq!(scores.len(), seq.num_frames);
-        for f in 0..seq.num_frames {
+        for (f, recorded) in scores.iter().enumerate() {
             let cam = seq.camera(f)?.cam_to_world;
             let t = cam.translation.vector;
             assert!(
@@ -188,7 +201,7 @@ fn camera_stays_in_the_room_and_views_pass_the_interest_threshold() -> Result<()
                 "{}: frame {f}: interest {s}",
                 seq.name
             );
-            let recorded = scores[f].as_f64().expect("score");
+            let recorded = recorded.as_f64().expect("score");
             assert!(
                 (s - recorded).abs() < 1e-9,
                 "recomputed {s} vs recorded {recorded}"
@@ -328,5 +341,47 @@ f 1 5 7 3\nf 2 4 8 6\nf 1 2 6 5\nf 3 7 8 4\nf 1 3 4 2\nf 5 6 8 7\n";
         .objects
         .iter()
         .all(|o| o.class == Class::Chair && o.mesh.ends_with("box.obj")));
+    Ok(())
+}
+
+#[test]
+fn impossible_scenes_are_skipped_with_reasons_and_end() {
+    let mut cfg = GenConfig::default();
+    cfg.camera.interest_threshold = 1e6; // no view can pass
+    cfg.camera.init_tries = 20;
+    cfg.max_room_tries = 3;
+    let lib = AssetLibrary::procedural();
+    let err = motfront_gen::sample::sample_scene_detailed(&cfg, &lib, 1, 0).unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        msg.contains("after 3 rooms") && msg.contains("interest"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn the_config_is_recorded_in_scene_json() -> Result<()> {
+    let mut cfg = GenConfig::default();
+    cfg.set("motion.sigma=0.25")?;
+    cfg.set("placement.num_moving=[4,4]")?;
+    let spec = sample_scene(&cfg, &AssetLibrary::procedural(), 9, 4)?;
+    let seq = &spec.sequence;
+    assert_eq!(seq.name, "scene_00004");
+    assert_eq!(seq.seed, 9);
+    assert_eq!(seq.objects.iter().filter(|o| o.moving).count(), 4);
+    let back: GenConfig = serde_json::from_value(seq.generator.clone())?;
+    assert_eq!(back, cfg);
+    // The description lists the room, every object and the static obstacles.
+    let d = &seq.description;
+    assert_eq!(
+        d["objects"].as_array().map(Vec::len),
+        Some(seq.objects.len())
+    );
+    assert_eq!(
+        d["obstacles"].as_array().map(Vec::len),
+        Some(seq.objects.len() - 4)
+    );
+    assert!(d["room"]["size"].is_array() && d["room"]["door"]["wall"].is_u64());
+    motfront::validate::check_sequence(std::path::Path::new("scene.json"), seq)?;
     Ok(())
 }
