@@ -1,0 +1,364 @@
+//! Model configuration: every width and depth, with named presets.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// Number of object classes (MOTFront's seven); the box head adds background.
+pub const NUM_CLASSES: usize = 7;
+
+/// What the network sees.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InputKind {
+    /// RGB only (3 channels). The default.
+    #[default]
+    Rgb,
+    /// RGB plus depth as a fourth channel.
+    Rgbd,
+}
+
+impl InputKind {
+    /// Input channels.
+    pub fn channels(self) -> usize {
+        match self {
+            InputKind::Rgb => 3,
+            InputKind::Rgbd => 4,
+        }
+    }
+}
+
+/// Residual block kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BlockKind {
+    /// Two 3×3 convolutions (ResNet-18/34).
+    Basic,
+    /// 1×1, 3×3, 1×1 with expansion 4 (ResNet-50).
+    Bottleneck,
+}
+
+/// ResNet-like backbone. Normalisation is GroupNorm (see `docs/detector.md`:
+/// the model trains from scratch with one or two images per step, where
+/// batch statistics are useless).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BackboneConfig {
+    /// Stem width (two 3×3 stride-2 convs, stride 4 overall).
+    pub stem: usize,
+    /// Base width of the four stages (C2..C5); bottleneck stages output 4×.
+    pub widths: [usize; 4],
+    /// Blocks per stage.
+    pub blocks: [usize; 4],
+    /// Block kind.
+    pub block: BlockKind,
+}
+
+impl BackboneConfig {
+    /// Output channels of stage `i` (0..4).
+    pub fn out_channels(&self, i: usize) -> usize {
+        match self.block {
+            BlockKind::Basic => self.widths[i],
+            BlockKind::Bottleneck => self.widths[i] * 4,
+        }
+    }
+}
+
+/// Region proposal network.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RpnConfig {
+    /// Anchor side (pixels) per FPN level P2..P5.
+    pub anchor_sizes: [f32; 4],
+    /// Anchor aspect ratios `h / w`.
+    pub aspect_ratios: Vec<f32>,
+    /// IoU at or above which an anchor is positive. Default 0.7.
+    pub fg_iou: f32,
+    /// IoU below which an anchor is negative. Default 0.3.
+    pub bg_iou: f32,
+    /// Anchors sampled per image for the loss. Default 256.
+    pub batch_per_image: usize,
+    /// Largest positive share of the sample. Default 0.5.
+    pub positive_fraction: f32,
+    /// Top-scoring anchors per level kept before NMS, training.
+    pub pre_nms_train: usize,
+    /// Proposals kept after NMS, training.
+    pub post_nms_train: usize,
+    /// Top-scoring anchors per level kept before NMS, inference.
+    pub pre_nms_test: usize,
+    /// Proposals kept after NMS, inference.
+    pub post_nms_test: usize,
+    /// Proposal NMS IoU. Default 0.7.
+    pub nms_iou: f32,
+}
+
+/// RoI heads.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RoiConfig {
+    /// Hidden width of the two box-head fully connected layers.
+    pub box_hidden: usize,
+    /// 3×3 convs of the mask and NOCS heads (each) on 14×14 RoI features.
+    pub mask_convs: usize,
+    /// Channels of the 1×1 reduction before the voxel reshape; a multiple
+    /// of 16, so that `reduce·14·14 = C·4³`.
+    pub voxel_reduce: usize,
+    /// Output channels of the two hidden transposed 3D convs (4³→8³→16³);
+    /// the last one goes to one channel at 32³.
+    pub voxel_channels: [usize; 2],
+    /// IoU at or above which a proposal is foreground. Default 0.5.
+    pub fg_iou: f32,
+    /// RoIs sampled per image. Default 128.
+    pub batch_per_image: usize,
+    /// Largest foreground share. Default 0.25.
+    pub positive_fraction: f32,
+    /// At most this many foreground RoIs per image feed the mask, NOCS and
+    /// voxel heads in training (the voxel head is the costly one).
+    pub max_mask_rois: usize,
+}
+
+/// Loss weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LossWeights {
+    /// RPN objectness. Default 1.
+    pub rpn_cls: f64,
+    /// RPN box regression. Default 1.
+    pub rpn_box: f64,
+    /// RoI classification. Default 1.
+    pub cls: f64,
+    /// RoI box regression. Default 1.
+    pub box_reg: f64,
+    /// Mask BCE. Default 1.
+    pub mask: f64,
+    /// NOCS Smooth-L1 (the paper's 3).
+    pub nocs: f64,
+    /// Smooth-L1 β of the NOCS loss (the paper's 0.1).
+    pub nocs_beta: f64,
+    /// Balanced voxel BCE (the paper's 0.75).
+    pub voxel: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            rpn_cls: 1.0,
+            rpn_box: 1.0,
+            cls: 1.0,
+            box_reg: 1.0,
+            mask: 1.0,
+            nocs: 3.0,
+            nocs_beta: 0.1,
+            voxel: 0.75,
+        }
+    }
+}
+
+/// The whole detector.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    /// Preset name this config started from (informational).
+    pub preset: String,
+    /// Input channels.
+    pub input: InputKind,
+    /// Backbone.
+    pub backbone: BackboneConfig,
+    /// FPN channels (all levels P2..P5).
+    pub fpn_channels: usize,
+    /// RPN.
+    pub rpn: RpnConfig,
+    /// RoI heads.
+    pub roi: RoiConfig,
+    /// Loss weights.
+    pub loss: LossWeights,
+}
+
+impl Config {
+    /// For the CPU: a ResNet-18-like backbone (2 basic blocks per stage) of
+    /// reduced width (16..128) and 64-channel FPN levels.
+    pub fn small() -> Self {
+        Self {
+            preset: "small".into(),
+            input: InputKind::Rgb,
+            backbone: BackboneConfig {
+                stem: 16,
+                widths: [16, 32, 64, 128],
+                blocks: [2, 2, 2, 2],
+                block: BlockKind::Basic,
+            },
+            fpn_channels: 64,
+            rpn: RpnConfig {
+                anchor_sizes: [16.0, 32.0, 64.0, 128.0],
+                aspect_ratios: vec![0.5, 1.0, 2.0],
+                fg_iou: 0.7,
+                bg_iou: 0.3,
+                batch_per_image: 256,
+                positive_fraction: 0.5,
+                pre_nms_train: 1000,
+                post_nms_train: 300,
+                pre_nms_test: 300,
+                post_nms_test: 100,
+                nms_iou: 0.7,
+            },
+            roi: RoiConfig {
+                box_hidden: 256,
+                mask_convs: 2,
+                voxel_reduce: 16,
+                voxel_channels: [32, 16],
+                fg_iou: 0.5,
+                batch_per_image: 128,
+                positive_fraction: 0.25,
+                max_mask_rois: 8,
+            },
+            loss: LossWeights::default(),
+        }
+    }
+
+    /// For a GPU: ResNet-50 (bottleneck blocks 3, 4, 6, 3) with 256-channel
+    /// FPN levels and Mask R-CNN's head sizes.
+    pub fn paper() -> Self {
+        Self {
+            preset: "paper".into(),
+            input: InputKind::Rgb,
+            backbone: BackboneConfig {
+                stem: 64,
+                widths: [64, 128, 256, 512],
+                blocks: [3, 4, 6, 3],
+                block: BlockKind::Bottleneck,
+            },
+            fpn_channels: 256,
+            rpn: RpnConfig {
+                anchor_sizes: [32.0, 64.0, 128.0, 256.0],
+                pre_nms_train: 2000,
+                post_nms_train: 1000,
+                pre_nms_test: 1000,
+                post_nms_test: 1000,
+                ..Self::small().rpn
+            },
+            roi: RoiConfig {
+                box_hidden: 1024,
+                mask_convs: 4,
+                voxel_reduce: 32,
+                voxel_channels: [64, 32],
+                batch_per_image: 512,
+                max_mask_rois: 32,
+                ..Self::small().roi
+            },
+            loss: LossWeights::default(),
+        }
+    }
+
+    /// A very small network for tests (fast on any machine, not useful).
+    pub fn tiny() -> Self {
+        let mut c = Self::small();
+        c.preset = "tiny".into();
+        c.backbone = BackboneConfig {
+            stem: 8,
+            widths: [8, 8, 16, 16],
+            blocks: [1, 1, 1, 1],
+            block: BlockKind::Basic,
+        };
+        c.fpn_channels = 16;
+        c.rpn.anchor_sizes = [8.0, 16.0, 32.0, 64.0];
+        c.rpn.pre_nms_train = 200;
+        c.rpn.post_nms_train = 64;
+        c.roi.box_hidden = 32;
+        c.roi.mask_convs = 1;
+        c.roi.voxel_channels = [8, 4];
+        c.roi.batch_per_image = 32;
+        c.roi.max_mask_rois = 4;
+        c
+    }
+
+    /// The preset called `name` (`small`, `paper`, `tiny`).
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "small" => Ok(Self::small()),
+            "paper" => Ok(Self::paper()),
+            "tiny" => Ok(Self::tiny()),
+            _ => Err(Error::config(
+                "preset",
+                format!("unknown preset {name:?} (small, paper, tiny)"),
+            )),
+        }
+    }
+
+    /// The voxel head's channels after the reshape to `C×4³`.
+    pub fn voxel_embed_channels(&self) -> usize {
+        self.roi.voxel_reduce * 14 * 14 / 64
+    }
+
+    /// Checks ranges and consistency.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |field: &str, v: usize| {
+            if v == 0 {
+                Err(Error::config(field, "must be positive"))
+            } else {
+                Ok(())
+            }
+        };
+        pos("backbone.stem", self.backbone.stem)?;
+        for i in 0..4 {
+            pos(&format!("backbone.widths[{i}]"), self.backbone.widths[i])?;
+            pos(&format!("backbone.blocks[{i}]"), self.backbone.blocks[i])?;
+        }
+        pos("fpn_channels", self.fpn_channels)?;
+        pos("roi.box_hidden", self.roi.box_hidden)?;
+        if self.roi.voxel_reduce == 0 || self.roi.voxel_reduce % 16 != 0 {
+            return Err(Error::config(
+                "roi.voxel_reduce",
+                format!("{} is not a positive multiple of 16", self.roi.voxel_reduce),
+            ));
+        }
+        if self.rpn.aspect_ratios.is_empty()
+            || self
+                .rpn
+                .aspect_ratios
+                .iter()
+                .any(|r| r.is_nan() || *r <= 0.0)
+        {
+            return Err(Error::config(
+                "rpn.aspect_ratios",
+                "needs at least one positive ratio",
+            ));
+        }
+        if self
+            .rpn
+            .anchor_sizes
+            .iter()
+            .any(|s| s.is_nan() || *s <= 0.0)
+        {
+            return Err(Error::config("rpn.anchor_sizes", "sizes must be positive"));
+        }
+        if self.rpn.bg_iou.is_nan() || self.rpn.fg_iou.is_nan() || self.rpn.bg_iou > self.rpn.fg_iou
+        {
+            return Err(Error::config("rpn.bg_iou", "must not exceed rpn.fg_iou"));
+        }
+        Ok(())
+    }
+}
+
+impl Default for Config {
+    /// [`Config::small`].
+    fn default() -> Self {
+        Self::small()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_roundtrip() -> anyhow::Result<()> {
+        for name in ["small", "paper", "tiny"] {
+            let c = Config::preset(name)?;
+            c.validate()?;
+            let back: Config = serde_json::from_str(&serde_json::to_string(&c)?)?;
+            assert_eq!(back, c);
+        }
+        assert_eq!(Config::small().voxel_embed_channels(), 49);
+        assert_eq!(Config::paper().backbone.out_channels(3), 2048);
+        assert!(Config::preset("huge").is_err());
+        let mut bad = Config::small();
+        bad.roi.voxel_reduce = 10;
+        assert!(bad.validate().is_err());
+        Ok(())
+    }
+}

@@ -1,0 +1,372 @@
+//! Training and validation data: annotated frames from generated scenes,
+//! augmentation, input tensors and per-image targets.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use candle_core::{Device, Tensor};
+use motfront::io::SceneDir;
+use motfront::{Class, Sequence, VoxelGrid};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::InputKind;
+use crate::rpn::Box4;
+use crate::{Error, Result};
+
+/// One ground-truth object of a frame.
+#[derive(Clone, Debug)]
+pub struct GtObject {
+    /// Instance id (the value in the instance image).
+    pub instance_id: u32,
+    /// Class.
+    pub class: Class,
+    /// Its 32³ NOCS occupancy grid.
+    pub voxels: Arc<VoxelGrid>,
+}
+
+/// A frame with everything the losses need.
+#[derive(Clone, Debug)]
+pub struct Annotated {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// 8-bit RGB, `3·w·h`.
+    pub rgb: Vec<u8>,
+    /// Depth (m), `w·h`.
+    pub depth: Vec<f32>,
+    /// Instance ids, `w·h`.
+    pub instance: Vec<u16>,
+    /// 16-bit NOCS, `3·w·h`.
+    pub nocs: Vec<u16>,
+    /// The scene's objects.
+    pub objects: Vec<GtObject>,
+}
+
+/// Augmentation ranges.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AugmentConfig {
+    /// Brightness, contrast and saturation factors are drawn from
+    /// `[1 − j, 1 + j]`. Default 0.2.
+    pub color_jitter: f32,
+    /// Scale factor drawn from `[1 − s, 1 + s]` about the image centre
+    /// (nearest neighbour, same output size). Default 0.1.
+    pub scale_jitter: f32,
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        Self {
+            color_jitter: 0.2,
+            scale_jitter: 0.1,
+        }
+    }
+}
+
+/// Scales and colour-jitters a frame (labels move with the pixels).
+pub fn augment<R: Rng>(a: &Annotated, cfg: &AugmentConfig, rng: &mut R) -> Annotated {
+    let (w, h) = (a.width as usize, a.height as usize);
+    let mut out = a.clone();
+    if cfg.scale_jitter > 0.0 {
+        let s = 1.0 + rng.random_range(-cfg.scale_jitter..=cfg.scale_jitter);
+        let (cx, cy) = (w as f32 / 2.0, h as f32 / 2.0);
+        for y in 0..h {
+            let sy = (cy + (y as f32 + 0.5 - cy) / s).floor();
+            for x in 0..w {
+                let sx = (cx + (x as f32 + 0.5 - cx) / s).floor();
+                let o = y * w + x;
+                if sx >= 0.0 && sy >= 0.0 && (sx as usize) < w && (sy as usize) < h {
+                    let i = sy as usize * w + sx as usize;
+                    out.rgb[3 * o..3 * o + 3].copy_from_slice(&a.rgb[3 * i..3 * i + 3]);
+                    out.nocs[3 * o..3 * o + 3].copy_from_slice(&a.nocs[3 * i..3 * i + 3]);
+                    out.depth[o] = a.depth[i];
+                    out.instance[o] = a.instance[i];
+                } else {
+                    out.rgb[3 * o..3 * o + 3].fill(0);
+                    out.nocs[3 * o..3 * o + 3].fill(0);
+                    out.depth[o] = 0.0;
+                    out.instance[o] = 0;
+                }
+            }
+        }
+    }
+    if cfg.color_jitter > 0.0 {
+        let j = cfg.color_jitter;
+        let b = 1.0 + rng.random_range(-j..=j);
+        let c = 1.0 + rng.random_range(-j..=j);
+        let s = 1.0 + rng.random_range(-j..=j);
+        let mean = out.rgb.iter().map(|&v| f32::from(v)).sum::<f32>() / out.rgb.len().max(1) as f32;
+        for px in out.rgb.chunks_exact_mut(3) {
+            let g = (f32::from(px[0]) + f32::from(px[1]) + f32::from(px[2])) / 3.0;
+            for v in px.iter_mut() {
+                let sat = g + s * (f32::from(*v) - g);
+                let con = mean + c * (sat - mean);
+                *v = (con * b).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    out
+}
+
+/// Network input `(C, H, W)`: RGB as `(v/255 − 0.5)/0.25`, depth (RGB-D) as
+/// `(d − 2.5)/1.5` metres.
+pub fn input_tensor(
+    w: u32,
+    h: u32,
+    rgb: &[u8],
+    depth: Option<&[f32]>,
+    kind: InputKind,
+    dev: &Device,
+) -> Result<Tensor> {
+    let n = w as usize * h as usize;
+    if rgb.len() != 3 * n {
+        return Err(Error::input(
+            "rgb",
+            format!("{} bytes for a {w}×{h} image (want {})", rgb.len(), 3 * n),
+        ));
+    }
+    let c = kind.channels();
+    let mut v = vec![0f32; c * n];
+    for i in 0..n {
+        for k in 0..3 {
+            v[k * n + i] = (f32::from(rgb[3 * i + k]) / 255.0 - 0.5) / 0.25;
+        }
+    }
+    if kind == InputKind::Rgbd {
+        let d = depth.ok_or_else(|| {
+            Error::input(
+                "depth",
+                "the model takes RGB-D input, but no depth was given",
+            )
+        })?;
+        if d.len() != n {
+            return Err(Error::input(
+                "depth",
+                format!("{} values for a {w}×{h} image", d.len()),
+            ));
+        }
+        for i in 0..n {
+            v[3 * n + i] = (if d[i].is_finite() { d[i] } else { 0.0 } - 2.5) / 1.5;
+        }
+    }
+    Ok(Tensor::from_vec(v, (c, h as usize, w as usize), dev)?)
+}
+
+/// Per-image targets.
+#[derive(Clone, Debug)]
+pub struct Targets {
+    /// Boxes of the kept objects (tight around their visible pixels).
+    pub boxes: Vec<Box4>,
+    /// Their class indices 0..7.
+    pub classes: Vec<usize>,
+    /// Whether each is symmetric about NOCS Y (tables).
+    pub symmetric: Vec<bool>,
+    /// `(G, 4, H, W)`: channel 0 the instance mask, 1..4 its NOCS in [0, 1]
+    /// times the mask (RoIAligned into mask and NOCS targets).
+    pub stack: Tensor,
+    /// `(G, 32768)` voxel occupancy.
+    pub voxels: Tensor,
+}
+
+/// The targets of a frame: objects with at least `min_pixels` visible pixels.
+pub fn targets(a: &Annotated, min_pixels: usize, dev: &Device) -> Result<Targets> {
+    let (w, h) = (a.width as usize, a.height as usize);
+    let n = w * h;
+    let mut stats: HashMap<u16, (usize, usize, usize, usize, usize)> = HashMap::new();
+    for y in 0..h {
+        for x in 0..w {
+            let id = a.instance[y * w + x];
+            if id == 0 {
+                continue;
+            }
+            let e = stats.entry(id).or_insert((0, x, y, x, y));
+            e.0 += 1;
+            e.1 = e.1.min(x);
+            e.2 = e.2.min(y);
+            e.3 = e.3.max(x);
+            e.4 = e.4.max(y);
+        }
+    }
+    let mut boxes = Vec::new();
+    let mut classes = Vec::new();
+    let mut symmetric = Vec::new();
+    let mut stack = Vec::new();
+    let mut vox = Vec::new();
+    for o in &a.objects {
+        let Ok(id) = u16::try_from(o.instance_id) else {
+            continue;
+        };
+        let Some(&(count, x0, y0, x1, y1)) = stats.get(&id) else {
+            continue;
+        };
+        if count < min_pixels.max(1) {
+            continue;
+        }
+        boxes.push([x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32]);
+        classes.push(o.class.index());
+        symmetric.push(o.class.default_symmetric());
+        let base = stack.len();
+        stack.resize(base + 4 * n, 0f32);
+        for i in 0..n {
+            if a.instance[i] == id {
+                stack[base + i] = 1.0;
+                for k in 0..3 {
+                    stack[base + (k + 1) * n + i] = f32::from(a.nocs[3 * i + k]) / 65535.0;
+                }
+            }
+        }
+        vox.extend(o.voxels.data.iter().map(|&v| f32::from(v.min(1))));
+    }
+    let g = boxes.len();
+    Ok(Targets {
+        boxes,
+        classes,
+        symmetric,
+        stack: Tensor::from_vec(stack, (g, 4, h, w), dev)?,
+        voxels: Tensor::from_vec(vox, (g, 32 * 32 * 32), dev)?,
+    })
+}
+
+/// A scene folder opened for reading, with its voxel grids.
+pub struct OpenScene {
+    /// Folder.
+    pub dir: SceneDir,
+    /// `scene.json`.
+    pub seq: Sequence,
+    voxels: HashMap<u32, Arc<VoxelGrid>>,
+}
+
+impl OpenScene {
+    /// Reads `scene.json` and every object's voxel grid.
+    pub fn open(path: &Path) -> Result<Self> {
+        let dir = SceneDir::new(path);
+        let seq = dir.read_sequence()?;
+        let mut voxels = HashMap::new();
+        for o in &seq.objects {
+            voxels.insert(o.instance_id, Arc::new(dir.read_voxels(o.instance_id)?));
+        }
+        Ok(Self { dir, seq, voxels })
+    }
+
+    /// Frame `index` with its annotations.
+    pub fn frame(&self, index: usize) -> Result<Annotated> {
+        let im = self.dir.read_frame(&self.seq, index)?;
+        let objects = self
+            .seq
+            .objects
+            .iter()
+            .filter_map(|o| {
+                self.voxels.get(&o.instance_id).map(|v| GtObject {
+                    instance_id: o.instance_id,
+                    class: o.class,
+                    voxels: v.clone(),
+                })
+            })
+            .collect();
+        Ok(Annotated {
+            width: im.width,
+            height: im.height,
+            rgb: im.rgb,
+            depth: im.depth,
+            instance: im.instance,
+            nocs: im.nocs,
+            objects,
+        })
+    }
+}
+
+/// The scene folders of a dataset split (`train`, `val`, `test`), in
+/// `dataset.json` order.
+pub fn split_dirs(root: &Path, split: &str) -> Result<Vec<PathBuf>> {
+    let idx = motfront::io::read_dataset_index(root)?;
+    let names = match split {
+        "train" => idx.splits.train,
+        "val" => idx.splits.val,
+        "test" => idx.splits.test,
+        _ => return Err(Error::input("split", format!("unknown split {split:?}"))),
+    };
+    Ok(names.into_iter().map(|n| root.join(n)).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn frame() -> Annotated {
+        let (w, h) = (8u32, 6u32);
+        let n = 48;
+        let mut a = Annotated {
+            width: w,
+            height: h,
+            rgb: (0..3 * n).map(|i| (i * 5 % 256) as u8).collect(),
+            depth: vec![2.0; n],
+            instance: vec![0; n],
+            nocs: vec![0; 3 * n],
+            objects: vec![GtObject {
+                instance_id: 3,
+                class: Class::Table,
+                voxels: Arc::new(VoxelGrid::default()),
+            }],
+        };
+        for y in 1..4 {
+            for x in 2..6 {
+                a.instance[y * 8 + x] = 3;
+                a.nocs[3 * (y * 8 + x)] = 65535;
+            }
+        }
+        a
+    }
+
+    #[test]
+    fn targets_have_tight_boxes_and_masked_nocs() -> anyhow::Result<()> {
+        let t = targets(&frame(), 5, &Device::Cpu)?;
+        assert_eq!(t.boxes, vec![[2.0, 1.0, 6.0, 4.0]]);
+        assert_eq!(t.classes, vec![Class::Table.index()]);
+        assert_eq!(t.symmetric, vec![true]);
+        assert_eq!(t.stack.dims(), &[1, 4, 6, 8]);
+        let s = t.stack.sum_all()?.to_scalar::<f32>()?;
+        assert_eq!(s, 24.0); // 12 mask pixels + 12 NOCS x = 1
+        assert!(targets(&frame(), 13, &Device::Cpu)?.boxes.is_empty());
+        Ok(())
+    }
+
+    #[test]
+    fn augmentation_is_seeded_and_moves_labels_with_pixels() {
+        let a = frame();
+        let cfg = AugmentConfig {
+            color_jitter: 0.2,
+            scale_jitter: 0.3,
+        };
+        let x = augment(&a, &cfg, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4));
+        let y = augment(&a, &cfg, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4));
+        assert_eq!(x.rgb, y.rgb);
+        assert_eq!(x.instance, y.instance);
+        // Wherever the instance is, the NOCS moved with it.
+        for i in 0..48 {
+            assert_eq!(x.instance[i] == 3, x.nocs[3 * i] == 65535);
+        }
+        let none = augment(
+            &a,
+            &AugmentConfig {
+                color_jitter: 0.0,
+                scale_jitter: 0.0,
+            },
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(4),
+        );
+        assert_eq!(none.rgb, a.rgb);
+    }
+
+    #[test]
+    fn input_tensor_checks_sizes() -> anyhow::Result<()> {
+        let a = frame();
+        let t = input_tensor(8, 6, &a.rgb, Some(&a.depth), InputKind::Rgbd, &Device::Cpu)?;
+        assert_eq!(t.dims(), &[4, 6, 8]);
+        assert!(input_tensor(8, 5, &a.rgb, None, InputKind::Rgb, &Device::Cpu).is_err());
+        assert!(input_tensor(8, 6, &a.rgb, None, InputKind::Rgbd, &Device::Cpu).is_err());
+        Ok(())
+    }
+}

@@ -1,0 +1,396 @@
+//! The [`Detector`]: a network with its weights, loading, saving and
+//! inference into [`motfront::Detection`]s.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use motfront::{Class, Detection, Mask};
+use rand::{Rng, SeedableRng};
+
+use crate::config::Config;
+use crate::data::input_tensor;
+use crate::forward::{infer, DetectOptions, RawDetection};
+use crate::model::DetectorNet;
+use crate::{Error, Result};
+
+/// Weights file name in a model folder.
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// Config file name in a model folder.
+pub const CONFIG_FILE: &str = "config.json";
+
+/// An RGB image, row-major `3·w·h` bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct Image<'a> {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// Pixels.
+    pub rgb: &'a [u8],
+}
+
+/// One frame of a batch.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameInput<'a> {
+    /// Frame index written into the detections.
+    pub frame: usize,
+    /// The image.
+    pub image: Image<'a>,
+    /// Depth (m), `w·h`; required by RGB-D models, ignored by RGB ones.
+    pub depth: Option<&'a [f32]>,
+}
+
+/// Detections of one frame with their RoI embeddings (same order), the
+/// feature the tracker's appearance term reads.
+#[derive(Clone, Debug)]
+pub struct FrameDetections {
+    /// Detections by descending score.
+    pub detections: Vec<Detection>,
+    /// One box-head embedding per detection.
+    pub embeddings: Vec<Vec<f32>>,
+}
+
+/// A Mask R-CNN with NOCS and voxel heads, ready to run.
+pub struct Detector {
+    cfg: Config,
+    net: DetectorNet,
+    varmap: VarMap,
+    device: Device,
+    /// Inference thresholds (ν = 0.35 by default).
+    pub options: DetectOptions,
+}
+
+impl Detector {
+    /// A freshly initialised network, deterministic in `seed`.
+    pub fn new(cfg: Config, seed: u64, device: &Device) -> Result<Self> {
+        cfg.validate()?;
+        let varmap = VarMap::new();
+        let net = DetectorNet::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, device))?;
+        seeded_init(&varmap, seed)?;
+        Ok(Self {
+            cfg,
+            net,
+            varmap,
+            device: device.clone(),
+            options: DetectOptions::default(),
+        })
+    }
+
+    /// Loads `config.json` and `model.safetensors` from a model folder.
+    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let cfg_path = dir.join(CONFIG_FILE);
+        let text = std::fs::read_to_string(&cfg_path).map_err(|source| Error::Io {
+            path: cfg_path.clone(),
+            source,
+        })?;
+        let cfg: Config = serde_json::from_str(&text).map_err(|source| Error::Json {
+            path: cfg_path.clone(),
+            source,
+        })?;
+        cfg.validate()?;
+        let mut varmap = VarMap::new();
+        let net = DetectorNet::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, device))?;
+        let w = dir.join(WEIGHTS_FILE);
+        if !w.is_file() {
+            return Err(Error::Model {
+                path: w,
+                message: "no weights file".into(),
+            });
+        }
+        varmap.load(&w).map_err(|e| Error::Model {
+            path: w.clone(),
+            message: e.to_string(),
+        })?;
+        Ok(Self {
+            cfg,
+            net,
+            varmap,
+            device: device.clone(),
+            options: DetectOptions::default(),
+        })
+    }
+
+    /// The shipped default model (`models/default/detector`), looked up at
+    /// `$MOT_DETECTOR_MODEL`, then next to the executable's workspace, then in
+    /// the source tree this crate was built from. No network access.
+    pub fn load_default(device: &Device) -> Result<Self> {
+        let dir = default_model_dir().ok_or_else(|| Error::Model {
+            path: PathBuf::from("models/default/detector"),
+            message: "default model not found".into(),
+        })?;
+        Self::load(&dir, device)
+    }
+
+    /// Writes `config.json` and `model.safetensors` atomically into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+            path: dir.into(),
+            source,
+        })?;
+        let json = serde_json::to_vec_pretty(&self.cfg).map_err(|source| Error::Json {
+            path: dir.join(CONFIG_FILE),
+            source,
+        })?;
+        motfront::io::write_atomic(&dir.join(CONFIG_FILE), &json)?;
+        save_varmap_atomic(&self.varmap, &dir.join(WEIGHTS_FILE))
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The network.
+    pub fn net(&self) -> &DetectorNet {
+        &self.net
+    }
+
+    /// The weights (trainable parameters and BatchNorm statistics).
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Detects objects in one image (depth only for RGB-D models). No
+    /// ground truth is used.
+    pub fn detect(&self, rgb: &Image<'_>, depth: Option<&[f32]>) -> Result<Vec<Detection>> {
+        let mut out = self.detect_batch(&[FrameInput {
+            frame: 0,
+            image: *rgb,
+            depth,
+        }])?;
+        Ok(out.pop().map(|f| f.detections).unwrap_or_default())
+    }
+
+    /// Detects objects in a batch of same-size frames (one forward pass).
+    pub fn detect_batch(&self, frames: &[FrameInput<'_>]) -> Result<Vec<FrameDetections>> {
+        let Some(first) = frames.first() else {
+            return Ok(Vec::new());
+        };
+        let (w, h) = (first.image.width, first.image.height);
+        let mut ts = Vec::with_capacity(frames.len());
+        for (i, f) in frames.iter().enumerate() {
+            if (f.image.width, f.image.height) != (w, h) {
+                return Err(Error::input(
+                    format!("frames[{i}]"),
+                    format!(
+                        "{}×{} differs from the batch's {w}×{h}",
+                        f.image.width, f.image.height
+                    ),
+                ));
+            }
+            ts.push(input_tensor(
+                w,
+                h,
+                f.image.rgb,
+                f.depth,
+                self.cfg.input,
+                &self.device,
+            )?);
+        }
+        let raw = infer(&self.net, &self.cfg, &Tensor::stack(&ts, 0)?, &self.options)?;
+        raw.into_iter()
+            .zip(frames)
+            .map(|(dets, f)| {
+                let mut out = FrameDetections {
+                    detections: Vec::new(),
+                    embeddings: Vec::new(),
+                };
+                for d in dets {
+                    out.detections.push(to_detection(
+                        &d,
+                        f.frame,
+                        w,
+                        h,
+                        self.options.mask_threshold,
+                    )?);
+                    out.embeddings.push(d.embedding);
+                }
+                Ok(out)
+            })
+            .collect()
+    }
+}
+
+/// Where the default model is, if anywhere.
+pub fn default_model_dir() -> Option<PathBuf> {
+    let ok = |p: &Path| p.join(WEIGHTS_FILE).is_file() && p.join(CONFIG_FILE).is_file();
+    if let Some(p) = std::env::var_os("MOT_DETECTOR_MODEL").map(PathBuf::from) {
+        if ok(&p) {
+            return Some(p);
+        }
+    }
+    let rel = Path::new("models").join("default").join("detector");
+    if let Ok(exe) = std::env::current_exe() {
+        for anc in exe.ancestors().skip(1).take(4) {
+            let p = anc.join(&rel);
+            if ok(&p) {
+                return Some(p);
+            }
+        }
+    }
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("..")
+        .join(&rel);
+    ok(&src).then_some(src)
+}
+
+/// Saves a VarMap to `path` through a temporary file and a rename.
+pub fn save_varmap_atomic(varmap: &VarMap, path: &Path) -> Result<()> {
+    let tmp = path.with_extension("safetensors.tmp");
+    varmap.save(&tmp)?;
+    std::fs::rename(&tmp, path).map_err(|source| Error::Io {
+        path: path.into(),
+        source,
+    })
+}
+
+/// Re-initialises every variable from a ChaCha stream seeded by `seed`, in
+/// name order, so that the same seed gives the same network on any
+/// machine: Kaiming-normal weights (std 0.01 for the class and objectness
+/// predictors, 0.001 for box deltas), zero biases, unit norm scales,
+/// BatchNorm statistics at mean 0, variance 1.
+pub fn seeded_init(varmap: &VarMap, seed: u64) -> Result<()> {
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| Error::config("varmap", "lock poisoned"))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    for name in names {
+        let var = &data[name];
+        let shape = var.shape().clone();
+        let n = shape.elem_count();
+        let dims = shape.dims().to_vec();
+        let leaf = name.rsplit('.').next().unwrap_or("");
+        let values: Vec<f32> = if leaf == "running_var" {
+            vec![1.0; n]
+        } else if leaf == "bias" || leaf == "running_mean" {
+            vec![0.0; n]
+        } else if dims.len() == 1 {
+            vec![1.0; n]
+        } else {
+            let std = if name.contains("cls_logits") || name.contains("objectness") {
+                0.01
+            } else if name.contains("bbox_pred") || name.contains("rpn.deltas") {
+                0.001
+            } else {
+                (2.0 / (n / dims[0]).max(1) as f64).sqrt()
+            };
+            (0..n).map(|_| (normal(&mut rng) * std) as f32).collect()
+        };
+        var.set(&Tensor::from_vec(values, shape, var.device())?.to_dtype(var.dtype())?)?;
+    }
+    Ok(())
+}
+
+fn normal<R: Rng>(rng: &mut R) -> f64 {
+    // Box-Muller.
+    let u1: f64 = rng.random::<f64>().max(1e-12);
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// The integer pixel box covering `b`, clipped to the image: `(x0, y0, x1, y1)`, max exclusive.
+pub(crate) fn pixel_box(b: &[f32; 4], w: u32, h: u32) -> (u32, u32, u32, u32) {
+    let x0 = b[0].floor().clamp(0.0, w as f32) as u32;
+    let y0 = b[1].floor().clamp(0.0, h as f32) as u32;
+    let x1 = (b[2].ceil().clamp(0.0, w as f32) as u32).max(x0 + 1).min(w);
+    let y1 = (b[3].ceil().clamp(0.0, h as f32) as u32).max(y0 + 1).min(h);
+    (x0, y0, x1.max(x0), y1.max(y0))
+}
+
+/// Resizes the 28×28 mask and NOCS patches onto the detection's pixel box
+/// with RoIAlign (one sample per pixel centre) and builds the Detection.
+fn to_detection(
+    d: &RawDetection,
+    frame: usize,
+    w: u32,
+    h: u32,
+    mask_threshold: f32,
+) -> Result<Detection> {
+    let (x0, y0, x1, y1) = pixel_box(&d.bbox, w, h);
+    let (pw, ph) = ((x1 - x0) as usize, (y1 - y0) as usize);
+    let mut patch = Vec::with_capacity(4 * 784);
+    patch.extend_from_slice(&d.mask28);
+    patch.extend_from_slice(&d.nocs28);
+    let feat = Tensor::from_vec(patch, (1, 4, 28, 28), &Device::Cpu)?;
+    let (bw, bh) = (
+        (d.bbox[2] - d.bbox[0]).max(1e-3),
+        (d.bbox[3] - d.bbox[1]).max(1e-3),
+    );
+    let to_u = |x: f32| (x - d.bbox[0]) / bw * 28.0;
+    let to_v = |y: f32| (y - d.bbox[1]) / bh * 28.0;
+    let roi = Tensor::from_vec(
+        vec![
+            0f32,
+            to_u(x0 as f32),
+            to_v(y0 as f32),
+            to_u(x1 as f32),
+            to_v(y1 as f32),
+        ],
+        (1, 5),
+        &Device::Cpu,
+    )?;
+    let cfg = nn_ops::RoiAlignConfig {
+        output_size: (ph.max(1), pw.max(1)),
+        spatial_scale: 1.0,
+        sampling_ratio: 1,
+        aligned: true,
+    };
+    let out = nn_ops::roi_align(&feat, &roi, &cfg)?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
+    let n = pw * ph;
+    let mask = Mask {
+        x0,
+        y0,
+        width: pw as u32,
+        height: ph as u32,
+        data: out[..n].iter().map(|&p| p >= mask_threshold).collect(),
+    };
+    let nocs = (0..n)
+        .map(|i| [out[n + i] - 0.5, out[2 * n + i] - 0.5, out[3 * n + i] - 0.5])
+        .collect();
+    let class = Class::ALL
+        .get(d.class)
+        .copied()
+        .ok_or_else(|| Error::input("class", format!("index {}", d.class)))?;
+    Ok(Detection {
+        frame,
+        class,
+        score: d.score,
+        bbox_2d: d.bbox,
+        mask: Some(mask),
+        nocs: Some(nocs),
+        voxels: Some(d.voxels.clone()),
+        pose: None,
+        gt_instance: None,
+    })
+}
+
+/// Evaluation only: the paper's κ filter, which drops detections whose best
+/// IoU with a ground-truth box is below `kappa`. It reads ground truth, so
+/// it must never run in tracking; it exists for reproducing the paper's
+/// evaluation protocol.
+pub fn evaluation_only_gt_iou_filter(
+    detections: Vec<Detection>,
+    gt_boxes: &[[f32; 4]],
+    kappa: f32,
+) -> Vec<Detection> {
+    detections
+        .into_iter()
+        .filter(|d| {
+            gt_boxes
+                .iter()
+                .any(|g| nn_ops::boxes::iou(&d.bbox_2d, g) >= kappa)
+        })
+        .collect()
+}

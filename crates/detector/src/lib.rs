@@ -1,0 +1,38 @@
+//! Mask R-CNN with NOCS and voxel heads, after the paper's detection stage:
+//! a ResNet-like backbone with an FPN, an RPN, and RoI heads for boxes and
+//! classes, 28×28 masks, 28×28 NOCS maps and 32³ voxel occupancy, all in
+//! candle, sized by [`Config`] presets (`small` for the CPU, `paper` for a
+//! GPU).
+//!
+//! ```
+//! use candle_core::Device;
+//! use detector::{Config, Detector, Image};
+//!
+//! let det = Detector::new(Config::tiny(), 0, &Device::Cpu)?;
+//! let rgb = vec![128u8; 3 * 64 * 48];
+//! let dets = det.detect(&Image { width: 64, height: 48, rgb: &rgb }, None)?;
+//! assert!(dets.iter().all(|d| d.score > 0.35 && d.mask.is_some()));
+//! # Ok::<(), detector::Error>(())
+//! ```
+
+mod config;
+mod detector;
+mod error;
+
+pub mod data;
+pub mod eval;
+pub mod forward;
+pub mod losses;
+pub mod model;
+pub mod rpn;
+pub mod train;
+
+pub use config::{
+    BackboneConfig, BlockKind, Config, InputKind, LossWeights, RoiConfig, RpnConfig, NUM_CLASSES,
+};
+pub use detector::{
+    default_model_dir, evaluation_only_gt_iou_filter, save_varmap_atomic, seeded_init, Detector,
+    FrameDetections, FrameInput, Image, CONFIG_FILE, WEIGHTS_FILE,
+};
+pub use error::{Error, Result};
+pub use forward::{DetectOptions, LossValues};

@@ -1,0 +1,446 @@
+//! The network: ResNet-like backbone, FPN, RPN head and the four RoI heads.
+
+use candle_core::{Module, Result, Tensor, D};
+use candle_nn::{BatchNormConfig, ConvTranspose2dConfig, GroupNorm, Linear, VarBuilder};
+use nn_ops::{BatchNorm3d, Conv2d, ConvConfig, ConvTranspose3d, FpnLevels, RoiAlignConfig};
+
+use crate::config::{BlockKind, Config, NUM_CLASSES};
+
+fn conv(
+    cin: usize,
+    cout: usize,
+    k: usize,
+    stride: usize,
+    bias: bool,
+    vb: VarBuilder,
+) -> Result<Conv2d> {
+    let cfg = ConvConfig {
+        padding: k / 2,
+        stride,
+        bias,
+        ..Default::default()
+    };
+    Conv2d::new(cin, cout, k, cfg, vb)
+}
+
+fn groups(c: usize) -> usize {
+    [8, 4, 2, 1].into_iter().find(|g| c % g == 0).unwrap_or(1)
+}
+
+fn gn(c: usize, vb: VarBuilder) -> Result<GroupNorm> {
+    candle_nn::group_norm(groups(c), c, 1e-5, vb)
+}
+
+/// Convolution, GroupNorm, optional ReLU.
+struct ConvGn {
+    conv: Conv2d,
+    norm: GroupNorm,
+}
+
+impl ConvGn {
+    fn new(cin: usize, cout: usize, k: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            conv: conv(cin, cout, k, stride, false, vb.pp("conv"))?,
+            norm: gn(cout, vb.pp("norm"))?,
+        })
+    }
+    fn forward(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
+        let y = self.norm.forward(&self.conv.forward(x)?)?;
+        if relu {
+            y.relu()
+        } else {
+            Ok(y)
+        }
+    }
+}
+
+struct Block {
+    convs: Vec<ConvGn>,
+    shortcut: Option<ConvGn>,
+}
+
+impl Block {
+    fn new(
+        kind: BlockKind,
+        cin: usize,
+        width: usize,
+        stride: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let (convs, cout) = match kind {
+            BlockKind::Basic => (
+                vec![
+                    ConvGn::new(cin, width, 3, stride, vb.pp("c1"))?,
+                    ConvGn::new(width, width, 3, 1, vb.pp("c2"))?,
+                ],
+                width,
+            ),
+            BlockKind::Bottleneck => (
+                vec![
+                    ConvGn::new(cin, width, 1, 1, vb.pp("c1"))?,
+                    ConvGn::new(width, width, 3, stride, vb.pp("c2"))?,
+                    ConvGn::new(width, width * 4, 1, 1, vb.pp("c3"))?,
+                ],
+                width * 4,
+            ),
+        };
+        let shortcut = if stride != 1 || cin != cout {
+            Some(ConvGn::new(cin, cout, 1, stride, vb.pp("down"))?)
+        } else {
+            None
+        };
+        Ok(Self { convs, shortcut })
+    }
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut y = x.clone();
+        let last = self.convs.len() - 1;
+        for (i, c) in self.convs.iter().enumerate() {
+            y = c.forward(&y, i != last)?;
+        }
+        let s = match &self.shortcut {
+            Some(d) => d.forward(x, false)?,
+            None => x.clone(),
+        };
+        (y + s)?.relu()
+    }
+}
+
+/// Backbone plus FPN. `(N, C_in, H, W)` → P2..P5, each `(N, F, ⌈H/2^l⌉, ⌈W/2^l⌉)`.
+pub struct Backbone {
+    stem: [ConvGn; 2],
+    stages: Vec<Vec<Block>>,
+    lateral: Vec<Conv2d>,
+    output: Vec<Conv2d>,
+}
+
+impl Backbone {
+    /// Builds the backbone and FPN under `vb` (`backbone.*`, `fpn.*`).
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let b = &cfg.backbone;
+        let vbb = vb.pp("backbone");
+        let stem = [
+            ConvGn::new(cfg.input.channels(), b.stem, 3, 2, vbb.pp("stem0"))?,
+            ConvGn::new(b.stem, b.stem, 3, 2, vbb.pp("stem1"))?,
+        ];
+        let mut cin = b.stem;
+        let mut stages = Vec::new();
+        for s in 0..4 {
+            let mut blocks = Vec::new();
+            for k in 0..b.blocks[s] {
+                let stride = if s > 0 && k == 0 { 2 } else { 1 };
+                blocks.push(Block::new(
+                    b.block,
+                    cin,
+                    b.widths[s],
+                    stride,
+                    vbb.pp(format!("layer{}.{k}", s + 1)),
+                )?);
+                cin = b.out_channels(s);
+            }
+            stages.push(blocks);
+        }
+        let f = cfg.fpn_channels;
+        let vbf = vb.pp("fpn");
+        let mut lateral = Vec::new();
+        let mut output = Vec::new();
+        for s in 0..4 {
+            lateral.push(conv(
+                b.out_channels(s),
+                f,
+                1,
+                1,
+                true,
+                vbf.pp(format!("lateral{}", s + 2)),
+            )?);
+            output.push(conv(f, f, 3, 1, true, vbf.pp(format!("output{}", s + 2)))?);
+        }
+        Ok(Self {
+            stem,
+            stages,
+            lateral,
+            output,
+        })
+    }
+
+    /// The FPN levels P2..P5 of a batch.
+    pub fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>> {
+        let mut y = self.stem[1].forward(&self.stem[0].forward(x, true)?, true)?;
+        let mut cs = Vec::with_capacity(4);
+        for stage in &self.stages {
+            for b in stage {
+                y = b.forward(&y)?;
+            }
+            cs.push(y.clone());
+        }
+        let mut ps: Vec<Tensor> = vec![Tensor::zeros(1, x.dtype(), x.device())?; 4];
+        let mut top = self.lateral[3].forward(&cs[3])?;
+        ps[3] = self.output[3].forward(&top)?;
+        for l in (0..3).rev() {
+            let lat = self.lateral[l].forward(&cs[l])?;
+            let (_, _, h, w) = lat.dims4()?;
+            // 2× nearest upsampling (integer factor, so it has a backward),
+            // cropped to the finer level (⌈h/2⌉·2 ≥ h).
+            let (_, _, th, tw) = top.dims4()?;
+            let up = top
+                .upsample_nearest2d(2 * th, 2 * tw)?
+                .narrow(2, 0, h)?
+                .narrow(3, 0, w)?;
+            top = (lat + up)?;
+            ps[l] = self.output[l].forward(&top)?;
+        }
+        Ok(ps)
+    }
+}
+
+/// RPN head, shared over levels: per level `(N, F, H, W)` → objectness
+/// logits `(N, H·W·A)` and deltas `(N, H·W·A, 4)`, anchors in `(y, x, a)` order.
+pub struct RpnHead {
+    conv: Conv2d,
+    objectness: Conv2d,
+    deltas: Conv2d,
+    anchors_per_loc: usize,
+}
+
+impl RpnHead {
+    /// Builds the head under `vb` (`rpn.*`).
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let f = cfg.fpn_channels;
+        let a = cfg.rpn.aspect_ratios.len();
+        Ok(Self {
+            conv: conv(f, f, 3, 1, true, vb.pp("conv"))?,
+            objectness: conv(f, a, 1, 1, true, vb.pp("objectness"))?,
+            deltas: conv(f, 4 * a, 1, 1, true, vb.pp("deltas"))?,
+            anchors_per_loc: a,
+        })
+    }
+
+    /// Objectness logits and deltas of one level.
+    pub fn forward(&self, p: &Tensor) -> Result<(Tensor, Tensor)> {
+        let (n, _, h, w) = p.dims4()?;
+        let a = self.anchors_per_loc;
+        let t = self.conv.forward(p)?.relu()?;
+        let obj = self
+            .objectness
+            .forward(&t)?
+            .permute((0, 2, 3, 1))?
+            .reshape((n, h * w * a))?;
+        let del = self
+            .deltas
+            .forward(&t)?
+            .reshape((n, a, 4, h, w))?
+            .permute((0, 3, 4, 1, 2))?
+            .reshape((n, h * w * a, 4))?;
+        Ok((obj, del))
+    }
+}
+
+/// Box and class head on 7×7 RoI features.
+///
+/// # Shapes
+/// `(K, F, 7, 7)` → class logits `(K, 8)` (0 = background), class-agnostic
+/// deltas `(K, 4)` (weights `[10, 10, 5, 5]`), embedding `(K, box_hidden)`.
+pub struct BoxHead {
+    fc1: Linear,
+    fc2: Linear,
+    cls: Linear,
+    bbox: Linear,
+}
+
+impl BoxHead {
+    /// Builds the head under `vb` (`box_head.*`).
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let f = cfg.fpn_channels;
+        let h = cfg.roi.box_hidden;
+        Ok(Self {
+            fc1: candle_nn::linear(f * 49, h, vb.pp("fc1"))?,
+            fc2: candle_nn::linear(h, h, vb.pp("fc2"))?,
+            cls: candle_nn::linear(h, NUM_CLASSES + 1, vb.pp("cls_logits"))?,
+            bbox: candle_nn::linear(h, 4, vb.pp("bbox_pred"))?,
+        })
+    }
+
+    /// Logits, deltas and the embedding.
+    pub fn forward(&self, x: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+        let e = x
+            .flatten_from(1)?
+            .apply(&self.fc1)?
+            .relu()?
+            .apply(&self.fc2)?
+            .relu()?;
+        Ok((e.apply(&self.cls)?, e.apply(&self.bbox)?, e))
+    }
+}
+
+/// A mask-style head: 3×3 convs on 14×14, a 2× transposed conv, a 1×1
+/// predictor. `(K, F, 14, 14)` → `(K, out, 28, 28)` (raw, no activation).
+pub struct MaskLikeHead {
+    convs: Vec<Conv2d>,
+    up: candle_nn::ConvTranspose2d,
+    pred: Conv2d,
+}
+
+impl MaskLikeHead {
+    /// Builds a head with `out` output channels under `vb`.
+    pub fn new(cfg: &Config, out: usize, vb: VarBuilder) -> Result<Self> {
+        let f = cfg.fpn_channels;
+        let convs = (0..cfg.roi.mask_convs)
+            .map(|i| conv(f, f, 3, 1, true, vb.pp(format!("conv{i}"))))
+            .collect::<Result<Vec<_>>>()?;
+        let up = candle_nn::conv_transpose2d(
+            f,
+            f,
+            2,
+            ConvTranspose2dConfig {
+                stride: 2,
+                ..Default::default()
+            },
+            vb.pp("up"),
+        )?;
+        Ok(Self {
+            convs,
+            up,
+            pred: conv(f, out, 1, 1, true, vb.pp("pred"))?,
+        })
+    }
+
+    /// Raw 28×28 outputs.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut y = x.clone();
+        for c in &self.convs {
+            y = c.forward(&y)?.relu()?;
+        }
+        self.pred.forward(&self.up.forward(&y)?.relu()?)
+    }
+}
+
+/// Voxel head: 14×14 RoI features → 1×1 reduction → reshape to `C×4³` →
+/// transposed 3D convs with BatchNorm3d → 32³ occupancy logits.
+///
+/// # Shapes
+/// `(K, F, 14, 14)` → `(K, 32·32·32)` in [`motfront::VoxelGrid`] order.
+pub struct VoxelHead {
+    reduce: Conv2d,
+    up: [ConvTranspose3d; 3],
+    bn: [BatchNorm3d; 2],
+    embed: usize,
+}
+
+impl VoxelHead {
+    /// Builds the head under `vb` (`voxel_head.*`).
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let f = cfg.fpn_channels;
+        let embed = cfg.voxel_embed_channels();
+        let [c1, c2] = cfg.roi.voxel_channels;
+        let t = ConvConfig {
+            stride: 2,
+            padding: 1,
+            ..Default::default()
+        };
+        let bn = BatchNormConfig::default();
+        Ok(Self {
+            reduce: conv(f, cfg.roi.voxel_reduce, 1, 1, true, vb.pp("reduce"))?,
+            up: [
+                ConvTranspose3d::new(embed, c1, 4, t, vb.pp("up0"))?,
+                ConvTranspose3d::new(c1, c2, 4, t, vb.pp("up1"))?,
+                ConvTranspose3d::new(c2, 1, 4, t, vb.pp("up2"))?,
+            ],
+            bn: [
+                BatchNorm3d::new(c1, bn, vb.pp("bn0"))?,
+                BatchNorm3d::new(c2, bn, vb.pp("bn1"))?,
+            ],
+            embed,
+        })
+    }
+
+    /// Logits; `train` selects batch statistics in the BatchNorm3d layers.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let k = x.dim(0)?;
+        let y = self
+            .reduce
+            .forward(x)?
+            .relu()?
+            .reshape((k, self.embed, 4, 4, 4))?;
+        let bn = |b: &BatchNorm3d, y: &Tensor| {
+            if train {
+                b.forward_train(y)
+            } else {
+                b.forward_eval(y)
+            }
+        };
+        let y = bn(&self.bn[0], &self.up[0].forward(&y)?)?.relu()?;
+        let y = bn(&self.bn[1], &self.up[1].forward(&y)?)?.relu()?;
+        self.up[2].forward(&y)?.reshape((k, 32 * 32 * 32))
+    }
+}
+
+/// The outputs of the per-RoI heads that need 14×14 features.
+pub struct MaskOutputs {
+    /// Mask logits `(K, 1, 28, 28)`.
+    pub mask_logits: Tensor,
+    /// NOCS in [0, 1] (sigmoid) `(K, 3, 28, 28)`; subtract 0.5 for NOCS.
+    pub nocs: Tensor,
+    /// Voxel logits `(K, 32768)`.
+    pub voxel_logits: Tensor,
+}
+
+/// The whole network.
+pub struct DetectorNet {
+    /// Backbone plus FPN.
+    pub backbone: Backbone,
+    /// RPN head.
+    pub rpn: RpnHead,
+    /// Box head.
+    pub box_head: BoxHead,
+    /// Mask head (class-agnostic, 1 channel).
+    pub mask_head: MaskLikeHead,
+    /// NOCS head (class-agnostic, 3 channels).
+    pub nocs_head: MaskLikeHead,
+    /// Voxel head.
+    pub voxel_head: VoxelHead,
+    /// FPN level assignment of RoIs.
+    pub levels: FpnLevels,
+}
+
+impl DetectorNet {
+    /// Builds every module from `vb`; the `pp` names are the checkpoint keys.
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            backbone: Backbone::new(cfg, vb.clone())?,
+            rpn: RpnHead::new(cfg, vb.pp("rpn"))?,
+            box_head: BoxHead::new(cfg, vb.pp("box_head"))?,
+            mask_head: MaskLikeHead::new(cfg, 1, vb.pp("mask_head"))?,
+            nocs_head: MaskLikeHead::new(cfg, 3, vb.pp("nocs_head"))?,
+            voxel_head: VoxelHead::new(cfg, vb.pp("voxel_head"))?,
+            levels: FpnLevels {
+                canonical_size: 112.0,
+                ..FpnLevels::default()
+            },
+        })
+    }
+
+    /// RoIAlign of `rois` `(K, 5)` over the FPN levels at `size`×`size`.
+    pub fn pool(&self, feats: &[Tensor], rois: &Tensor, size: usize) -> Result<Tensor> {
+        let cfg = RoiAlignConfig {
+            output_size: (size, size),
+            sampling_ratio: 2,
+            aligned: true,
+            spatial_scale: 1.0,
+        };
+        nn_ops::multi_level_roi_align(feats, rois, &self.levels, &cfg)
+    }
+
+    /// Mask, NOCS and voxel heads on `rois` `(K, 5)`.
+    pub fn mask_heads(&self, feats: &[Tensor], rois: &Tensor, train: bool) -> Result<MaskOutputs> {
+        let x = self.pool(feats, rois, 14)?;
+        Ok(MaskOutputs {
+            mask_logits: self.mask_head.forward(&x)?,
+            nocs: candle_nn::ops::sigmoid(&self.nocs_head.forward(&x)?)?,
+            voxel_logits: self.voxel_head.forward(&x, train)?,
+        })
+    }
+}
+
+/// Softmax over the last axis.
+pub(crate) fn softmax_last(x: &Tensor) -> Result<Tensor> {
+    candle_nn::ops::softmax(x, D::Minus1)
+}

@@ -1,0 +1,7 @@
+//! Public behaviour of the detector: head shapes, overfitting one image,
+//! checkpoint round trips, exact resume, and the default weights.
+
+mod common;
+mod heads;
+mod overfit;
+mod roundtrip;

@@ -1,0 +1,168 @@
+//! `mot train detector`: trains the Mask R-CNN with NOCS and voxel heads on
+//! a generated dataset's train split, validating on its val split.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
+use detector::train::{TrainConfig, Trainer};
+use detector::{Config, InputKind};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Input channels.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Input {
+    /// RGB.
+    Rgb,
+    /// RGB plus depth as a fourth channel.
+    Rgbd,
+}
+
+/// Arguments of `mot train detector`.
+#[derive(Debug, clap::Args)]
+pub struct DetectorArgs {
+    /// Dataset root (with `dataset.json`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Model preset: `small` (CPU) or `paper` (R50-FPN, GPU).
+    #[arg(long, default_value = "small")]
+    pub preset: String,
+    /// Input channels.
+    #[arg(long, value_enum, default_value = "rgb")]
+    pub input: Input,
+    /// Epochs.
+    #[arg(long, default_value_t = 10)]
+    pub epochs: usize,
+    /// Output model folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue from the checkpoint in `--out` exactly where it stopped.
+    #[arg(long)]
+    pub resume: bool,
+    /// Peak learning rate (AdamW, linear warmup, cosine decay).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Warmup steps.
+    #[arg(long, default_value_t = 200)]
+    pub warmup: u64,
+    /// Images per step.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Use every N-th frame of each training scene.
+    #[arg(long, default_value_t = 1)]
+    pub frame_stride: usize,
+    /// Use at most this many training scenes.
+    #[arg(long)]
+    pub max_scenes: Option<usize>,
+    /// Validation frames per epoch (0: none).
+    #[arg(long, default_value_t = 100)]
+    pub val_frames: usize,
+    /// Checkpoint every N steps.
+    #[arg(long, default_value_t = 200)]
+    pub checkpoint_every: u64,
+    /// Seed of the weights, data order, augmentation and sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Runs `mot train detector`.
+pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
+    let mut model = Config::preset(&a.preset)?;
+    model.input = match a.input {
+        Input::Rgb => InputKind::Rgb,
+        Input::Rgbd => InputKind::Rgbd,
+    };
+    let mut tc = TrainConfig {
+        epochs: a.epochs,
+        batch_size: a.batch,
+        lr: a.lr,
+        warmup_steps: a.warmup,
+        frame_stride: a.frame_stride,
+        max_scenes: a.max_scenes,
+        checkpoint_every: a.checkpoint_every,
+        seed: a.seed,
+        ..Default::default()
+    };
+    tc.eval.max_frames = a.val_frames;
+    let dev = candle_core::Device::Cpu;
+    let mut trainer =
+        Trainer::new(&a.data, model, tc, &a.out, a.resume, &dev).with_context(|| {
+            format!(
+                "setting up training from {} into {}",
+                a.data.display(),
+                a.out.display()
+            )
+        })?;
+    // Ctrl-C sets a flag; the trainer saves a checkpoint at the next step
+    // boundary and stops (the `ctrlc` crate: a portable SIGINT / console
+    // handler without unsafe code of ours).
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)) {
+            eprintln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
+        }
+    }
+    let spe = trainer.steps_per_epoch() as u64;
+    let total = spe * trainer.state.config.epochs as u64;
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
+            .context("progress template")?,
+    );
+    bar.set_position(trainer.state.global_step);
+    eprintln!(
+        "training {} ({} steps per epoch, {} epochs) into {}",
+        trainer.detector.config().preset,
+        spe,
+        trainer.state.config.epochs,
+        a.out.display()
+    );
+    let res = trainer.run(
+        &stop,
+        &mut |r| {
+            let l = &r.losses;
+            bar.set_position(r.global_step);
+            bar.set_message(format!(
+                "ep {} loss {:.3} (rpn {:.3}/{:.3} cls {:.3} box {:.3} mask {:.3} nocs {:.3} vox {:.3}) {:.2} img/s",
+                r.epoch, l.total, l.rpn_cls, l.rpn_box, l.cls, l.box_reg, l.mask, l.nocs, l.voxel, r.images_per_s
+            ));
+        },
+        &mut |e| {
+            let v = e.val.as_ref().map(|v| serde_json::to_string(v).unwrap_or_default()).unwrap_or_default();
+            bar.println(format!("epoch {} mean loss {:.4} val {v}", e.epoch, e.losses.total));
+        },
+    );
+    bar.finish_and_clear();
+    match res {
+        Ok(state) => {
+            eprintln!(
+                "done: {} steps in {:.0} s -> {}",
+                state.global_step,
+                state.elapsed_s,
+                a.out.display()
+            );
+            if let Some(v) = state.history.last().and_then(|h| h.val.as_ref()) {
+                println!("{}", serde_json::to_string_pretty(v)?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(detector::Error::Interrupted { step }) => {
+            eprintln!(
+                "interrupted at step {step}; checkpoint saved in {} (continue with --resume)",
+                a.out.display()
+            );
+            Ok(ExitCode::from(130))
+        }
+        Err(e) => Err(e).context("training the detector"),
+    }
+}
