@@ -385,3 +385,37 @@ fn the_config_is_recorded_in_scene_json() -> Result<()> {
     motfront::validate::check_sequence(std::path::Path::new("scene.json"), seq)?;
     Ok(())
 }
+
+#[test]
+fn stats_count_classes_and_moving_objects() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut objects = 0;
+    let mut moving = 0;
+    let mut chairs = 0;
+    for spec in &scenes()[..5] {
+        let sd = motfront::io::SceneDir::new(dir.path().join(&spec.sequence.name));
+        sd.write_sequence(&spec.sequence)?;
+        objects += spec.sequence.objects.len();
+        moving += spec.sequence.objects.iter().filter(|o| o.moving).count();
+        chairs += spec
+            .sequence
+            .objects
+            .iter()
+            .filter(|o| o.class == Class::Chair)
+            .count();
+    }
+    let st = motfront_gen::stats::dataset_stats(dir.path())?;
+    assert_eq!(st.scenes, 5);
+    assert_eq!(st.frames, 125);
+    assert_eq!(st.objects.values().sum::<usize>(), objects);
+    assert_eq!(st.moving.values().sum::<usize>(), moving);
+    assert_eq!(st.objects.get(&Class::Chair).copied().unwrap_or(0), chairs);
+    assert!((st.avg_moving() - moving as f64 / 5.0).abs() < 1e-12);
+    let table = st.to_string();
+    assert!(
+        table.contains("Num of wine coolers") && table.contains("Dataset size (num scenes)"),
+        "{table}"
+    );
+    assert!(motfront_gen::stats::dataset_stats(&dir.path().join("nope")).is_err());
+    Ok(())
+}
