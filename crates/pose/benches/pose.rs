@@ -36,6 +36,7 @@ fn detection(n: usize, seed: u64) -> Det {
     let mut nocs = Vec::with_capacity((side * side) as usize);
     let mut data = Vec::with_capacity((side * side) as usize);
     let half = [0.5, 0.3, 0.4];
+    let mut nocs_count = 0;
     for row in 0..side {
         for col in 0..side {
             let (u, v) = (f64::from(x0 + col), f64::from(y0 + row));
@@ -52,7 +53,8 @@ fn detection(n: usize, seed: u64) -> Det {
                 t0 = t0.max(lo);
                 t1 = t1.min(hi);
             }
-            let inside = data.len() < n && t0 <= t1 && t0 > 0.0;
+            let inside = nocs_count < n && t0 <= t1 && t0 > 0.0;
+            nocs_count += usize::from(inside);
             data.push(inside);
             if inside {
                 let p = o + d * t0;
@@ -88,7 +90,7 @@ fn pipeline(c: &mut Criterion) {
     let mut g = c.benchmark_group("estimate");
     {
         let n = 2000;
-        let det = detection(n * 3, 1); // the box covers about a third of a square crop
+        let det = detection(n, 1);
         let points = det.mask.data.iter().filter(|&&b| b).count();
         let input = PoseInput {
             depth: &det.depth,
@@ -104,11 +106,22 @@ fn pipeline(c: &mut Criterion) {
             est.correspondences.len(),
             est.inlier_ratio
         );
-        g.bench_with_input(
-            BenchmarkId::from_parameter(est.correspondences.len()),
-            &input,
-            |b, inp| b.iter(|| estimate(black_box(inp), &cfg)),
-        );
+        g.bench_with_input(BenchmarkId::new("total", n), &input, |b, inp| {
+            b.iter(|| estimate(black_box(inp), &cfg))
+        });
+        // The stages alone.
+        g.bench_with_input(BenchmarkId::new("backproject", n), &input, |b, inp| {
+            b.iter(|| pose::backproject(black_box(inp)))
+        });
+        let c = &est.correspondences;
+        let oc = pose::OutlierConfig::default();
+        g.bench_function(BenchmarkId::new("outlier_removal", n), |b| {
+            b.iter(|| pose::outlier::remove_outliers_paired(black_box(&c.nocs), &c.observed, &oc))
+        });
+        let rc = pose::RansacConfig::default();
+        g.bench_function(BenchmarkId::new("ransac_umeyama", n), |b| {
+            b.iter(|| pose::ransac(black_box(&c.nocs), &c.observed, &rc))
+        });
     }
     g.finish();
 }

@@ -14,7 +14,7 @@
 //! drives any relative eigengap above about 1e-5 to machine precision.
 //!
 //! Why this method (see also `docs/pose.md`):
-//! - it is a fixed chain of 4×4 batched matmuls, sums and one square root,
+//! - it is a fixed chain of 4×4 products, sums and one square root,
 //!   all of which candle differentiates, on every device and dtype;
 //! - it always yields a proper rotation: the reflection case of Umeyama's
 //!   SVD (the determinant correction) is built in, because Horn's method
@@ -32,7 +32,7 @@
 //! gradient flows only through the inliers chosen by the non-differentiable
 //! pipeline ([`crate::estimate`]).
 
-use candle_core::{DType, Device, Tensor, D};
+use candle_core::{DType, Device, Tensor};
 use motfront::Pose;
 use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
@@ -205,7 +205,13 @@ pub fn umeyama_batched_with(
     let a = nocs.broadcast_sub(&mu_n)?;
     let bo = observed.broadcast_sub(&mu_o)?;
     let var_n = a.sqr()?.broadcast_mul(&wn)?.sum((1, 2))?; // (B,)
-    let m = a.broadcast_mul(&wn)?.transpose(1, 2)?.matmul(&bo)?; // (B, 3, 3): Σ w a bᵀ
+                                                           // (B, 3, 3): Σ w a bᵀ. Batched products of tiny matrices are broadcast
+                                                           // multiplies and sums: a batched matmul costs one GEMM call per item.
+    let m = a
+        .broadcast_mul(&wn)?
+        .unsqueeze(3)?
+        .broadcast_mul(&bo.unsqueeze(2)?)?
+        .sum(1)?;
 
     // Horn's matrix, linear in M.
     let horn = constant(&HORN, (9, 16), dtype, dev)?;
@@ -222,7 +228,7 @@ pub fn umeyama_batched_with(
         .broadcast_add(&eye)?
         .affine(0.25, 0.0)?;
     for _ in 0..cfg.squarings {
-        let x2 = x.matmul(&x)?;
+        let x2 = bmm(&x, &x)?;
         let tr = x2.broadcast_mul(&eye)?.sum_keepdim((1, 2))?;
         x = x2.broadcast_div(&tr)?;
     }
@@ -232,9 +238,7 @@ pub fn umeyama_batched_with(
     // c = tr(R M) / var_n; t = μ_o − c R μ_n.
     let tr_rm = rotation.mul(&m.transpose(1, 2)?)?.sum((1, 2))?;
     let scale = tr_rm.div(&var_n.affine(1.0, eps)?)?;
-    let r_mu = rotation
-        .matmul(&mu_n.transpose(1, 2)?)?
-        .squeeze(D::Minus1)?; // (B, 3)
+    let r_mu = rotation.broadcast_mul(&mu_n)?.sum(2)?; // (B, 3)
     let translation = mu_o
         .squeeze(1)?
         .sub(&r_mu.broadcast_mul(&scale.unsqueeze(1)?)?)?;
@@ -260,6 +264,11 @@ pub fn symmetry_rotations(symmetry: Symmetry, dtype: DType, device: &Device) -> 
         }
     }
     Ok(Tensor::from_vec(v, (rots.len(), 3, 3), device)?.to_dtype(dtype)?)
+}
+
+/// Batched `a b` for tiny matrices: `(B, I, K) × (B, K, J) → (B, I, J)`.
+fn bmm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    a.unsqueeze(3)?.broadcast_mul(&b.unsqueeze(1)?)?.sum(2)
 }
 
 fn constant(

@@ -1,14 +1,14 @@
 //! The pipeline: back-projection, outlier removal, RANSAC, Umeyama, world pose.
 
 use motfront::io::u16_to_nocs;
-use motfront::{Camera, Class, Mask, Pose};
+use motfront::{Camera, Class, Detection, Mask, Pose};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::outlier::{remove_outliers_paired, OutlierConfig};
 use crate::ransac::{ransac, RansacConfig};
 use crate::symmetry::{Symmetry, SymmetryTable};
-use crate::umeyama::umeyama_subset;
+use crate::umeyama::{check_finite, umeyama_subset};
 use crate::{Error, Result};
 
 /// Where the NOCS values of the masked pixels come from.
@@ -35,6 +35,31 @@ pub struct PoseInput<'a> {
     pub camera: Camera,
     /// The detection's class (selects the symmetry).
     pub class: Class,
+}
+
+impl<'a> PoseInput<'a> {
+    /// The input of a [`Detection`] with a mask and a NOCS patch, in a
+    /// frame with depth map `depth` seen by `camera`.
+    ///
+    /// Errors: [`Error::BadInput`] when the detection lacks its mask or its
+    /// NOCS patch.
+    pub fn from_detection(det: &'a Detection, depth: &'a [f32], camera: Camera) -> Result<Self> {
+        let mask = det
+            .mask
+            .as_ref()
+            .ok_or_else(|| Error::bad_input("detection.mask", "the detection has no mask"))?;
+        let nocs = det
+            .nocs
+            .as_deref()
+            .ok_or_else(|| Error::bad_input("detection.nocs", "the detection has no NOCS patch"))?;
+        Ok(Self {
+            depth,
+            mask,
+            nocs: NocsSource::Patch(nocs),
+            camera,
+            class: det.class,
+        })
+    }
 }
 
 /// Pipeline parameters; the defaults are the paper's.
@@ -245,6 +270,8 @@ pub fn fit_correspondences(
             observed: observed.len(),
         });
     }
+    check_finite(nocs, "nocs")?;
+    check_finite(observed, "observed")?;
     let kept: Vec<usize> = match &cfg.outliers {
         Some(o) => remove_outliers_paired(nocs, observed, o)?,
         None => (0..nocs.len()).collect(),

@@ -50,11 +50,12 @@ impl OutlierConfig {
 /// Mean distance from each point to its `k` nearest other points (fewer
 /// when the cloud has fewer than `k + 1` points; 0 for a single point).
 ///
-/// Exact. Points are bucketed in a uniform grid whose cell size is chosen
-/// from the cloud's robust extent so that a point's neighbours usually lie
-/// in the 3×3×3 cells around it; a point whose `k`-th candidate is farther
-/// than the block's boundary (an isolated outlier, say) falls back to a
-/// linear scan. Cost is about `n·k` for surface clouds, `n²` at worst.
+/// Exact. Points are bucketed in a uniform grid whose cell size is the
+/// median `k`-th neighbour distance of a few sample points, so that a
+/// point's neighbours usually lie in the 3×3×3 cells around it. A point
+/// whose `k`-th candidate is farther than that block's boundary (an
+/// isolated outlier, say) searches wider blocks, then falls back to a
+/// linear scan. Cost is about `27·n·k` for surface clouds, `n²` at worst.
 pub fn knn_mean_distances(pts: &[Point3<f64>], k: usize) -> Vec<f64> {
     let n = pts.len();
     let k = k.min(n.saturating_sub(1));
@@ -75,47 +76,29 @@ pub fn knn_mean_distances(pts: &[Point3<f64>], k: usize) -> Vec<f64> {
                     continue;
                 }
                 // Candidates: every point of the (clipped) 3×3×3 block.
+                let cell = [cx, cy, cz];
+                let (lo, hi) = grid.block(cell, 1);
                 cand.clear();
-                let lo = [
-                    cx.saturating_sub(1),
-                    cy.saturating_sub(1),
-                    cz.saturating_sub(1),
-                ];
-                let hi = [
-                    (cx + 1).min(dx - 1),
-                    (cy + 1).min(dy - 1),
-                    (cz + 1).min(dz - 1),
-                ];
-                for z in lo[2]..=hi[2] {
-                    for y in lo[1]..=hi[1] {
-                        let a = grid.start[grid.cell_index(lo[0], y, z)] as usize;
-                        let b = grid.start[grid.cell_index(hi[0], y, z) + 1] as usize;
-                        cand.extend(grid.order[a..b].iter().map(|&j| {
-                            let p = &pts[j as usize];
-                            (j, [p.x, p.y, p.z])
-                        }));
-                    }
-                }
-                let block_lo = [0, 1, 2].map(|a| grid.origin[a] + lo[a] as f64 * grid.h);
-                let block_hi = [0, 1, 2].map(|a| grid.origin[a] + (hi[a] + 1) as f64 * grid.h);
+                cand.extend(grid.outside.iter().map(|&j| {
+                    let p = &pts[j as usize];
+                    (j, [p.x, p.y, p.z])
+                }));
+                grid.for_rows(lo, hi, |a, b| {
+                    cand.extend(grid.order[a..b].iter().map(|&j| {
+                        let p = &pts[j as usize];
+                        (j, [p.x, p.y, p.z])
+                    }))
+                });
+                let bounds = grid.block_bounds(lo, hi);
                 for &i in &grid.order[s..e] {
                     let p = &pts[i as usize];
                     dist.clear();
                     dist.extend(cand.iter().filter(|(j, _)| *j != i).map(|(_, q)| {
                         (p.x - q[0]).powi(2) + (p.y - q[1]).powi(2) + (p.z - q[2]).powi(2)
                     }));
-                    let mut bound = f64::INFINITY;
-                    for a in 0..3 {
-                        bound = bound.min(p[a] - block_lo[a]).min(block_hi[a] - p[a]);
-                    }
-                    let exact = dist.len() >= k && {
-                        dist.select_nth_unstable_by(k - 1, f64::total_cmp);
-                        dist[k - 1] <= bound * bound
-                    };
-                    out[i as usize] = if exact {
-                        mean_sqrt(&dist[..k])
-                    } else {
-                        brute_force(pts, i as usize, k, &mut dist)
+                    out[i as usize] = match kth_within(&mut dist, k, p, &bounds) {
+                        Some(m) => m,
+                        None => grid.wide_search(pts, i as usize, cell, k, &mut dist),
                     };
                 }
             }
@@ -125,6 +108,20 @@ pub fn knn_mean_distances(pts: &[Point3<f64>], k: usize) -> Vec<f64> {
         out[i as usize] = brute_force(pts, i as usize, k, &mut dist);
     }
     out
+}
+
+/// The mean of the `k` smallest distances if the `k`-th is provably the
+/// true one (within the searched block's boundary).
+fn kth_within(d2: &mut [f64], k: usize, p: &Point3<f64>, b: &([f64; 3], [f64; 3])) -> Option<f64> {
+    if d2.len() < k {
+        return None;
+    }
+    d2.select_nth_unstable_by(k - 1, f64::total_cmp);
+    let mut bound = f64::INFINITY;
+    for a in 0..3 {
+        bound = bound.min(p[a] - b.0[a]).min(b.1[a] - p[a]);
+    }
+    (d2[k - 1] <= bound * bound).then(|| mean_sqrt(&d2[..k]))
 }
 
 fn mean_sqrt(d2: &[f64]) -> f64 {
@@ -156,43 +153,68 @@ struct Grid {
     outside: Vec<u32>,
 }
 
-const MAX_DIM: usize = 48;
+/// Most cells in a grid (the count array is zeroed per call).
+const MAX_CELLS: usize = 1 << 16;
+/// Points whose `k`-th neighbour is sampled to size the cells.
+const SIZE_SAMPLES: usize = 24;
 
 impl Grid {
     fn new(pts: &[Point3<f64>], k: usize) -> Self {
         let n = pts.len();
-        // Robust box: 2nd to 98th percentile on each axis.
-        let mut lo = [0.0; 3];
-        let mut hi = [0.0; 3];
-        let mut vals: Vec<f64> = Vec::with_capacity(n);
-        for a in 0..3 {
-            vals.clear();
-            vals.extend(pts.iter().map(|p| p[a]));
-            let (il, ih) = (n * 2 / 100, (n * 98 / 100).min(n - 1));
-            vals.select_nth_unstable_by(ih, f64::total_cmp);
-            hi[a] = vals[ih];
-            vals[..ih].select_nth_unstable_by(il.min(ih.saturating_sub(1)), f64::total_cmp);
-            lo[a] = if ih == 0 {
-                vals[0]
-            } else {
-                vals[il.min(ih - 1)]
-            };
+        // Cell size: the median k-th neighbour distance of evenly spaced samples.
+        let m = n.min(SIZE_SAMPLES);
+        let mut dist = Vec::with_capacity(n);
+        let mut kth: Vec<f64> = (0..m)
+            .map(|s| {
+                let p = &pts[s * n / m];
+                dist.clear();
+                dist.extend(pts.iter().map(|q| (p - q).norm_squared()));
+                // Index k: the point itself is among the distances (as 0).
+                let k = k.min(n - 1);
+                dist.select_nth_unstable_by(k, f64::total_cmp);
+                dist[k].sqrt()
+            })
+            .collect();
+        let mid = m / 2;
+        kth.select_nth_unstable_by(mid, f64::total_cmp);
+        let mut h = 1.05 * kth[mid];
+        // Box: all points if that fits the cell budget, else the 1st to 99th
+        // percentile on each axis (the rest are scanned linearly).
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in pts {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
         }
-        let mut ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-        ext.sort_by(|a, b| b.total_cmp(a));
-        // Neighbour radius of a surface of area A holding n points:
-        // π r² n / A = k.
-        let area = ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2];
-        let mut h = 1.2 * (k as f64 * area / (std::f64::consts::PI * n as f64)).sqrt();
         if !(h.is_finite() && h > 0.0) {
-            h = ext[0].max(1e-9);
+            let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+            h = if ext > 0.0 { ext / 16.0 } else { 1.0 };
         }
-        let margin = 0.05 * ext[0] + h;
-        let origin = [lo[0] - margin, lo[1] - margin, lo[2] - margin];
-        let span = [0, 1, 2].map(|a| hi[a] - lo[a] + 2.0 * margin);
-        let max_span = span.iter().copied().fold(0.0, f64::max);
-        h = h.max(max_span / MAX_DIM as f64);
-        let dims = span.map(|s| ((s / h).ceil() as usize).clamp(1, MAX_DIM));
+        let cells = |lo: &[f64; 3], hi: &[f64; 3], h: f64| -> f64 {
+            (0..3)
+                .map(|a| ((hi[a] - lo[a]) / h).floor() + 1.0)
+                .product()
+        };
+        if cells(&lo, &hi, h) > MAX_CELLS as f64 {
+            let mut vals: Vec<f64> = Vec::with_capacity(n);
+            for a in 0..3 {
+                vals.clear();
+                vals.extend(pts.iter().map(|p| p[a]));
+                let (il, ih) = (n / 100, n - 1 - n / 100);
+                vals.select_nth_unstable_by(ih, f64::total_cmp);
+                hi[a] = vals[ih];
+                vals[..=ih].select_nth_unstable_by(il, f64::total_cmp);
+                lo[a] = vals[il];
+            }
+            let c = cells(&lo, &hi, h);
+            if c > MAX_CELLS as f64 {
+                h *= (c / MAX_CELLS as f64).cbrt() * 1.01;
+            }
+        }
+        let origin = lo;
+        let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / h).floor() as usize + 1).max(1));
         let ncells = dims[0] * dims[1] * dims[2];
         let mut cell_of = vec![u32::MAX; n];
         let mut count = vec![0u32; ncells + 1];
@@ -242,6 +264,83 @@ impl Grid {
     #[inline]
     fn cell_index(&self, x: usize, y: usize, z: usize) -> usize {
         x + self.dims[0] * (y + self.dims[1] * z)
+    }
+
+    /// The cells within `r` of `cell`, clipped to the grid.
+    fn block(&self, cell: [usize; 3], r: usize) -> ([usize; 3], [usize; 3]) {
+        (
+            cell.map(|c| c.saturating_sub(r)),
+            [0, 1, 2].map(|a| (cell[a] + r).min(self.dims[a] - 1)),
+        )
+    }
+
+    /// World bounds of a block: points not in the block (nor in `outside`,
+    /// which every search scans too) lie beyond them. A face clipped by the
+    /// grid's box bounds nothing, since every other point is in `outside`.
+    fn block_bounds(&self, lo: [usize; 3], hi: [usize; 3]) -> ([f64; 3], [f64; 3]) {
+        (
+            [0, 1, 2].map(|a| {
+                if lo[a] == 0 {
+                    f64::NEG_INFINITY
+                } else {
+                    self.origin[a] + lo[a] as f64 * self.h
+                }
+            }),
+            [0, 1, 2].map(|a| {
+                if hi[a] + 1 >= self.dims[a] {
+                    f64::INFINITY
+                } else {
+                    self.origin[a] + (hi[a] + 1) as f64 * self.h
+                }
+            }),
+        )
+    }
+
+    /// Calls `f(start, end)` with the `order` range of each x-row of a block.
+    fn for_rows(&self, lo: [usize; 3], hi: [usize; 3], mut f: impl FnMut(usize, usize)) {
+        for z in lo[2]..=hi[2] {
+            for y in lo[1]..=hi[1] {
+                let a = self.start[self.cell_index(lo[0], y, z)] as usize;
+                let b = self.start[self.cell_index(hi[0], y, z) + 1] as usize;
+                if a < b {
+                    f(a, b);
+                }
+            }
+        }
+    }
+
+    /// Exact k-NN mean for point `i` of `cell` through blocks of growing
+    /// radius, then a linear scan.
+    fn wide_search(
+        &self,
+        pts: &[Point3<f64>],
+        i: usize,
+        cell: [usize; 3],
+        k: usize,
+        dist: &mut Vec<f64>,
+    ) -> f64 {
+        let p = &pts[i];
+        for r in [2, 4, 8] {
+            let (lo, hi) = self.block(cell, r);
+            dist.clear();
+            dist.extend(
+                self.outside
+                    .iter()
+                    .map(|&j| (p - pts[j as usize]).norm_squared()),
+            );
+            self.for_rows(lo, hi, |a, b| {
+                dist.extend(
+                    self.order[a..b]
+                        .iter()
+                        .filter(|&&j| j as usize != i)
+                        .map(|&j| (p - pts[j as usize]).norm_squared()),
+                )
+            });
+            if let Some(m) = kth_within(dist, k, p, &self.block_bounds(lo, hi)) {
+                return m;
+            }
+        }
+        brute_force(pts, i, k, dist)
     }
 }
 

@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::umeyama::{umeyama_subset, Similarity, MIN_POINTS};
+use crate::umeyama::{check_finite, umeyama_subset, Similarity, MIN_POINTS};
 use crate::{Error, Result};
 
 /// Parameters of [`ransac`].
@@ -186,6 +186,8 @@ pub fn ransac(
             observed: observed.len(),
         });
     }
+    check_finite(nocs, "nocs")?;
+    check_finite(observed, "observed")?;
     let n = nocs.len();
     if n < MIN_POINTS {
         return Err(Error::TooFewPoints {

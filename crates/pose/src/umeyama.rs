@@ -97,7 +97,7 @@ pub fn umeyama_subset(
     fit(nocs, observed, idx.iter().copied())
 }
 
-fn check_finite(pts: &[Point3<f64>], cloud: &'static str) -> Result<()> {
+pub(crate) fn check_finite(pts: &[Point3<f64>], cloud: &'static str) -> Result<()> {
     match pts
         .iter()
         .position(|p| !p.coords.iter().all(|v| v.is_finite()))

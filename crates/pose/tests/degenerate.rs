@@ -158,3 +158,26 @@ fn near_degenerate_input_never_gives_nan() {
         }
     }
 }
+
+#[test]
+fn non_finite_input_to_the_robust_pipeline() {
+    let mut a: Vec<_> = (0..50)
+        .map(|i| p(i as f64, (i * i) as f64, (i % 7) as f64))
+        .collect();
+    let b = a.clone();
+    a[9].z = f64::INFINITY;
+    assert!(matches!(
+        fit_correspondences(&a, &b, &PoseConfig::default()),
+        Err(Error::NonFinite {
+            cloud: "nocs",
+            index: 9
+        })
+    ));
+    assert!(matches!(
+        pose::ransac(&b, &a, &pose::RansacConfig::default()),
+        Err(Error::NonFinite {
+            cloud: "observed",
+            index: 9
+        })
+    ));
+}

@@ -216,6 +216,30 @@ fn predicted_patches_work_like_frame_nocs() -> anyhow::Result<()> {
         class: Class::Chair,
     };
     let a = estimate(&base, &PoseConfig::default())?;
+    // The same through a detector's `Detection`.
+    let mut det = motfront::Detection {
+        frame: 0,
+        class: Class::Chair,
+        score: 0.9,
+        bbox_2d: [0.0; 4],
+        mask: None,
+        nocs: Some(patch.clone()),
+        voxels: None,
+        pose: None,
+        gt_instance: None,
+    };
+    assert!(matches!(
+        PoseInput::from_detection(&det, &im.depth, cam),
+        Err(pose::Error::BadInput {
+            field: "detection.mask",
+            ..
+        })
+    ));
+    det.mask = Some(mask.clone());
+    let c = estimate(
+        &PoseInput::from_detection(&det, &im.depth, cam)?,
+        &PoseConfig::default(),
+    )?;
     let b = estimate(
         &PoseInput {
             nocs: NocsSource::Patch(&patch),
@@ -224,6 +248,7 @@ fn predicted_patches_work_like_frame_nocs() -> anyhow::Result<()> {
         &PoseConfig::default(),
     )?;
     assert_eq!(a.correspondences.pixels, b.correspondences.pixels);
+    assert_eq!(b, c);
     assert!(a.world.rotation.angle_to(&b.world.rotation) < 1e-5);
     assert!((a.world.translation - b.world.translation).norm() < 1e-5);
     assert!(
