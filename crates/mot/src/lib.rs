@@ -11,6 +11,7 @@ mod export_gt;
 mod inspect;
 mod track;
 mod train;
+mod train_detector;
 
 /// 3D multi-object tracking of indoor RGB-D sequences.
 #[derive(Debug, Parser)]

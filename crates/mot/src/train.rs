@@ -24,6 +24,8 @@ pub struct Args {
 pub enum What {
     /// Train the graph tracker on a dataset's train split (validation on its val split).
     Tracker(TrackerArgs),
+    /// Train the detector (Mask R-CNN with NOCS and voxel heads) on a dataset's train split.
+    Detector(crate::train_detector::DetectorArgs),
 }
 
 /// Arguments of `mot train tracker`.
@@ -68,6 +70,7 @@ pub struct TrackerArgs {
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     match &a.what {
         What::Tracker(t) => run_tracker(t),
+        What::Detector(d) => crate::train_detector::run(d),
     }
 }
 

@@ -132,10 +132,15 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         &mut |r| {
             let l = &r.losses;
             bar.set_position(r.global_step);
-            bar.set_message(format!(
+            let msg = format!(
                 "ep {} loss {:.3} (rpn {:.3}/{:.3} cls {:.3} box {:.3} mask {:.3} nocs {:.3} vox {:.3}) {:.2} img/s",
                 r.epoch, l.total, l.rpn_cls, l.rpn_box, l.cls, l.box_reg, l.mask, l.nocs, l.voxel, r.images_per_s
-            ));
+            );
+            // Without a terminal the bar is invisible: log every 25 steps instead.
+            if bar.is_hidden() && r.global_step % 25 == 0 {
+                eprintln!("step {} {msg}", r.global_step);
+            }
+            bar.set_message(msg);
         },
         &mut |e| {
             let v = e.val.as_ref().map(|v| serde_json::to_string(v).unwrap_or_default()).unwrap_or_default();
