@@ -1,11 +1,11 @@
 //! Per-sequence CLEAR-MOT and identity accumulation, event for event as
 //! py-motmetrics 1.4's `MOTAccumulator` and `metrics.create()` define them.
 
-use std::collections::HashMap;
+use crate::hash::FxMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::lap;
+use crate::lap::LapSolver;
 
 /// One object or hypothesis in one frame, as the accumulator sees it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -144,7 +144,7 @@ struct HypState {
 ///
 /// Per frame: (1) an object keeps last frame's hypothesis if it is present
 /// and within the gate; (2) the remaining pairs within the gate are assigned
-/// by [`lap::assign_with_gaps`]; a pair whose object was last matched to a
+/// by [`crate::lap::assign_with_gaps`]; a pair whose object was last matched to a
 /// different hypothesis is a switch; (3) unmatched objects are misses and
 /// (4) unmatched hypotheses false positives. Objects and hypotheses are
 /// processed in the order given; [`crate::evaluate`] sorts them by id.
@@ -152,12 +152,12 @@ pub struct Accumulator {
     distance: Distance,
     gate: f64,
     class_aware: bool,
-    obj_index: HashMap<u64, usize>,
-    hyp_index: HashMap<u64, usize>,
+    obj_index: FxMap<u64, usize>,
+    hyp_index: FxMap<u64, usize>,
     objs: Vec<ObjState>,
     hyps: Vec<HypState>,
     /// Frames in which each (object, hypothesis) pair was within the gate.
-    pair_frames: HashMap<(usize, usize), u64>,
+    pair_frames: FxMap<(usize, usize), u64>,
     counts: Counts,
     // Per-frame scratch buffers.
     cost: Vec<f64>,
@@ -166,6 +166,7 @@ pub struct Accumulator {
     omask: Vec<bool>,
     hmask: Vec<bool>,
     pairs: Vec<(usize, usize)>,
+    lap: LapSolver,
 }
 
 impl Accumulator {
@@ -177,11 +178,11 @@ impl Accumulator {
             distance,
             gate,
             class_aware,
-            obj_index: HashMap::new(),
-            hyp_index: HashMap::new(),
+            obj_index: FxMap::default(),
+            hyp_index: FxMap::default(),
             objs: Vec::new(),
             hyps: Vec::new(),
-            pair_frames: HashMap::new(),
+            pair_frames: FxMap::default(),
             counts: Counts::default(),
             cost: Vec::new(),
             oi: Vec::new(),
@@ -189,10 +190,11 @@ impl Accumulator {
             omask: Vec::new(),
             hmask: Vec::new(),
             pairs: Vec::new(),
+            lap: LapSolver::default(),
         }
     }
 
-    fn intern(index: &mut HashMap<u64, usize>, n: &mut usize, id: u64) -> usize {
+    fn intern(index: &mut FxMap<u64, usize>, n: &mut usize, id: u64) -> usize {
         *index.entry(id).or_insert_with(|| {
             *n += 1;
             *n - 1
@@ -283,7 +285,8 @@ impl Accumulator {
                     }
                 }
             }
-            for (i, j) in lap::assign_with_gaps(&self.cost, no, nh) {
+            let mut solver = std::mem::take(&mut self.lap);
+            for &(i, j) in solver.assign_with_gaps(&self.cost, no, nh) {
                 let d = self.cost[i * nh + j];
                 let (ok, hk) = (self.oi[i], self.hi[j]);
                 let is_switch = self.objs[ok].last_hyp.is_some_and(|h| h != hk);
@@ -314,6 +317,7 @@ impl Accumulator {
                 self.omask[i] = true;
                 self.hmask[j] = true;
             }
+            self.lap = solver;
         }
         // 3. Misses, 4. false positives.
         for i in 0..no {
@@ -376,7 +380,9 @@ impl Accumulator {
             };
             cost[r * nc + q] = -(n as f64);
         }
-        let idtp: f64 = lap::assign(&cost, nr, nc)
+        let idtp: f64 = self
+            .lap
+            .assign(&cost, nr, nc)
             .unwrap_or_default()
             .iter()
             .map(|&(r, q)| -cost[r * nc + q])

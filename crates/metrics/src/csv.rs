@@ -14,7 +14,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use motfront::{Class, Track};
+use rayon::prelude::*;
 
+use crate::hash::FxMap;
 use crate::{Error, Result};
 
 /// One object in one frame: a row of a tracks CSV file.
@@ -190,14 +192,14 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
     }
     let colname = |i: usize| format!("{} ({})", i + 1, names[i]);
 
-    let mut out = Vec::new();
-    // (sequence, frame, id) -> line of first occurrence.
-    let mut seen: HashMap<(usize, u32, u64), usize> = HashMap::new();
-    let mut seq_ids: HashMap<String, usize> = HashMap::new();
-    for (lno, line) in lines {
-        if line.trim().is_empty() {
-            continue;
-        }
+    // Rows are parsed in parallel chunks of lines; the result, and the error
+    // reported (the first in line order), do not depend on the chunking.
+    let body_off = text
+        .match_indices('\n')
+        .nth(hline - 1)
+        .map_or(text.len(), |(i, _)| i + 1);
+    let body = &text[body_off..];
+    let parse_row = |lno: usize, line: &str| -> Result<TrackRecord> {
         let mut rec = TrackRecord::new(String::new(), 0, 0, Class::Chair, [0.0; 3]);
         let mut rot = [None; 4];
         let mut ext = [None; 3];
@@ -282,22 +284,95 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
         }
         rec.rotation = group(&rot, lno, &names, &kinds, Col::Rot, path)?;
         rec.extent = group(&ext, lno, &names, &kinds, Col::Ext, path)?;
-        let next = seq_ids.len();
-        let sid = *seq_ids.entry(rec.sequence.clone()).or_insert(next);
-        if let Some(first) = seen.insert((sid, rec.frame, rec.id), lno) {
-            let i = kinds.iter().position(|k| *k == Col::Id).unwrap_or(0);
-            return Err(err(
-                lno,
-                colname(i),
-                format!(
-                    "duplicate id {} in sequence `{}` frame {} (first on line {first})",
-                    rec.id, rec.sequence, rec.frame
-                ),
-            ));
+        Ok(rec)
+    };
+    let chunks = split_chunks(body, 4 * rayon::current_num_threads().max(1));
+    let mut first_lines = Vec::with_capacity(chunks.len());
+    let mut l = hline + 1;
+    for c in &chunks {
+        first_lines.push(l);
+        l += c.bytes().filter(|&b| b == b'\n').count() + 1;
+    }
+    type Chunk = (Vec<TrackRecord>, Vec<usize>, Option<Error>);
+    let parsed: Vec<Chunk> = chunks
+        .par_iter()
+        .zip(first_lines.par_iter())
+        .map(|(chunk, &first)| {
+            let (mut recs, mut lines) = (Vec::new(), Vec::new());
+            for (k, line) in chunk.split('\n').enumerate() {
+                let line = line.strip_suffix('\r').unwrap_or(line);
+                if line.trim().is_empty() {
+                    continue;
+                }
+                match parse_row(first + k, line) {
+                    Ok(r) => {
+                        recs.push(r);
+                        lines.push(first + k);
+                    }
+                    Err(e) => return (recs, lines, Some(e)),
+                }
+            }
+            (recs, lines, None)
+        })
+        .collect();
+
+    // Duplicate ids, in line order, up to the first parse error.
+    let mut out = Vec::with_capacity(parsed.iter().map(|c| c.0.len()).sum());
+    let mut seen: FxMap<(usize, u32, u64), usize> = FxMap::default();
+    let mut seq_ids: HashMap<&str, usize> = HashMap::new();
+    let mut parse_error = None;
+    let mut recs_lines = Vec::new();
+    for (recs, lines, e) in parsed {
+        recs_lines.push((recs, lines));
+        if e.is_some() {
+            parse_error = e;
+            break;
         }
-        out.push(rec);
+    }
+    for (recs, lines) in &recs_lines {
+        for (rec, &lno) in recs.iter().zip(lines) {
+            let next = seq_ids.len();
+            let sid = *seq_ids.entry(rec.sequence.as_str()).or_insert(next);
+            if let Some(first) = seen.insert((sid, rec.frame, rec.id), lno) {
+                let i = kinds.iter().position(|k| *k == Col::Id).unwrap_or(0);
+                return Err(err(
+                    lno,
+                    colname(i),
+                    format!(
+                        "duplicate id {} in sequence `{}` frame {} (first on line {first})",
+                        rec.id, rec.sequence, rec.frame
+                    ),
+                ));
+            }
+        }
+    }
+    if let Some(e) = parse_error {
+        return Err(e);
+    }
+    drop(seq_ids);
+    for (recs, _) in recs_lines {
+        out.extend(recs);
     }
     Ok(out)
+}
+
+/// Splits text into about `n` pieces at line boundaries (each piece but the
+/// last ends just after a `\n`, which is dropped).
+fn split_chunks(text: &str, n: usize) -> Vec<&str> {
+    let target = (text.len() / n.max(1)).max(1 << 16);
+    let mut out = Vec::new();
+    let mut rest = text;
+    while rest.len() > target {
+        match rest[target..].find('\n') {
+            Some(k) => {
+                out.push(&rest[..target + k]);
+                rest = &rest[target + k + 1..];
+            }
+            None => break,
+        }
+    }
+    out.push(rest);
+    out
 }
 
 /// All fields of an optional group (`qw..qz`, `sx..sz`) or none of them.
@@ -511,6 +586,41 @@ mod tests {
             let e = err(&text);
             assert!(e.starts_with(want), "got `{e}`, want prefix `{want}`");
         }
+    }
+
+    #[test]
+    fn large_files_parse_in_chunks_with_exact_line_numbers() {
+        // Over 1 MiB: many chunks. Line k + 2 holds frame k.
+        let mut text = String::from(H);
+        for k in 0..40_000 {
+            text.push_str(&format!("seq,{k},1,chair,{k}.5,2,3\r\n"));
+            if k % 1000 == 0 {
+                text.push('\n'); // blank lines count as lines
+            }
+        }
+        let rows = parse(&text).unwrap();
+        assert_eq!(rows.len(), 40_000);
+        assert!(rows.iter().enumerate().all(|(k, r)| r.frame as usize == k));
+        // Line numbers of errors and duplicates far from the start.
+        let lines: Vec<&str> = text.split('\n').collect();
+        let n = 30_123;
+        assert!(lines[n - 1].starts_with("seq,"), "{}", lines[n - 1]);
+        let mut bad = lines.clone();
+        bad[n - 1] = "seq,1,1,chair,x,2,3";
+        let e = err(&bad.join("\n"));
+        assert!(e.starts_with(&format!("f.csv:{n}: column 5 (x)")), "{e}");
+        // A duplicate before a parse error is reported first, and vice versa.
+        let mut dup = lines.clone();
+        dup[n - 1] = lines[20].trim_end();
+        dup[35_000] = "seq,1,1,chair,x,2,3";
+        let e = err(&dup.join("\n"));
+        assert!(
+            e.starts_with(&format!("f.csv:{n}: column 3 (id): duplicate")),
+            "{e}"
+        );
+        dup[100] = "seq,1,1,chair,x,2,3";
+        let e = err(&dup.join("\n"));
+        assert!(e.starts_with("f.csv:101: column 5 (x)"), "{e}");
     }
 
     #[test]

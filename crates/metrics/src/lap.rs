@@ -26,120 +26,9 @@
 /// assert_eq!(pairs, vec![(0, 1), (1, 0), (2, 2)]);
 /// ```
 pub fn assign(cost: &[f64], rows: usize, cols: usize) -> Option<Vec<(usize, usize)>> {
-    debug_assert_eq!(cost.len(), rows * cols);
-    if rows == 0 || cols == 0 {
-        return Some(Vec::new());
-    }
-    if cost.iter().any(|c| !c.is_finite()) {
-        return None;
-    }
-    let transpose = cols < rows;
-    let (nr, nc) = if transpose {
-        (cols, rows)
-    } else {
-        (rows, cols)
-    };
-    let m: Vec<f64> = if transpose {
-        let mut t = vec![0.0; rows * cols];
-        for i in 0..rows {
-            for j in 0..cols {
-                t[j * rows + i] = cost[i * cols + j];
-            }
-        }
-        t
-    } else {
-        cost.to_vec()
-    };
-    let col4row = solve_wide(&m, nr, nc)?;
-    let mut pairs: Vec<(usize, usize)> = if transpose {
-        col4row.iter().enumerate().map(|(i, &j)| (j, i)).collect()
-    } else {
-        col4row.iter().enumerate().map(|(i, &j)| (i, j)).collect()
-    };
-    pairs.sort_unstable();
-    Some(pairs)
-}
-
-/// Shortest augmenting paths on a wide (`nr ≤ nc`) matrix: for each row in
-/// turn, a Dijkstra-like search over reduced costs finds the cheapest path to
-/// an unassigned column, then the duals and the assignment are updated.
-fn solve_wide(cost: &[f64], nr: usize, nc: usize) -> Option<Vec<usize>> {
-    const NONE: usize = usize::MAX;
-    let mut u = vec![0.0f64; nr];
-    let mut v = vec![0.0f64; nc];
-    let mut spc = vec![f64::INFINITY; nc]; // shortest path cost to each column
-    let mut path = vec![NONE; nc];
-    let mut col4row = vec![NONE; nr];
-    let mut row4col = vec![NONE; nc];
-    let mut in_sr = vec![false; nr];
-    let mut in_sc = vec![false; nc];
-    let mut remaining = vec![0usize; nc];
-
-    for cur in 0..nr {
-        // Search for the shortest augmenting path from row `cur`.
-        let mut num_remaining = nc;
-        for (it, r) in remaining.iter_mut().enumerate() {
-            *r = nc - it - 1;
-        }
-        in_sr.iter_mut().for_each(|x| *x = false);
-        in_sc.iter_mut().for_each(|x| *x = false);
-        spc.iter_mut().for_each(|x| *x = f64::INFINITY);
-        let mut min_val = 0.0f64;
-        let mut i = cur;
-        let sink = loop {
-            let mut index = NONE;
-            let mut lowest = f64::INFINITY;
-            in_sr[i] = true;
-            for (it, &j) in remaining[..num_remaining].iter().enumerate() {
-                let r = min_val + cost[i * nc + j] - u[i] - v[j];
-                if r < spc[j] {
-                    path[j] = i;
-                    spc[j] = r;
-                }
-                if spc[j] < lowest || (spc[j] == lowest && row4col[j] == NONE) {
-                    lowest = spc[j];
-                    index = it;
-                }
-            }
-            min_val = lowest;
-            if min_val == f64::INFINITY || index == NONE {
-                return None;
-            }
-            let j = remaining[index];
-            in_sc[j] = true;
-            num_remaining -= 1;
-            remaining[index] = remaining[num_remaining];
-            if row4col[j] == NONE {
-                break j;
-            }
-            i = row4col[j];
-        };
-
-        // Update the dual variables.
-        u[cur] += min_val;
-        for r in 0..nr {
-            if in_sr[r] && r != cur {
-                u[r] += min_val - spc[col4row[r]];
-            }
-        }
-        for c in 0..nc {
-            if in_sc[c] {
-                v[c] -= min_val - spc[c];
-            }
-        }
-
-        // Augment along the path.
-        let mut j = sink;
-        loop {
-            let r = path[j];
-            row4col[j] = r;
-            std::mem::swap(&mut col4row[r], &mut j);
-            if r == cur {
-                break;
-            }
-        }
-    }
-    Some(col4row)
+    LapSolver::default()
+        .assign(cost, rows, cols)
+        .map(<[_]>::to_vec)
 }
 
 /// Minimum-cost assignment where non-finite costs mark forbidden pairs, with
@@ -156,40 +45,222 @@ fn solve_wide(cost: &[f64], nr: usize, nc: usize) -> Option<Vec<usize>> {
 /// assert_eq!(metrics::lap::assign_with_gaps(&cost, 2, 2), vec![(0, 1), (1, 0)]);
 /// ```
 pub fn assign_with_gaps(cost: &[f64], rows: usize, cols: usize) -> Vec<(usize, usize)> {
-    debug_assert_eq!(cost.len(), rows * cols);
-    if rows == 0 || cols == 0 {
-        return Vec::new();
-    }
-    let mut max_abs = f64::NEG_INFINITY;
-    let mut all_valid = true;
-    for &c in cost {
-        if c.is_finite() {
-            max_abs = max_abs.max(c.abs());
-        } else {
-            all_valid = false;
+    LapSolver::default()
+        .assign_with_gaps(cost, rows, cols)
+        .to_vec()
+}
+
+const NONE: usize = usize::MAX;
+
+/// The assignment solver with its work buffers, reusable across calls to
+/// avoid allocations (the free functions [`assign`] and
+/// [`assign_with_gaps`] make a fresh one).
+#[derive(Clone, Debug, Default)]
+pub struct LapSolver {
+    m: Vec<f64>,
+    u: Vec<f64>,
+    v: Vec<f64>,
+    spc: Vec<f64>,
+    path: Vec<usize>,
+    col4row: Vec<usize>,
+    row4col: Vec<usize>,
+    in_sr: Vec<bool>,
+    in_sc: Vec<bool>,
+    remaining: Vec<usize>,
+    finite: Vec<f64>,
+    pairs: Vec<(usize, usize)>,
+}
+
+impl LapSolver {
+    /// As [`assign`], reusing this solver's buffers.
+    pub fn assign(&mut self, cost: &[f64], rows: usize, cols: usize) -> Option<&[(usize, usize)]> {
+        debug_assert_eq!(cost.len(), rows * cols);
+        self.pairs.clear();
+        if rows == 0 || cols == 0 {
+            return Some(&self.pairs);
         }
+        if cost.iter().any(|c| !c.is_finite()) {
+            return None;
+        }
+        let transpose = cols < rows;
+        let (nr, nc) = if transpose {
+            (cols, rows)
+        } else {
+            (rows, cols)
+        };
+        let mut m = std::mem::take(&mut self.m);
+        m.clear();
+        if transpose {
+            m.resize(rows * cols, 0.0);
+            for i in 0..rows {
+                for j in 0..cols {
+                    m[j * rows + i] = cost[i * cols + j];
+                }
+            }
+        } else {
+            m.extend_from_slice(cost);
+        }
+        let ok = self.solve_wide(&m, nr, nc);
+        self.m = m;
+        if !ok {
+            return None;
+        }
+        for (i, &j) in self.col4row[..nr].iter().enumerate() {
+            self.pairs.push(if transpose { (j, i) } else { (i, j) });
+        }
+        self.pairs.sort_unstable();
+        Some(&self.pairs)
     }
-    if max_abs == f64::NEG_INFINITY {
-        return Vec::new(); // nothing allowed
+
+    /// As [`assign_with_gaps`], reusing this solver's buffers.
+    pub fn assign_with_gaps(
+        &mut self,
+        cost: &[f64],
+        rows: usize,
+        cols: usize,
+    ) -> &[(usize, usize)] {
+        debug_assert_eq!(cost.len(), rows * cols);
+        self.pairs.clear();
+        if rows == 0 || cols == 0 {
+            return &self.pairs;
+        }
+        let mut max_abs = f64::NEG_INFINITY;
+        let mut all_valid = true;
+        for &c in cost {
+            if c.is_finite() {
+                max_abs = max_abs.max(c.abs());
+            } else {
+                all_valid = false;
+            }
+        }
+        if max_abs == f64::NEG_INFINITY {
+            return &self.pairs; // nothing allowed
+        }
+        let mut finite = std::mem::take(&mut self.finite);
+        finite.clear();
+        if all_valid {
+            finite.extend_from_slice(cost);
+        } else {
+            // The same constant as py-motmetrics' `add_expensive_edges`: using
+            // one forbidden pair costs more than any change in allowed costs.
+            let r = rows.min(cols) as f64;
+            let c = max_abs + 1.0;
+            let large = 2.0 * r * c + 1.0;
+            finite.extend(cost.iter().map(|&x| if x.is_finite() { x } else { large }));
+        }
+        let solved = self.assign(&finite, rows, cols).is_some();
+        self.finite = finite;
+        if !solved {
+            self.pairs.clear(); // unreachable: `finite` has only finite entries
+        }
+        self.pairs.retain(|&(i, j)| cost[i * cols + j].is_finite());
+        &self.pairs
     }
-    let finite: Vec<f64> = if all_valid {
-        cost.to_vec()
-    } else {
-        // The same constant as py-motmetrics' `add_expensive_edges`: using
-        // one forbidden pair costs more than any change in allowed costs.
-        let r = rows.min(cols) as f64;
-        let c = max_abs + 1.0;
-        let large = 2.0 * r * c + 1.0;
-        cost.iter()
-            .map(|&x| if x.is_finite() { x } else { large })
-            .collect()
-    };
-    match assign(&finite, rows, cols) {
-        Some(pairs) => pairs
-            .into_iter()
-            .filter(|&(i, j)| cost[i * cols + j].is_finite())
-            .collect(),
-        None => Vec::new(), // unreachable: `finite` has only finite entries
+
+    /// Shortest augmenting paths on a wide (`nr ≤ nc`) matrix: for each row
+    /// in turn, a Dijkstra-like search over reduced costs finds the cheapest
+    /// path to an unassigned column, then the duals and the assignment are
+    /// updated. Leaves the result in `col4row`.
+    fn solve_wide(&mut self, cost: &[f64], nr: usize, nc: usize) -> bool {
+        let reset = |v: &mut Vec<f64>, n: usize, x: f64| {
+            v.clear();
+            v.resize(n, x);
+        };
+        reset(&mut self.u, nr, 0.0);
+        reset(&mut self.v, nc, 0.0);
+        reset(&mut self.spc, nc, f64::INFINITY);
+        for (buf, n) in [
+            (&mut self.path, nc),
+            (&mut self.col4row, nr),
+            (&mut self.row4col, nc),
+        ] {
+            buf.clear();
+            buf.resize(n, NONE);
+        }
+        self.in_sr.clear();
+        self.in_sr.resize(nr, false);
+        self.in_sc.clear();
+        self.in_sc.resize(nc, false);
+        self.remaining.clear();
+        self.remaining.resize(nc, 0);
+        let Self {
+            u,
+            v,
+            spc,
+            path,
+            col4row,
+            row4col,
+            in_sr,
+            in_sc,
+            remaining,
+            ..
+        } = self;
+
+        for cur in 0..nr {
+            // Search for the shortest augmenting path from row `cur`.
+            let mut num_remaining = nc;
+            for (it, r) in remaining.iter_mut().enumerate() {
+                *r = nc - it - 1;
+            }
+            in_sr.iter_mut().for_each(|x| *x = false);
+            in_sc.iter_mut().for_each(|x| *x = false);
+            spc.iter_mut().for_each(|x| *x = f64::INFINITY);
+            let mut min_val = 0.0f64;
+            let mut i = cur;
+            let sink = loop {
+                let mut index = NONE;
+                let mut lowest = f64::INFINITY;
+                in_sr[i] = true;
+                for (it, &j) in remaining[..num_remaining].iter().enumerate() {
+                    let r = min_val + cost[i * nc + j] - u[i] - v[j];
+                    if r < spc[j] {
+                        path[j] = i;
+                        spc[j] = r;
+                    }
+                    if spc[j] < lowest || (spc[j] == lowest && row4col[j] == NONE) {
+                        lowest = spc[j];
+                        index = it;
+                    }
+                }
+                min_val = lowest;
+                if min_val == f64::INFINITY || index == NONE {
+                    return false;
+                }
+                let j = remaining[index];
+                in_sc[j] = true;
+                num_remaining -= 1;
+                remaining[index] = remaining[num_remaining];
+                if row4col[j] == NONE {
+                    break j;
+                }
+                i = row4col[j];
+            };
+
+            // Update the dual variables.
+            u[cur] += min_val;
+            for r in 0..nr {
+                if in_sr[r] && r != cur {
+                    u[r] += min_val - spc[col4row[r]];
+                }
+            }
+            for c in 0..nc {
+                if in_sc[c] {
+                    v[c] -= min_val - spc[c];
+                }
+            }
+
+            // Augment along the path.
+            let mut j = sink;
+            loop {
+                let r = path[j];
+                row4col[j] = r;
+                std::mem::swap(&mut col4row[r], &mut j);
+                if r == cur {
+                    break;
+                }
+            }
+        }
+        true
     }
 }
 

@@ -25,6 +25,7 @@ mod csv;
 mod error;
 mod eval;
 mod gt;
+mod hash;
 pub mod iou;
 pub mod lap;
 
