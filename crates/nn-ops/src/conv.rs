@@ -18,6 +18,17 @@ fn weight_matmul(w2: &Tensor, cols: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// For a 1×1×1 kernel with stride 1 and no padding the columns are the
+/// input itself: `(N, C, L)` without a copy.
+fn pointwise_cols(x: &Tensor, g: &ColGeom) -> Result<Option<Tensor>> {
+    if g.k == [1; 3] && g.stride == [1; 3] && g.pad == [0; 3] {
+        let n = x.dim(0)?;
+        Ok(Some(x.reshape((n, g.c, g.lvol()))?))
+    } else {
+        Ok(None)
+    }
+}
+
 fn add_channel_bias(op: &'static str, y: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     let Some(b) = bias else {
         return Ok(y.clone());
@@ -81,7 +92,7 @@ pub fn conv3d(
         [dilation; 3],
     )
     .map_err(|e| e.context(format!("input {:?}, weight {:?}", x.shape(), w.shape())))?;
-    let cols = vol2col(x, &g)?;
+    let cols = pointwise_cols(x, &g)?.map_or_else(|| vol2col(x, &g), Ok)?;
     let w2 = w.reshape((co, c * g.kvol()))?;
     let [od, oh, ow] = g.out;
     let y = weight_matmul(&w2, &cols)?.reshape((n, co, od, oh, ow))?;
@@ -225,7 +236,8 @@ pub fn conv2d_im2col(
         [1, dilation, dilation],
     )
     .map_err(|e| e.context(format!("input {:?}, weight {:?}", x.shape(), w.shape())))?;
-    let cols = vol2col(&x.reshape((n, c, 1, h, wd))?, &g)?;
+    let x5 = x.reshape((n, c, 1, h, wd))?;
+    let cols = pointwise_cols(&x5, &g)?.map_or_else(|| vol2col(&x5, &g), Ok)?;
     let w2 = w.reshape((co, c * g.kvol()))?;
     let [_, oh, ow] = g.out;
     let y = weight_matmul(&w2, &cols)?.reshape((n, co, oh, ow))?;
