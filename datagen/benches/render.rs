@@ -24,6 +24,21 @@ fn env(name: &str, default: usize) -> usize {
         .unwrap_or(default)
 }
 
+/// CPU seconds (user + system) of this process so far, from
+/// `/proc/self/stat` (Linux; 0 elsewhere). Unlike wall-clock time it does
+/// not grow when other processes share the cores.
+fn cpu_seconds() -> f64 {
+    let Ok(s) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name; utime and stime are the
+    // 14th and 15th fields overall, in clock ticks (100 Hz on Linux).
+    let rest = s.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
+}
+
 fn main() -> anyhow::Result<()> {
     // `cargo bench` passes `--bench`; ignore arguments.
     let scenes = env("MOTFRONT_BENCH_SCENES", 8);
@@ -37,9 +52,9 @@ fn main() -> anyhow::Result<()> {
         k.width,
         k.height,
         if threads == 0 {
-            rayon::current_num_threads()
+            "2 per core".to_string()
         } else {
-            threads
+            threads.to_string()
         }
     );
 
@@ -50,7 +65,10 @@ fn main() -> anyhow::Result<()> {
         threads: Some(threads),
         ..GenerateOptions::new(tmp.path().join("ds"), scenes, 1)
     };
+    let cpu0 = cpu_seconds();
     let s = generate(&cfg, &assets, &opts)?;
+    let cpu = cpu_seconds() - cpu0;
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let t = s.timings;
     let total = (t.sample + t.raster + t.voxelize + t.encode + t.write).as_secs_f64();
     let pct = |d: std::time::Duration| 100.0 * d.as_secs_f64() / total.max(1e-9);
@@ -60,6 +78,11 @@ fn main() -> anyhow::Result<()> {
         s.elapsed.as_secs_f64(),
         s.frames_per_second(),
         s.generated as f64 / s.elapsed.as_secs_f64()
+    );
+    println!(
+        "CPU time: {:.2} ms/frame (user + system), i.e. {:.1} frames/s on {cores} otherwise idle cores",
+        1e3 * cpu / s.frames as f64,
+        cores as f64 * s.frames as f64 / cpu.max(1e-9)
     );
     println!(
         "thread time per frame: sample {:.2} ms ({:.0}%), raster {:.2} ms ({:.0}%), voxelize {:.2} ms ({:.0}%), encode {:.2} ms ({:.0}%), write {:.2} ms ({:.0}%)",
@@ -102,17 +125,17 @@ fn main() -> anyhow::Result<()> {
     ] {
         let r = Renderer::new(&spec, &rc)?;
         let mut scratch = r.scratch();
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu_seconds());
         let mut n = 0;
         for f in 0..spec.sequence.frames.len() {
             std::hint::black_box(r.render_frame(f, &mut scratch)?);
             n += 1;
         }
-        let dt = t0.elapsed().as_secs_f64();
+        let (dt, dc) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
         println!(
-            "render only ({name}, 1 thread, {tris} triangles): {:.2} ms/frame = {:.1} frames/s",
+            "render only ({name}, 1 thread, {tris} triangles): {:.2} ms/frame wall, {:.2} ms/frame CPU",
             1e3 * dt / n as f64,
-            n as f64 / dt
+            1e3 * dc / n as f64
         );
     }
 

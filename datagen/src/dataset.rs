@@ -42,7 +42,9 @@ pub struct GenerateOptions {
     pub shard: Option<(usize, usize)>,
     /// No progress bar.
     pub quiet: bool,
-    /// Worker threads; `None` (or 0) uses all cores.
+    /// Worker threads; `None` (or 0) uses two per core: atomic writes
+    /// block in `fsync`, and the extra threads keep the cores busy
+    /// meanwhile. Output does not depend on this.
     pub threads: Option<usize>,
     /// Fraction of scenes in the validation split. Default 0.1.
     pub val_fraction: f64,
@@ -235,17 +237,17 @@ where
             Ok(())
         })
     };
-    let res = match opts.threads.filter(|&n| n > 0) {
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .map_err(|e| Error::Config {
-                field: "threads".into(),
-                message: e.to_string(),
-            })?
-            .install(run),
-        None => run(),
-    };
+    let threads = opts.threads.filter(|&n| n > 0).unwrap_or_else(|| {
+        2 * std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    });
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Config {
+            field: "threads".into(),
+            message: e.to_string(),
+        })?;
+    let res = pool.install(run);
     bar.finish_and_clear();
     res?;
     write_index(
