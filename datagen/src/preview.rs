@@ -120,17 +120,23 @@ fn draw_rect(tile: &mut [u8], w: usize, h: usize, bb: [u32; 4]) {
     }
 }
 
-/// A distinct colour per instance id; background/room is dark grey.
+/// A distinct colour per instance id (hues a golden angle apart);
+/// background and room are dark grey.
 fn id_colour(id: u16) -> [u8; 3] {
     if id == 0 {
         return [40, 40, 40];
     }
-    let h = crate::render::shade_hash(u64::from(id));
-    [
-        96 + (h & 0x9f) as u8,
-        96 + ((h >> 8) & 0x9f) as u8,
-        96 + ((h >> 16) & 0x9f) as u8,
-    ]
+    let h = (f32::from(id) * 0.618_034).fract() * 6.0;
+    let x = 1.0 - (h % 2.0 - 1.0).abs();
+    let (r, g, b) = match h as u32 {
+        0 => (1.0, x, 0.0),
+        1 => (x, 1.0, 0.0),
+        2 => (0.0, 1.0, x),
+        3 => (0.0, x, 1.0),
+        4 => (x, 0.0, 1.0),
+        _ => (1.0, 0.0, x),
+    };
+    [r, g, b].map(|c: f32| (60.0 + 195.0 * c) as u8)
 }
 
 /// The turbo colour map (Mikhailov 2019), piecewise linear through nine
@@ -162,6 +168,10 @@ mod tests {
     fn turbo_runs_blue_to_red() {
         let (a, b) = (turbo(0.0), turbo(1.0));
         assert!(a[2] > a[0] && b[0] > b[2], "{a:?} {b:?}");
-        assert_ne!(id_colour(1), id_colour(2));
+        for a in 1..8u16 {
+            for b in a + 1..8 {
+                assert_ne!(id_colour(a), id_colour(b));
+            }
+        }
     }
 }

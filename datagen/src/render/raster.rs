@@ -313,6 +313,43 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        #[test]
+        fn random_quads_split_on_a_diagonal_have_no_cracks(
+            pts in proptest::array::uniform4((-5.0f64..45.0, -5.0f64..35.0)),
+        ) {
+            // Any quad split along a diagonal (convex or not, either
+            // winding): the two halves cover each sample at most once, and
+            // exactly once when the quad is convex.
+            let (w, h) = (40, 30);
+            let v = pts.map(|(x, y)| sv(x, y));
+            let mut count = vec![0u32; w * h];
+            raster_triangle(w, h, [v[0], v[1], v[2]], |i, _| count[i] += 1);
+            raster_triangle(w, h, [v[0], v[2], v[3]], |i, _| count[i] += 1);
+            let o = |a: &ScreenVert, b: &ScreenVert, c: &ScreenVert| (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
+            let s1 = o(&v[0], &v[1], &v[2]).signum();
+            let s2 = o(&v[0], &v[2], &v[3]).signum();
+            if s1 != 0 && s1 == s2 {
+                // Same orientation on both sides of the diagonal: the
+                // halves do not overlap.
+                proptest::prop_assert!(count.iter().all(|&n| n <= 1));
+                let convex = o(&v[1], &v[2], &v[3]).signum() == s1 && o(&v[3], &v[0], &v[1]).signum() == s1;
+                if convex {
+                    // Samples strictly inside the quad are covered.
+                    for j in 0..h {
+                        for i in 0..w {
+                            let p = ScreenVert { x: (i as i64) << SUB_BITS, y: (j as i64) << SUB_BITS, inv_z: 1.0 };
+                            let inside = (0..4).all(|k| o(&v[k], &v[(k + 1) % 4], &p).signum() == s1);
+                            if inside {
+                                proptest::prop_assert_eq!(count[j * w + i], 1, "crack at ({}, {})", i, j);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn inverse_depth_is_interpolated_linearly_in_screen_space() {
         let (w, h) = (20, 20);
