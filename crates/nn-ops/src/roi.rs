@@ -4,13 +4,15 @@
 //! of feature pixels (bilinear corners of the sampling points, divided by
 //! the sample count). The weights and pixel indices depend only on the
 //! boxes, so they are computed on the CPU in f64 (exactly as torchvision's
-//! kernel does), and the sum is two candle ops on `(pixels, C)` rows: an
-//! `index_select` of the corner rows and an `index_add` into the bins.
-//! Autodiff turns these into the transposed scatter, so gradients flow to
-//! the feature map (not to the boxes, as in torchvision), on any device.
+//! kernel does), and the sum runs on `(pixels, C)` rows: on the CPU one
+//! `CustomOp1` (a weighted row gather into the bins, whose backward is the
+//! transposed scatter), elsewhere an `index_select` of the corner rows and an
+//! `index_add` into the bins. Gradients flow to the feature map (not to the
+//! boxes, as in torchvision).
 
 use crate::error::bail_shape;
-use candle_core::{DType, Result, Tensor};
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
 
 /// RoIAlign parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -77,6 +79,109 @@ struct Taps {
     src: Vec<u32>,
     tgt: Vec<u32>,
     w: Vec<f64>,
+}
+
+/// The CPU op `out[tgt[j]] += w[j] · in[src[j]]` on `(rows, C)` matrices
+/// (or, transposed, `out[src[j]] += w[j] · in[tgt[j]]`); each is the other's
+/// backward. Taps are visited in a fixed order, so results are deterministic.
+struct TapSum {
+    taps: std::sync::Arc<Taps>,
+    rows_in: usize,
+    rows_out: usize,
+    transpose: bool,
+}
+
+fn tap_sum<T>(inp: &[T], c: usize, rows_out: usize, taps: &Taps, transpose: bool) -> Vec<T>
+where
+    T: Copy + Default + std::ops::AddAssign + std::ops::Mul<Output = T> + FromF64,
+{
+    let mut out = vec![T::default(); rows_out * c];
+    for j in 0..taps.src.len() {
+        let (from, to) = if transpose {
+            (taps.tgt[j] as usize, taps.src[j] as usize)
+        } else {
+            (taps.src[j] as usize, taps.tgt[j] as usize)
+        };
+        let wt = T::from_f64(taps.w[j]);
+        let src = &inp[from * c..(from + 1) * c];
+        for (d, s) in out[to * c..(to + 1) * c].iter_mut().zip(src) {
+            *d += wt * *s;
+        }
+    }
+    out
+}
+
+/// Conversion of the tap weights.
+trait FromF64 {
+    fn from_f64(v: f64) -> Self;
+}
+impl FromF64 for f32 {
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+impl FromF64 for f64 {
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
+
+impl CustomOp1 for TapSum {
+    fn name(&self) -> &'static str {
+        "roi_align_taps"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let dims = l.dims();
+        let expect = if self.transpose {
+            self.rows_out
+        } else {
+            self.rows_in
+        };
+        if dims.len() != 2 || dims[0] != expect {
+            bail_shape!(
+                "roi_align",
+                "internal: tap input {dims:?}, expected ({expect}, C)"
+            );
+        }
+        let c = dims[1];
+        let out_rows = if self.transpose {
+            self.rows_in
+        } else {
+            self.rows_out
+        };
+        let Some((start, end)) = l.contiguous_offsets() else {
+            bail_shape!("roi_align", "internal: non-contiguous tap input");
+        };
+        let out = match s {
+            CpuStorage::F32(v) => CpuStorage::F32(tap_sum(
+                &v[start..end],
+                c,
+                out_rows,
+                &self.taps,
+                self.transpose,
+            )),
+            CpuStorage::F64(v) => CpuStorage::F64(tap_sum(
+                &v[start..end],
+                c,
+                out_rows,
+                &self.taps,
+                self.transpose,
+            )),
+            other => bail_shape!("roi_align", "unsupported dtype {:?}", other.dtype()),
+        };
+        Ok((out, Shape::from((out_rows, c))))
+    }
+
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let op = TapSum {
+            taps: self.taps.clone(),
+            rows_in: self.rows_in,
+            rows_out: self.rows_out,
+            transpose: !self.transpose,
+        };
+        grad_res.contiguous()?.apply_op1(op).map(Some)
+    }
 }
 
 /// torchvision's `roi_align_forward_kernel`, recording the taps instead of
@@ -205,12 +310,21 @@ pub fn roi_align(features: &Tensor, boxes: &Tensor, cfg: &RoiAlignConfig) -> Res
     }
     // (N, C, H, W) → (N·H·W, C): each tap moves one contiguous row of C.
     let rows = features.permute((0, 2, 3, 1))?.reshape((n * h * w, c))?;
-    let m = t.src.len();
-    let src = Tensor::from_vec(t.src, m, dev)?;
-    let tgt = Tensor::from_vec(t.tgt, m, dev)?;
-    let wts = Tensor::from_vec(t.w, (m, 1), dev)?.to_dtype(dtype)?;
-    let picked = rows.index_select(&src, 0)?.broadcast_mul(&wts)?;
-    let bins = Tensor::zeros((k * oh * ow, c), dtype, dev)?.index_add(&tgt, &picked, 0)?;
+    let bins = if dev.is_cpu() {
+        rows.contiguous()?.apply_op1(TapSum {
+            taps: std::sync::Arc::new(t),
+            rows_in: n * h * w,
+            rows_out: k * oh * ow,
+            transpose: false,
+        })?
+    } else {
+        let m = t.src.len();
+        let src = Tensor::from_vec(t.src, m, dev)?;
+        let tgt = Tensor::from_vec(t.tgt, m, dev)?;
+        let wts = Tensor::from_vec(t.w, (m, 1), dev)?.to_dtype(dtype)?;
+        let picked = rows.index_select(&src, 0)?.broadcast_mul(&wts)?;
+        Tensor::zeros((k * oh * ow, c), dtype, dev)?.index_add(&tgt, &picked, 0)?
+    };
     bins.reshape((k, oh, ow, c))?
         .permute((0, 3, 1, 2))?
         .contiguous()
