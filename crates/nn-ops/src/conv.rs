@@ -248,8 +248,11 @@ pub fn conv2d_im2col(
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Conv2dAlgo {
     /// Full im2col plus one gemm ([`conv2d_im2col`]) on the CPU, candle's
-    /// conv2d elsewhere. The default: on the benchmark in `docs/nn-ops.md` it
-    /// beats candle 0.11's CPU conv2d at every detector layer shape.
+    /// conv2d elsewhere. The default: in the benchmark in `docs/nn-ops.md`
+    /// its forward beats candle 0.11's CPU conv2d at every detector layer
+    /// shape (4× over the backbone), its forward+backward wins or ties at
+    /// every layer but the 7×7 stem, and candle's backward fails outright
+    /// on shapes whose H and W need different output paddings.
     #[default]
     Auto,
     /// Always [`conv2d_im2col`].
