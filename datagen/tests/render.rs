@@ -477,3 +477,30 @@ fn bad_specs_are_errors_not_panics() -> Result<()> {
     ensure!(render_scene(&spec, &RenderConfig::default()).is_err());
     Ok(())
 }
+
+#[test]
+fn contact_sheet_shows_every_tile() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let out = tmp.path().join("ds");
+    generate_with(
+        &GenerateOptions {
+            scenes: 1,
+            ..opts(&out, 2)
+        },
+        &RenderConfig::default(),
+        sampler,
+    )?;
+    let scene = out.join(scene_name(0));
+    let (w, h, rgb) = motfront_gen::preview::contact_sheet(&scene, 2)?;
+    // Four 320-pixel tiles per row, two rows (the scene has 2 frames), 4-pixel gaps.
+    ensure!((w, h) == (4 * 320 + 5 * 4, 2 * (240 + 4) + 4), "{w}x{h}");
+    ensure!(rgb.len() == 3 * w as usize * h as usize);
+    // The RGB tile of the first row is the frame's image.
+    let im = SceneDir::new(&scene).read_frame(&SceneDir::new(&scene).read_sequence()?, 0)?;
+    let row = 3 * (4 * w as usize + 4);
+    ensure!(rgb[row..row + 3 * 320] == im.rgb[..3 * 320]);
+    let png = tmp.path().join("sheet.png");
+    motfront_gen::preview::write_preview(&scene, &png, 2)?;
+    ensure!(motfront::io::read_rgb8(&png)?.0 == w);
+    Ok(())
+}
