@@ -7,9 +7,9 @@ either writes golden cases for the Rust test (`--bless DIR`) or runs
 `mot eval --json` on each case and compares every count and rate (`--mot BIN`).
 
 Pinned environment (see docs/metrics.md):
-    python -m venv venv && venv/bin/pip install "numpy<2" "pandas<2.2" scipy motmetrics==1.4.0
+    python -m venv venv && venv/bin/pip install -r tools/motmetrics_requirements.txt
     venv/bin/python tools/motmetrics_crosscheck.py --mot target/release/mot --cases 300
-    venv/bin/python tools/motmetrics_crosscheck.py --bless crates/metrics/tests/golden --cases 8
+    venv/bin/python tools/motmetrics_crosscheck.py --bless crates/metrics/tests/golden --cases 9
 
 Within a frame, objects and hypotheses are given to the accumulator in
 increasing id order, as the Rust side does. Distances are computed as
