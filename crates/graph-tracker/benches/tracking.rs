@@ -5,6 +5,8 @@
 //! Uses the shipped default model when present (`models/default/tracker`),
 //! else a freshly initialised network of the default size (same cost).
 
+#![allow(missing_docs)] // criterion_group! generates undocumented items.
+
 use std::hint::black_box;
 use std::path::Path;
 
