@@ -167,16 +167,17 @@ pub fn build_mesh(size: [f64; 3], openings: &[&Opening]) -> Mesh {
                     [-t[0], -t[1], 0.0],
                     slot::WALL,
                 );
-                if z0 > 1e-9 {
-                    rect(
-                        &mut mesh,
-                        at(s0, z0),
-                        out,
-                        add([0.0; 3], t, s1 - s0),
-                        up,
-                        slot::WALL,
-                    );
-                }
+                // The sill, or for a door the threshold (floor material), so
+                // that the recess has no hole at the bottom.
+                let sill = if z0 > 1e-9 { slot::WALL } else { slot::FLOOR };
+                rect(
+                    &mut mesh,
+                    at(s0, z0),
+                    out,
+                    add([0.0; 3], t, s1 - s0),
+                    up,
+                    sill,
+                );
                 rect(
                     &mut mesh,
                     at(s0, z1),
@@ -369,7 +370,9 @@ mod tests {
                     assert!((-1e-6..=h + 1e-4).contains(&v[2]));
                 }
             }
-            assert!((floor_area - wx * wy).abs() < 1e-3);
+            // The floor plus the door's threshold in the wall recess.
+            let threshold = (s.door.along[1] - s.door.along[0]) * WALL_THICKNESS;
+            assert!((floor_area - wx * wy - threshold).abs() < 1e-3);
             assert_ne!(s.door.wall, s.window.wall);
             assert!(s.room.materials.len() == 5 && s.room.lights.len() >= 2);
         }
