@@ -10,6 +10,11 @@
 //! up = "y"                          # optional: "y" (default) or "z"
 //! ```
 //!
+//! Textures: OBJ `map_Kd` (through the MTL file) and glTF base-colour
+//! textures are loaded (PNG or JPEG) with the mesh's texture coordinates;
+//! a texture that cannot be read is a warning, and the material keeps its
+//! base colour.
+//!
 //! Meshes are welded by position, must be closed 2-manifolds (each edge in
 //! exactly two triangles), are re-oriented outward if needed, and are fitted
 //! into the NOCS frame. Their convex decomposition is the convex hull of
@@ -25,7 +30,7 @@ use serde::Deserialize;
 
 use super::builder::{bounds, is_watertight, signed_volume, Part};
 use super::{default_size, LibAsset};
-use crate::spec::{Asset, Material, Mesh, Texture};
+use crate::spec::{Asset, Material, Mesh, Texture, TextureImage};
 use crate::{Error, Result};
 
 /// Name of the mapping file inside an assets directory.
@@ -61,7 +66,7 @@ pub(super) fn load_dir(dir: &Path) -> Result<(Vec<LibAsset>, Vec<String>)> {
     let mut warnings = Vec::new();
     for (i, e) in mapping.asset.iter().enumerate() {
         let path = dir.join(&e.file);
-        match load_entry(&path, e) {
+        match load_entry(&path, e, &mut warnings) {
             Ok(a) => out.push(a),
             Err(err) => warnings.push(format!("{}: asset[{i}] skipped: {err}", map_path.display())),
         }
@@ -76,7 +81,7 @@ fn asset_err(path: &Path, message: impl Into<String>) -> Error {
     }
 }
 
-fn load_entry(path: &Path, e: &Entry) -> Result<LibAsset> {
+fn load_entry(path: &Path, e: &Entry, warnings: &mut Vec<String>) -> Result<LibAsset> {
     let class: Class = e
         .class
         .parse()
@@ -101,8 +106,8 @@ fn load_entry(path: &Path, e: &Entry) -> Result<LibAsset> {
         .unwrap_or_default()
         .to_ascii_lowercase();
     let raw = match ext.as_str() {
-        "obj" => load_obj(path)?,
-        "gltf" | "glb" => load_gltf(path)?,
+        "obj" => load_obj(path, warnings)?,
+        "gltf" | "glb" => load_gltf(path, warnings)?,
         _ => {
             return Err(asset_err(
                 path,
@@ -115,9 +120,48 @@ fn load_entry(path: &Path, e: &Entry) -> Result<LibAsset> {
 
 struct RawMesh {
     positions: Vec<[f64; 3]>,
+    /// Per-vertex texture coordinates (v = 0 at the image bottom), when the
+    /// file has them.
+    uvs: Vec<Option<[f32; 2]>>,
     triangles: Vec<[u32; 3]>,
     material: Vec<u16>,
     materials: Vec<Material>,
+}
+
+impl RawMesh {
+    fn new() -> Self {
+        Self {
+            positions: Vec::new(),
+            uvs: Vec::new(),
+            triangles: Vec::new(),
+            material: Vec::new(),
+            materials: Vec::new(),
+        }
+    }
+}
+
+/// An RGB8 image texture.
+fn rgb_texture(width: u32, height: u32, rgb: Vec<u8>) -> Texture {
+    Texture::Image(Arc::new(TextureImage { width, height, rgb }))
+}
+
+/// Loads an image file as a texture. Failures fall back to a plain colour
+/// and are reported as a warning naming the file.
+fn load_texture_file(path: &Path, warnings: &mut Vec<String>) -> Option<Texture> {
+    match image::open(path) {
+        Ok(im) => {
+            let im = im.to_rgb8();
+            let (w, h) = (im.width(), im.height());
+            Some(rgb_texture(w, h, im.into_raw()))
+        }
+        Err(e) => {
+            warnings.push(format!(
+                "{}: texture not loaded ({e}); using the material's base colour",
+                path.display()
+            ));
+            None
+        }
+    }
 }
 
 fn plain(base: [f32; 3]) -> Material {
@@ -130,7 +174,7 @@ fn plain(base: [f32; 3]) -> Material {
     }
 }
 
-fn load_obj(path: &Path) -> Result<RawMesh> {
+fn load_obj(path: &Path, warnings: &mut Vec<String>) -> Result<RawMesh> {
     let opts = tobj::LoadOptions {
         triangulate: true,
         single_index: true,
@@ -139,15 +183,17 @@ fn load_obj(path: &Path) -> Result<RawMesh> {
     let (models, mats) =
         tobj::load_obj(path, &opts).map_err(|e| asset_err(path, format!("OBJ: {e}")))?;
     let mats = mats.unwrap_or_default();
-    let mut raw = RawMesh {
-        positions: Vec::new(),
-        triangles: Vec::new(),
-        material: Vec::new(),
-        materials: Vec::new(),
-    };
+    let mut raw = RawMesh::new();
+    let dir = path.parent().unwrap_or(Path::new("."));
     for m in &mats {
-        raw.materials
-            .push(plain(m.diffuse.unwrap_or([0.6, 0.6, 0.6])));
+        let mut mat = plain(m.diffuse.unwrap_or([0.6, 0.6, 0.6]));
+        if let Some(tex) = m.diffuse_texture.as_deref().filter(|t| !t.is_empty()) {
+            if let Some(t) = load_texture_file(&dir.join(tex), warnings) {
+                // The texture carries the colour; Kd modulates it.
+                mat.texture = t;
+            }
+        }
+        raw.materials.push(mat);
     }
     let default_mat = raw.materials.len() as u16;
     raw.materials.push(plain([0.6, 0.6, 0.6]));
@@ -157,6 +203,13 @@ fn load_obj(path: &Path) -> Result<RawMesh> {
         for p in mesh.positions.chunks_exact(3) {
             raw.positions
                 .push([f64::from(p[0]), f64::from(p[1]), f64::from(p[2])]);
+        }
+        let nv = mesh.positions.len() / 3;
+        if mesh.texcoords.len() == 2 * nv {
+            raw.uvs
+                .extend(mesh.texcoords.chunks_exact(2).map(|t| Some([t[0], t[1]])));
+        } else {
+            raw.uvs.extend(std::iter::repeat_n(None, nv));
         }
         let mid = mesh
             .material_id
@@ -171,15 +224,10 @@ fn load_obj(path: &Path) -> Result<RawMesh> {
     Ok(raw)
 }
 
-fn load_gltf(path: &Path) -> Result<RawMesh> {
-    let (doc, buffers, _) =
+fn load_gltf(path: &Path, warnings: &mut Vec<String>) -> Result<RawMesh> {
+    let (doc, buffers, images) =
         gltf::import(path).map_err(|e| asset_err(path, format!("glTF: {e}")))?;
-    let mut raw = RawMesh {
-        positions: Vec::new(),
-        triangles: Vec::new(),
-        material: Vec::new(),
-        materials: Vec::new(),
-    };
+    let mut raw = RawMesh::new();
     let mut mat_index: HashMap<Option<usize>, u16> = HashMap::new();
     let scene = doc.default_scene().or_else(|| doc.scenes().next());
     let mut stack: Vec<(gltf::Node, nalgebra::Matrix4<f64>)> = match scene {
@@ -213,6 +261,12 @@ fn load_gltf(path: &Path) -> Result<RawMesh> {
                     raw.positions.push([h.x, h.y, h.z]);
                 }
                 let n = raw.positions.len() as u32 - base;
+                // glTF puts v = 0 at the image top; the renderer at the bottom.
+                if let Some(tc) = reader.read_tex_coords(0) {
+                    raw.uvs
+                        .extend(tc.into_f32().map(|t| Some([t[0], 1.0 - t[1]])));
+                }
+                raw.uvs.resize(raw.positions.len(), None);
                 let idx: Vec<u32> = match reader.read_indices() {
                     Some(i) => i.into_u32().collect(),
                     None => (0..n).collect(),
@@ -221,8 +275,20 @@ fn load_gltf(path: &Path) -> Result<RawMesh> {
                 let key = m.index();
                 let next = raw.materials.len() as u16;
                 let mid = *mat_index.entry(key).or_insert_with(|| {
-                    let c = m.pbr_metallic_roughness().base_color_factor();
-                    raw.materials.push(plain([c[0], c[1], c[2]]));
+                    let pbr = m.pbr_metallic_roughness();
+                    let c = pbr.base_color_factor();
+                    let mut mat = plain([c[0], c[1], c[2]]);
+                    if let Some(info) = pbr.base_color_texture() {
+                        let src = info.texture().source().index();
+                        match images.get(src).and_then(gltf_rgb) {
+                            Some(t) => mat.texture = t,
+                            None => warnings.push(format!(
+                                "{}: base colour texture {src} has an unsupported pixel format; using the base colour",
+                                path.display()
+                            )),
+                        }
+                    }
+                    raw.materials.push(mat);
                     next
                 });
                 for t in idx.chunks_exact(3) {
@@ -239,6 +305,31 @@ fn load_gltf(path: &Path) -> Result<RawMesh> {
         }
     }
     Ok(raw)
+}
+
+/// Converts a decoded glTF image to an RGB8 texture (8-bit formats only).
+fn gltf_rgb(im: &gltf::image::Data) -> Option<Texture> {
+    use gltf::image::Format;
+    let ch = match im.format {
+        Format::R8 => 1,
+        Format::R8G8 => 2,
+        Format::R8G8B8 => 3,
+        Format::R8G8B8A8 => 4,
+        _ => return None,
+    };
+    let n = im.width as usize * im.height as usize;
+    if im.pixels.len() != n * ch {
+        return None;
+    }
+    let rgb = im
+        .pixels
+        .chunks_exact(ch)
+        .flat_map(|p| match ch {
+            1 | 2 => [p[0]; 3],
+            _ => [p[0], p[1], p[2]],
+        })
+        .collect();
+    Some(rgb_texture(im.width, im.height, rgb))
 }
 
 fn build(path: &Path, class: Class, size: f64, z_up: bool, raw: RawMesh) -> Result<LibAsset> {
@@ -262,15 +353,18 @@ fn build(path: &Path, class: Class, size: f64, z_up: bool, raw: RawMesh) -> Resu
         remap.push(id);
     }
     let mut indices = Vec::with_capacity(raw.triangles.len());
+    let mut raw_indices = Vec::with_capacity(raw.triangles.len());
     let mut material = Vec::with_capacity(raw.triangles.len());
     for (t, m) in raw.triangles.iter().zip(&raw.material) {
-        let t = t.map(|k| remap[k as usize]);
-        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+        let w = t.map(|k| remap[k as usize]);
+        if w[0] == w[1] || w[1] == w[2] || w[0] == w[2] {
             continue; // degenerate
         }
-        indices.push(t);
+        indices.push(w);
+        raw_indices.push(*t);
         material.push(*m);
     }
+    let textured = raw.uvs.iter().any(Option::is_some);
     let (lo, hi) = bounds(&positions);
     let ext = hi - lo;
     let longest = ext.x.max(ext.y).max(ext.z);
@@ -296,13 +390,33 @@ fn build(path: &Path, class: Class, size: f64, z_up: bool, raw: RawMesh) -> Resu
         // rejected: we need a closed, oriented 2-manifold.
         return Err(asset_err(path, "mesh is not a closed, consistently oriented 2-manifold (an edge is not shared by exactly two triangles in opposite directions)"));
     }
-    if signed_volume(&mesh) < 0.0 {
+    let flip = signed_volume(&mesh) < 0.0;
+    if flip {
         for t in &mut mesh.indices {
             t.swap(1, 2);
         }
     }
     // Convex decomposition: one hull per connected component.
     let parts = components(&nocs, &mesh.indices);
+    if textured {
+        // Texture seams need their own vertices: render the unwelded
+        // vertex list (same geometry, checked closed above) with its uvs.
+        let norm = |p: &[f64; 3]| {
+            let p = if z_up { [p[0], p[2], -p[1]] } else { *p };
+            [0, 1, 2].map(|a| (((p[a] - centre[a]) / longest) as f32).clamp(-0.5, 0.5))
+        };
+        mesh.positions = raw.positions.iter().map(norm).collect();
+        mesh.uvs = Some(raw.uvs.iter().map(|t| t.unwrap_or([0.0, 0.0])).collect());
+        mesh.indices = raw_indices
+            .into_iter()
+            .map(|mut t| {
+                if flip {
+                    t.swap(1, 2);
+                }
+                t
+            })
+            .collect();
+    }
     let asset = Asset {
         class,
         mesh,
@@ -428,6 +542,72 @@ f 1 5 7 3\nf 2 4 8 6\nf 1 2 6 5\nf 3 7 8 4\nf 1 3 4 2\nf 5 6 8 7\n";
             .asset
             .source
             .starts_with("procedural:bed:"));
+    }
+
+    #[test]
+    fn obj_texture_and_uvs_reach_the_asset() {
+        let dir = tempfile::tempdir().unwrap();
+        // A cube whose faces carry uvs (seams duplicate vertices), with a
+        // 2x2 PNG texture through an MTL file.
+        let mut obj = String::from("mtllib cube.mtl\nusemtl wood\n");
+        obj.push_str(CUBE_OBJ.split("f ").next().unwrap());
+        obj.push_str("vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n");
+        for l in CUBE_OBJ.lines().filter(|l| l.starts_with("f ")) {
+            let v: Vec<&str> = l[2..].split(' ').collect();
+            obj.push_str(&format!("f {}/1 {}/2 {}/3 {}/4\n", v[0], v[1], v[2], v[3]));
+        }
+        std::fs::write(dir.path().join("cube.obj"), obj).unwrap();
+        std::fs::write(
+            dir.path().join("cube.mtl"),
+            "newmtl wood\nKd 1 1 1\nmap_Kd tex.png\n",
+        )
+        .unwrap();
+        let tex =
+            image::RgbImage::from_fn(2, 2, |x, y| image::Rgb([200 * x as u8, 100 * y as u8, 7]));
+        tex.save(dir.path().join("tex.png")).unwrap();
+        std::fs::write(
+            dir.path().join(MAPPING_FILE),
+            "[[asset]]\nfile = \"cube.obj\"\nclass = \"nightstand\"\n",
+        )
+        .unwrap();
+        let (lib, warnings) = crate::assets::AssetLibrary::load_dir(dir.path()).unwrap();
+        assert!(warnings.is_empty(), "{warnings:?}");
+        let a = &lib.user_assets()[0].asset;
+        let uvs = a.mesh.uvs.as_ref().expect("uvs kept");
+        assert_eq!(uvs.len(), a.mesh.positions.len());
+        assert!(a.mesh.positions.len() > 8, "seams keep their own vertices");
+        match &a.materials[usize::from(a.mesh.material[0])].texture {
+            Texture::Image(im) => {
+                assert_eq!((im.width, im.height), (2, 2));
+                assert_eq!(&im.rgb[9..12], &[200, 100, 7]);
+            }
+            other => panic!("expected an image texture, got {other:?}"),
+        }
+        // Still a closed, outward mesh as geometry.
+        assert!(signed_volume(&a.mesh) > 0.99);
+    }
+
+    #[test]
+    fn a_missing_texture_is_a_warning_not_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let obj = format!("mtllib m.mtl\nusemtl a\n{CUBE_OBJ}");
+        std::fs::write(dir.path().join("cube.obj"), obj).unwrap();
+        std::fs::write(
+            dir.path().join("m.mtl"),
+            "newmtl a\nKd 0.5 0.5 0.5\nmap_Kd nowhere.png\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join(MAPPING_FILE),
+            "[[asset]]\nfile = \"cube.obj\"\nclass = \"chair\"\n",
+        )
+        .unwrap();
+        let (lib, warnings) = crate::assets::AssetLibrary::load_dir(dir.path()).unwrap();
+        assert_eq!(lib.user_assets().len(), 1);
+        assert!(
+            warnings.len() == 1 && warnings[0].contains("nowhere.png"),
+            "{warnings:?}"
+        );
     }
 
     #[test]
