@@ -45,6 +45,11 @@ fn tracking(c: &mut Criterion) {
     g.sample_size(10);
     let mut trackers: Vec<(String, Tracker)> =
         vec![("graph".into(), Tracker::Graph(Box::new(graph_tracker())))];
+    let ng = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models/default/tracker/ablations/no-geometry");
+    if let Ok(t) = GraphTracker::load(&ng, &Device::Cpu) {
+        trackers.push(("graph-no-geometry".into(), Tracker::Graph(Box::new(t))));
+    }
     for k in [TrackerKind::L2, TrackerKind::F2f, TrackerKind::Kalman] {
         if let Ok(t) = Tracker::baseline(k) {
             trackers.push((k.name().into(), t));
