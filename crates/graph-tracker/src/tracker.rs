@@ -491,4 +491,27 @@ mod tests {
         let w2 = std::fs::read(dir2.path().join(WEIGHTS_FILE)).unwrap();
         assert_eq!(w1, w2);
     }
+
+    #[test]
+    fn shipped_model_is_perfect_on_exact_detections_and_compared_with_l2_under_noise() {
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/tracker");
+        let g = Tracker::Graph(Box::new(GraphTracker::load(&dir, &Device::Cpu).unwrap()));
+        // Fast objects (up to 0.3 m/frame), crossing paths: synthetic, not the test set.
+        let sc: Vec<SceneData> = (0..6)
+            .map(|k| SceneData::from_sequence(random_sequence(6, 25, 0.3, 500 + k)))
+            .collect();
+        let exact = DetectionSource::Oracle(OracleConfig::none());
+        assert_eq!(mota(&g, &sc, &exact, 0), 1.0);
+        let noisy = DetectionSource::Oracle(OracleConfig::default());
+        let mg = mota(&g, &sc, &noisy, 11);
+        let ml = mota(
+            &Tracker::baseline(TrackerKind::L2).unwrap(),
+            &sc,
+            &noisy,
+            11,
+        );
+        eprintln!("synthetic noisy MOTA: graph {mg:.4}, l2 {ml:.4}");
+        assert!(mg >= ml, "graph {mg} < l2 {ml}");
+    }
 }
