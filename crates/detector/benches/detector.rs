@@ -26,7 +26,7 @@ fn frame(seed: u32) -> Vec<u8> {
 
 fn inference(c: &mut Criterion) {
     let dev = Device::Cpu;
-    let det = match Detector::load_default(&dev) {
+    let mut det = match Detector::load_default(&dev) {
         Ok(d) => d,
         Err(_) => match Detector::new(Config::small(), 0, &dev) {
             Ok(d) => d,
@@ -58,6 +58,28 @@ fn inference(c: &mut Criterion) {
             })
         });
     }
+    g.finish();
+    // Worst case for the per-detection heads: threshold 0, so every frame
+    // keeps the maximum of 20 detections through the mask, NOCS and voxel heads.
+    det.options.score_threshold = 0.0;
+    let mut g = c.benchmark_group("detect_small_320x240_20dets");
+    g.sample_size(10);
+    let one = [FrameInput {
+        frame: 0,
+        image: Image {
+            width: 320,
+            height: 240,
+            rgb: &frames[0],
+        },
+        depth: None,
+    }];
+    g.bench_function("frames/1", |b| {
+        b.iter(|| {
+            det.detect_batch(black_box(&one))
+                .map(|r| r.len())
+                .unwrap_or(0)
+        })
+    });
     g.finish();
 }
 

@@ -1,7 +1,10 @@
 //! Evaluates a model folder on every scene of a dataset (e.g. one generated
 //! with a seed never used for training) and prints the metrics as JSON.
 //!
-//! `cargo run --release -p detector --example evaluate -- MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE]`
+//! `cargo run --release -p detector --example evaluate -- MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SCORE_THRESHOLD]`
+//!
+//! The score threshold defaults to the detector's ν = 0.35; a lower one is a
+//! diagnostic of an under-trained model, not the shipped behaviour.
 
 use std::path::PathBuf;
 
@@ -12,11 +15,17 @@ use detector::Detector;
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let (Some(model), Some(data)) = (args.get(1), args.get(2)) else {
-        anyhow::bail!("usage: evaluate MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE]");
+        anyhow::bail!(
+            "usage: evaluate MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SCORE_THRESHOLD]"
+        );
     };
     let max_frames = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(200);
     let frame_stride = args.get(4).map(|s| s.parse()).transpose()?.unwrap_or(5);
-    let det = Detector::load(&PathBuf::from(model), &Device::Cpu)?;
+    let mut det = Detector::load(&PathBuf::from(model), &Device::Cpu)?;
+    if let Some(t) = args.get(5) {
+        det.options.score_threshold = t.parse()?;
+    }
+    eprintln!("score threshold {}", det.options.score_threshold);
     let idx = motfront::io::read_dataset_index(&PathBuf::from(data))?;
     let dirs: Vec<PathBuf> = idx
         .scenes

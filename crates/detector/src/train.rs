@@ -217,16 +217,18 @@ impl AdamW {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let g = (g * scale)?;
-            self.m[i] = ((&self.m[i] * b1)? + (&g * (1.0 - b1))?)?;
-            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            // Detached: gradients carry the step's graph, and moments that
+            // kept it would hold every past step's graph alive.
+            let g = (g.detach() * scale)?;
+            self.m[i] = ((&self.m[i] * b1)? + (&g * (1.0 - b1))?)?.detach();
+            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?.detach();
             let upd = ((&self.m[i] / c1)? / ((&self.v[i] / c2)?.sqrt()? + self.eps)?)?;
             let decay = if var.rank() >= 2 {
                 1.0 - lr * self.weight_decay
             } else {
                 1.0
             };
-            let new = ((var.as_tensor() * decay)? - (upd * lr)?)?;
+            let new = ((var.as_tensor().detach() * decay)? - (upd * lr)?)?.detach();
             var.set(&new)?;
         }
         Ok(norm)

@@ -2,6 +2,8 @@
 //! checkpoint round trips, exact resume, and the default weights.
 
 mod common;
+mod default_model;
 mod heads;
 mod overfit;
+mod resume;
 mod roundtrip;
