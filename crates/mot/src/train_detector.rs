@@ -171,3 +171,53 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         Err(e) => Err(e).context("training the detector"),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[test]
+    fn trains_a_tiny_detector_and_resumes() -> anyhow::Result<()> {
+        let data = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(data.path(), 2, 2)?;
+        let out = tempfile::tempdir()?;
+        let args = |extra: &[&str]| {
+            let mut v = vec![
+                "mot",
+                "train",
+                "detector",
+                "--preset",
+                "tiny",
+                "--quiet",
+                "--val-frames",
+                "0",
+            ];
+            v.extend_from_slice(&["--data", data.path().to_str().unwrap_or_default()]);
+            v.extend_from_slice(&["--out", out.path().to_str().unwrap_or_default()]);
+            v.extend_from_slice(extra);
+            v.into_iter().map(String::from).collect::<Vec<_>>()
+        };
+        let code = crate::run(crate::Cli::try_parse_from(args(&["--epochs", "1"]))?)?;
+        assert_eq!(code, std::process::ExitCode::SUCCESS);
+        for f in [
+            detector::WEIGHTS_FILE,
+            detector::CONFIG_FILE,
+            "optimizer.safetensors",
+            "train_state.json",
+        ] {
+            assert!(out.path().join(f).is_file(), "{f} missing");
+        }
+        // One more epoch on resume continues the same run.
+        crate::run(crate::Cli::try_parse_from(args(&[
+            "--epochs", "2", "--resume",
+        ]))?)?;
+        let state: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.path().join("train_state.json"))?)?;
+        assert_eq!(state["global_step"], 4);
+        assert!(
+            crate::Cli::try_parse_from(["mot", "train", "detector", "--data", "x"]).is_err(),
+            "--out is required"
+        );
+        Ok(())
+    }
+}
