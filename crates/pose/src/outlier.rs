@@ -372,8 +372,12 @@ pub fn remove_outliers_paired(
         });
     }
     cfg.validate()?;
-    let a = statistical_inliers(nocs, cfg);
-    let b = statistical_inliers(observed, cfg);
+    // The two clouds are independent: filter them on two threads. Each
+    // result depends only on its own input, so this stays deterministic.
+    let (a, b) = rayon::join(
+        || statistical_inliers(nocs, cfg),
+        || statistical_inliers(observed, cfg),
+    );
     Ok((0..nocs.len()).filter(|&i| a[i] && b[i]).collect())
 }
 
