@@ -36,7 +36,7 @@ impl SceneData {
 /// The source of per-frame detections.
 ///
 /// Only the oracle exists for now; the detector's output (`--detections
-/// model`) becomes a second variant once the detector lands.
+/// model`) becomes a second variant once the detector is trained and wired in.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
 pub enum DetectionSource {

@@ -14,7 +14,7 @@ use motfront::io::{is_dataset_root, read_dataset_index};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum DetectionsArg {
     /// Ground truth with corruption (`--oracle-noise`). The detector's
-    /// output (`model`) is added once the detector lands.
+    /// output (`model`) is added once the detector is trained and wired in.
     Oracle,
 }
 
