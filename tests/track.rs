@@ -35,58 +35,21 @@ fn track_and_eval(
     Ok(metrics::evaluate(&gt, &pred, &metrics::EvalConfig::default())?.overall)
 }
 
-/// Occlusions an object comes back from: visible again more than
-/// `min_gap` frames after its last sighting.
-fn gaps(root: &std::path::Path, min_gap: usize) -> anyhow::Result<u64> {
-    let idx = motfront::io::read_dataset_index(root)?;
-    let mut n = 0;
-    for name in &idx.scenes {
-        let seq = motfront::io::SceneDir::new(root.join(name)).read_sequence()?;
-        for o in &seq.objects {
-            let mut last: Option<usize> = None;
-            for f in &seq.frames {
-                if f.object(o.instance_id).is_some_and(|s| s.visible) {
-                    if last.is_some_and(|l| f.index - l > min_gap) {
-                        n += 1;
-                    }
-                    last = Some(f.index);
-                }
-            }
-        }
-    }
-    Ok(n)
-}
-
 #[test]
 fn exact_oracle_detections_are_tracked_and_graph_beats_l2_under_noise() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let root = dir.path().join("data");
     generate(&root, 4242)?;
     let out = dir.path().join("tracks.csv");
-    // graph, l2 and kalman bridge gaps of up to 4 frames, f2f none.
-    for (tracker, reach) in [("graph", 4), ("l2", 4), ("kalman", 4), ("f2f", 1)] {
+    // Every tracker, long occlusions included (re-identification).
+    for tracker in ["graph", "l2", "kalman", "f2f"] {
         let s = track_and_eval(
             &root,
             &["--tracker", tracker, "--oracle-noise", "none"],
             &out,
         )?;
         assert!(s.counts.gt > 0);
-        assert_eq!(
-            (s.counts.misses, s.counts.false_positives),
-            (0, 0),
-            "{tracker}"
-        );
-        // An object hidden for longer than the tracker's reach comes back
-        // with a new id (one switch); without such occlusions MOTA is 1.
-        let long = gaps(&root, reach)?;
-        assert!(
-            s.counts.id_switches <= long,
-            "{tracker}: {:?}, {long} long occlusions",
-            s.counts
-        );
-        if long == 0 {
-            assert_eq!(s.mota, 1.0, "{tracker}");
-        }
+        assert_eq!(s.mota, 1.0, "{tracker}: {:?}", s.counts);
         // The CSV carries the pose and score columns.
         let rows = metrics::read_tracks(&out)?;
         assert!(
@@ -97,7 +60,11 @@ fn exact_oracle_detections_are_tracked_and_graph_beats_l2_under_noise() -> anyho
     }
     let g = track_and_eval(&root, &["--tracker", "graph", "--oracle-seed", "3"], &out)?;
     let l2 = track_and_eval(&root, &["--tracker", "l2", "--oracle-seed", "3"], &out)?;
-    assert!(g.mota >= l2.mota, "graph {} < l2 {}", g.mota, l2.mota);
+    // The graph tracker fills the gaps its window bridges (where the depth
+    // shows the object), so it misses less than the frame-by-frame l2.
+    assert!(g.mota > l2.mota, "graph {} <= l2 {}", g.mota, l2.mota);
+    assert!(g.counts.misses < l2.counts.misses);
+    assert!(g.counts.false_positives <= l2.counts.false_positives);
     Ok(())
 }
 

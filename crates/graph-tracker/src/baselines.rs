@@ -120,13 +120,17 @@ fn nearest(p: &Point3<f64>, cloud: &[Point3<f64>]) -> (usize, f64) {
     best
 }
 
-/// Point-to-point ICP of `src` onto `dst`; returns the RMS nearest-neighbour
+/// Point-to-point ICP of `src` onto `dst`, started from the translation
+/// that aligns the two centroids; returns the RMS nearest-neighbour
 /// distance after `iterations` steps (`None` for an empty cloud).
 pub fn icp_residual(src: &[Point3<f64>], dst: &[Point3<f64>], iterations: usize) -> Option<f64> {
     if src.is_empty() || dst.is_empty() {
         return None;
     }
-    let mut cur: Vec<Point3<f64>> = src.to_vec();
+    let centroid =
+        |c: &[Point3<f64>]| c.iter().map(|p| p.coords).sum::<Vector3<f64>>() / c.len() as f64;
+    let shift = centroid(dst) - centroid(src);
+    let mut cur: Vec<Point3<f64>> = src.iter().map(|p| p + shift).collect();
     for _ in 0..iterations {
         let matched: Vec<Point3<f64>> = cur.iter().map(|p| dst[nearest(p, dst).0]).collect();
         let Some((r, t)) = kabsch(&cur, &matched) else {

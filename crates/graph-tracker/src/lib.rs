@@ -19,6 +19,7 @@ pub mod geom;
 pub mod graph;
 pub mod model;
 pub mod oracle;
+pub mod post;
 pub mod source;
 pub mod synth;
 #[cfg(test)]

@@ -1,10 +1,14 @@
 //! Where detections come from.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-use motfront::io::SceneDir;
+use motfront::io::{read_depth_exr, SceneDir};
 use motfront::{Detection, Sequence, VoxelGrid};
+use rayon::prelude::*;
+
+use crate::post::SceneViews;
 
 use crate::oracle::{oracle_detections, scene_voxels, OracleConfig};
 use crate::Result;
@@ -16,6 +20,8 @@ pub struct SceneData {
     pub seq: Sequence,
     /// Voxel grid of every object (from `voxels/` or a box fixture).
     pub voxels: HashMap<u32, VoxelGrid>,
+    /// The scene folder, when read from disk (for [`SceneData::views`]).
+    pub dir: Option<PathBuf>,
 }
 
 impl SceneData {
@@ -23,25 +29,71 @@ impl SceneData {
     pub fn read(dir: &Path) -> Result<Self> {
         let seq = SceneDir::new(dir).read_sequence()?;
         let voxels = scene_voxels(dir, &seq)?;
-        Ok(Self { seq, voxels })
+        Ok(Self {
+            seq,
+            voxels,
+            dir: Some(dir.to_path_buf()),
+        })
+    }
+
+    /// Every frame's camera and depth map (what an RGB-D tracker observes
+    /// besides its detections; no ground truth). `None` for a scene that
+    /// was not read from disk.
+    pub fn views(&self) -> Result<Option<SceneViews>> {
+        let Some(dir) = &self.dir else {
+            return Ok(None);
+        };
+        let sd = SceneDir::new(dir);
+        let n = self.seq.frames.len();
+        let cameras = (0..n)
+            .map(|t| self.seq.camera(t))
+            .collect::<motfront::Result<Vec<_>>>()?;
+        let depth = (0..n)
+            .into_par_iter()
+            .map(|t| -> Result<Vec<f32>> {
+                let path = sd.depth(t);
+                let (w, h, d) = read_depth_exr(&path)?;
+                let k = self.seq.intrinsics;
+                if (w, h) != (k.width, k.height) {
+                    return Err(crate::Error::invalid(
+                        path.display().to_string(),
+                        "size",
+                        format!("{w}×{h}, but the intrinsics say {}×{}", k.width, k.height),
+                    ));
+                }
+                Ok(d)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Some(SceneViews { cameras, depth }))
     }
 
     /// A hand-made sequence with box-filling voxel fixtures.
     pub fn from_sequence(seq: Sequence) -> Self {
         let voxels = crate::oracle::fixture_voxels(&seq);
-        Self { seq, voxels }
+        Self {
+            seq,
+            voxels,
+            dir: None,
+        }
     }
 }
 
+/// Detections computed ahead of time, `map[sequence name][t]` for frame `t`.
+pub type PrecomputedDetections = HashMap<String, Vec<Vec<Detection>>>;
+
 /// The source of per-frame detections.
 ///
-/// Only the oracle exists for now; the detector's output (`--detections
-/// model`) becomes a second variant once the detector is trained and wired in.
+/// The detector's output (`--detections model`) comes in as
+/// [`DetectionSource::Precomputed`]: the `mot` binary runs the detector and
+/// the pose stage, so this crate does not depend on the detector.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
 pub enum DetectionSource {
     /// Ground truth with the given corruption (see [`crate::oracle`]).
     Oracle(OracleConfig),
+    /// Detections computed elsewhere (e.g. by the detector and `pose`),
+    /// looked up by sequence name; the seed is ignored.
+    Precomputed(Arc<PrecomputedDetections>),
 }
 
 impl DetectionSource {
@@ -50,6 +102,27 @@ impl DetectionSource {
         match self {
             DetectionSource::Oracle(cfg) => {
                 Ok(oracle_detections(&scene.seq, &scene.voxels, cfg, seed))
+            }
+            DetectionSource::Precomputed(map) => {
+                let frames = map.get(&scene.seq.name).ok_or_else(|| {
+                    crate::Error::invalid(
+                        &scene.seq.name,
+                        "detections",
+                        "no precomputed detections for this sequence",
+                    )
+                })?;
+                if frames.len() != scene.seq.frames.len() {
+                    return Err(crate::Error::invalid(
+                        &scene.seq.name,
+                        "detections",
+                        format!(
+                            "{} frames of detections for a {}-frame sequence",
+                            frames.len(),
+                            scene.seq.frames.len()
+                        ),
+                    ));
+                }
+                Ok(frames.clone())
             }
         }
     }

@@ -16,6 +16,7 @@ use crate::assemble::{assemble, AssemblyConfig};
 use crate::baselines::{track_f2f, track_kalman, track_l2, F2fConfig, KalmanConfig, L2Config};
 use crate::graph::{combine_probabilities, BatchGraph, GraphConfig, Nodes};
 use crate::model::{voxel_tensor, GraphTensors, ModelConfig, TrackerNet};
+use crate::post::{build_tracks, reidentify, FillConfig, PostConfig, SceneViews};
 use crate::{Error, Result};
 
 /// Which tracker.
@@ -84,6 +85,8 @@ pub struct ModelFile {
     pub graph: GraphConfig,
     /// Trajectory assembly.
     pub assembly: AssemblyConfig,
+    /// Re-identification and gap filling after assembly.
+    pub post: PostConfig,
     /// Free-form training provenance.
     pub info: serde_json::Value,
 }
@@ -303,10 +306,48 @@ impl Tracker {
         }
     }
 
-    /// Track ids for every detection, `ids[t][i]` for `frames[t][i]`.
-    /// Never reads `gt_instance`.
+    /// How far back this tracker's own association reaches, in frames: the
+    /// longest gap it can bridge before [`reidentify`] takes over.
+    pub fn reach(&self) -> usize {
+        match self {
+            Tracker::Graph(g) => g.file.assembly.max_gap,
+            Tracker::L2(c) => c.max_gap,
+            Tracker::F2f(c) => c.max_gap,
+            // A coasting track is matched against an extrapolation that
+            // grows less reliable with every unmatched frame, so any gap of
+            // two frames or more is also offered to re-identification.
+            Tracker::Kalman(_) => 1,
+        }
+    }
+
+    /// The post-association settings this tracker uses by default: the
+    /// graph tracker's from its model file; for the baselines
+    /// re-identification on and gap filling off (they are frame-by-frame
+    /// methods, as in the paper).
+    pub fn default_post(&self) -> PostConfig {
+        match self {
+            Tracker::Graph(g) => g.file.post.clone(),
+            _ => PostConfig {
+                fill: FillConfig::off(),
+                ..PostConfig::default()
+            },
+        }
+    }
+
+    /// Track ids for every detection, `ids[t][i]` for `frames[t][i]`, with
+    /// the default post-association settings. Never reads `gt_instance`.
     pub fn associate(&self, name: &str, frames: &[Vec<Detection>]) -> Result<Vec<Vec<u64>>> {
-        let (nodes, flat) = match self {
+        self.associate_with(name, frames, &self.default_post())
+    }
+
+    /// [`Tracker::associate`] with explicit re-identification settings.
+    pub fn associate_with(
+        &self,
+        name: &str,
+        frames: &[Vec<Detection>],
+        post: &PostConfig,
+    ) -> Result<Vec<Vec<u64>>> {
+        let (nodes, mut flat) = match self {
             Tracker::Graph(g) => {
                 let (nodes, probs) = g.edge_probabilities(name, frames)?;
                 let ids = assemble(&nodes, &probs, &g.file.assembly);
@@ -328,30 +369,30 @@ impl Tracker {
                 (nodes, ids)
             }
         };
+        reidentify(&nodes, &mut flat, self.reach(), &post.reid);
         Ok((0..nodes.num_frames())
             .map(|t| nodes.in_frame(t).map(|d| flat[d]).collect())
             .collect())
     }
 
-    /// The tracker's output for a sequence: one [`Track`] per detection.
+    /// The tracker's output for a sequence with the default settings and
+    /// no views (so no gap filling): one [`Track`] per detection.
     pub fn track(&self, name: &str, frames: &[Vec<Detection>]) -> Result<Vec<Track>> {
-        let ids = self.associate(name, frames)?;
-        let mut out = Vec::new();
-        for (t, (dets, ids)) in frames.iter().zip(&ids).enumerate() {
-            for (d, &id) in dets.iter().zip(ids) {
-                // Nodes::new has checked every pose.
-                let Some(pose) = d.pose else { continue };
-                out.push(Track {
-                    sequence: name.to_string(),
-                    frame: t,
-                    track_id: id,
-                    class: d.class,
-                    pose,
-                    score: d.score,
-                });
-            }
-        }
-        Ok(out)
+        self.track_with(name, frames, None, &self.default_post())
+    }
+
+    /// The tracker's output for a sequence: one [`Track`] per detection,
+    /// plus the filled gaps when `post.fill` is on and `views` are given
+    /// (see [`crate::post`]). Rows are ordered by frame, then track id.
+    pub fn track_with(
+        &self,
+        name: &str,
+        frames: &[Vec<Detection>],
+        views: Option<&SceneViews>,
+        post: &PostConfig,
+    ) -> Result<Vec<Track>> {
+        let ids = self.associate_with(name, frames, post)?;
+        Ok(build_tracks(name, frames, &ids, views, &post.fill))
     }
 }
 

@@ -63,12 +63,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     motfront_gen::dataset::generate(&cfg, &assets, &opts)
         .with_context(|| format!("generating into {}", root.display()))?;
     let t_gen = t0.elapsed().as_secs_f64();
-    let scenes = read_scenes(&scene_dirs(&root, None)?)?;
+    let dirs = scene_dirs(&root, None)?;
+    let scenes = read_scenes(&dirs)?;
     let gt: Vec<metrics::TrackRecord> = scenes
         .iter()
         .flat_map(|s| metrics::gt_from_sequence(&s.seq))
         .collect();
-    let source = a.det.source();
+    let source = a.det.source(&dirs, &scenes)?;
     let rows: [(&str, TrackerKind, bool, bool); 6] = [
         ("graph", TrackerKind::Graph, false, false),
         ("graph --no-geometry", TrackerKind::Graph, true, false),
@@ -94,7 +95,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             }
             Err(e) => return Err(e),
         };
-        let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed)?;
+        let post = tracker.default_post();
+        let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed, &post)?;
         let pred: Vec<metrics::TrackRecord> = tracks
             .iter()
             .map(metrics::TrackRecord::from_track)

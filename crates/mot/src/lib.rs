@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod demo;
+mod detect;
 mod eval;
 mod export_gt;
 mod inspect;

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use graph_tracker::oracle::OracleConfig;
+use graph_tracker::post::PostConfig;
 use graph_tracker::source::{DetectionSource, SceneData};
 use graph_tracker::{GraphTracker, Tracker, TrackerKind};
 use motfront::io::{is_dataset_root, read_dataset_index};
@@ -13,9 +14,12 @@ use motfront::io::{is_dataset_root, read_dataset_index};
 /// Where detections come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum DetectionsArg {
-    /// Ground truth with corruption (`--oracle-noise`). The detector's
-    /// output (`model`) is added once the detector is trained and wired in.
+    /// Ground truth with corruption (`--oracle-noise`).
     Oracle,
+    /// The detector (`--detector-model`, default models/default/detector)
+    /// on the RGB and depth images, with poses from the `pose` stage. No
+    /// ground truth is read.
+    Model,
 }
 
 /// Oracle corruption presets.
@@ -50,13 +54,37 @@ pub struct DetectionArgs {
     /// Seed of the oracle corruption.
     #[arg(long, default_value_t = 0)]
     pub oracle_seed: u64,
+    /// Detector model folder for `--detections model` [default:
+    /// models/default/detector, or $MOT_DETECTOR_MODEL].
+    #[arg(long)]
+    pub detector_model: Option<PathBuf>,
+    /// Detector score threshold ν for `--detections model` [default: the
+    /// model's, 0.35].
+    #[arg(long)]
+    pub detector_threshold: Option<f32>,
 }
 
 impl DetectionArgs {
-    /// The detection source.
-    pub fn source(&self) -> DetectionSource {
+    /// The detection source for these scenes (`dirs[i]` holds `scenes[i]`).
+    /// With `--detections model` this runs the detector and the pose stage
+    /// over every frame first.
+    pub fn source(
+        &self,
+        dirs: &[PathBuf],
+        scenes: &[SceneData],
+    ) -> anyhow::Result<DetectionSource> {
         match self.detections {
-            DetectionsArg::Oracle => DetectionSource::Oracle(self.oracle_noise.config()),
+            DetectionsArg::Oracle => Ok(DetectionSource::Oracle(self.oracle_noise.config())),
+            DetectionsArg::Model => {
+                let mut det = crate::detect::load_detector(self.detector_model.as_deref())?;
+                if let Some(t) = self.detector_threshold {
+                    if !(0.0..=1.0).contains(&t) {
+                        bail!("--detector-threshold {t}: expected a score in [0, 1]");
+                    }
+                    det.options.score_threshold = t;
+                }
+                Ok(crate::detect::model_source(&det, dirs, scenes, false)?.0)
+            }
         }
     }
 }
@@ -85,9 +113,44 @@ pub struct Args {
     /// With a dataset root: only the scenes of this split (train, val, test).
     #[arg(long)]
     pub split: Option<String>,
+    /// Post-association settings.
+    #[command(flatten)]
+    pub post: PostArgs,
     /// Output tracks CSV.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// Overrides of a tracker's post-association steps (docs/tracker.md).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct PostArgs {
+    /// Do not re-identify tracks across gaps longer than the tracker's reach.
+    #[arg(long)]
+    pub no_reid: bool,
+    /// Fill bridged gaps with interpolated poses where the depth maps show
+    /// the object should have been visible (the graph tracker's default).
+    #[arg(long, conflicts_with = "no_fill_gaps")]
+    pub fill_gaps: bool,
+    /// Do not fill gaps.
+    #[arg(long)]
+    pub no_fill_gaps: bool,
+}
+
+impl PostArgs {
+    /// The tracker's defaults with these overrides.
+    pub fn apply(&self, tracker: &Tracker) -> PostConfig {
+        let mut p = tracker.default_post();
+        if self.no_reid {
+            p.reid.enabled = false;
+        }
+        if self.fill_gaps {
+            p.fill.enabled = true;
+        }
+        if self.no_fill_gaps {
+            p.fill.enabled = false;
+        }
+        p
+    }
 }
 
 /// The shipped default tracker folder: `models/default/tracker` under the
@@ -181,19 +244,27 @@ pub fn read_scenes(dirs: &[PathBuf]) -> anyhow::Result<Vec<SceneData>> {
         .collect()
 }
 
-/// Tracks every scene.
+/// Tracks every scene. With gap filling on, each scene's depth maps are
+/// read as the tracker's views.
 pub fn track_scenes(
     tracker: &Tracker,
     scenes: &[SceneData],
     source: &DetectionSource,
     seed: u64,
+    post: &PostConfig,
 ) -> anyhow::Result<Vec<motfront::Track>> {
     let mut out = Vec::new();
     for s in scenes {
         let frames = source.detections(s, seed)?;
+        let views = if post.fill.enabled {
+            s.views()
+                .with_context(|| format!("reading the depth maps of {}", s.seq.name))?
+        } else {
+            None
+        };
         out.extend(
             tracker
-                .track(&s.seq.name, &frames)
+                .track_with(&s.seq.name, &frames, views.as_ref(), post)
                 .with_context(|| format!("tracking {}", s.seq.name))?,
         );
     }
@@ -204,9 +275,12 @@ pub fn track_scenes(
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let kind: TrackerKind = a.tracker.parse()?;
     let tracker = load_tracker(kind, a.model.as_deref(), a.no_geometry, a.no_pose)?;
-    let scenes = read_scenes(&scene_dirs(&a.path, a.split.as_deref())?)?;
+    let dirs = scene_dirs(&a.path, a.split.as_deref())?;
+    let scenes = read_scenes(&dirs)?;
     let t0 = std::time::Instant::now();
-    let tracks = track_scenes(&tracker, &scenes, &a.det.source(), a.det.oracle_seed)?;
+    let source = a.det.source(&dirs, &scenes)?;
+    let post = a.post.apply(&tracker);
+    let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed, &post)?;
     let frames: usize = scenes.iter().map(|s| s.seq.frames.len()).sum();
     metrics::write_track_outputs(&a.out, &tracks)
         .with_context(|| format!("writing {}", a.out.display()))?;

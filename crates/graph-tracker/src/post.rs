@@ -1,0 +1,568 @@
+//! After association: long-gap re-identification and gap filling.
+//!
+//! Both run on the flat track ids that a tracker's association produced,
+//! and neither reads ground truth.
+//!
+//! - **Re-identification** ([`reidentify`], every tracker, on by default).
+//!   A tracker's association reaches back a few frames only (the graph
+//!   tracker: its 5-frame window, so gaps of up to 4 frames; `f2f`: one
+//!   frame). An object hidden for longer comes back as a new track. Here a
+//!   tracklet that starts after such a gap continues an earlier tracklet
+//!   that ended `reach + 1 … max_gap` frames before, when both have the
+//!   same class and their end and start centres are within a gate that
+//!   grows with the gap: `gate + gate_per_frame · (gap − reach − 1)`, at
+//!   most `max_gate`. The distance is the smaller of the one to the ended
+//!   tracklet's last centre (a parked object) and the one to its
+//!   constant-velocity prediction (an object that kept moving while
+//!   hidden). Tracklets starting in the same frame are matched to the
+//!   ended ones by Hungarian assignment on that distance. Tracklets
+//!   shorter than `min_len` detections neither continue nor are continued.
+//! - **Gap filling** ([`fill_gaps`], the graph tracker's default). When a
+//!   track skips frames (an edge of the window bridged a missed
+//!   detection), the missing frames get a pose interpolated between the
+//!   two detections (linear translation and log scale, slerp rotation) —
+//!   but only where the object should have been seen: its voxels, placed
+//!   by the interpolated pose and projected with that frame's camera, must
+//!   land in the image on pixels whose measured depth is not in front of
+//!   the object (`min_visible` of them). An object that was occluded or
+//!   out of view stays a gap. This needs each frame's camera and depth map
+//!   ([`SceneViews`]); without them nothing is filled.
+
+use std::collections::HashMap;
+
+use motfront::{Camera, Class, Detection, Pose, Track};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::assign::hungarian;
+use crate::geom::voxel_points;
+use crate::graph::Nodes;
+
+/// Long-gap re-identification settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReidConfig {
+    /// Whether to re-identify at all (true).
+    pub enabled: bool,
+    /// Longest gap bridged, frames (24: a whole MOTFront sequence).
+    pub max_gap: usize,
+    /// Gate at the shortest re-identified gap, metres (1.0, the
+    /// baselines' association gate).
+    pub gate: f64,
+    /// Gate growth per further frame of gap, metres (0.05).
+    pub gate_per_frame: f64,
+    /// Largest gate, metres (1.5).
+    pub max_gate: f64,
+    /// Tracklets with fewer detections take no part (1: all do).
+    pub min_len: usize,
+}
+
+impl Default for ReidConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_gap: 24,
+            gate: 1.0,
+            gate_per_frame: 0.05,
+            max_gate: 1.5,
+            min_len: 1,
+        }
+    }
+}
+
+/// Gap filling settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FillConfig {
+    /// Whether to fill gaps (the graph tracker: true; baselines: false).
+    pub enabled: bool,
+    /// Longest gap filled, frames between the two detections (4).
+    pub max_gap: usize,
+    /// Share of the object's projected voxels that must land in the image
+    /// on unoccluded pixels (0.5).
+    pub min_visible: f64,
+    /// Slack in front of the object's nearest point before a depth
+    /// measurement counts as an occluder, metres (0.1).
+    pub depth_slack: f64,
+    /// Voxel subsampling stride for the visibility test (4: ≤ 512 points).
+    pub voxel_stride: usize,
+}
+
+impl Default for FillConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_gap: 4,
+            min_visible: 0.5,
+            depth_slack: 0.1,
+            voxel_stride: 4,
+        }
+    }
+}
+
+impl FillConfig {
+    /// Gap filling switched off.
+    pub fn off() -> Self {
+        Self {
+            enabled: false,
+            ..Self::default()
+        }
+    }
+}
+
+/// Post-association settings of a tracker.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct PostConfig {
+    /// Long-gap re-identification.
+    pub reid: ReidConfig,
+    /// Gap filling.
+    pub fill: FillConfig,
+}
+
+/// What a tracker observed besides its detections: each frame's camera and
+/// depth map (metres, row-major, 0 where there is no measurement).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SceneViews {
+    /// Camera of each frame.
+    pub cameras: Vec<Camera>,
+    /// Depth map of each frame, `width · height` values.
+    pub depth: Vec<Vec<f32>>,
+}
+
+/// Re-links tracklets across gaps longer than the association's `reach`
+/// (see the module docs). `ids[d]` is the track id of flat detection `d`;
+/// continued tracklets take the id of the one they continue.
+pub fn reidentify(nodes: &Nodes, ids: &mut [u64], reach: usize, cfg: &ReidConfig) {
+    if !cfg.enabled || nodes.is_empty() {
+        return;
+    }
+    // Members of each tracklet in frame order, tracklets in order of first
+    // appearance.
+    let mut order: Vec<u64> = Vec::new();
+    let mut members: HashMap<u64, Vec<usize>> = HashMap::new();
+    for (d, &id) in ids.iter().enumerate() {
+        members
+            .entry(id)
+            .or_insert_with(|| {
+                order.push(id);
+                Vec::new()
+            })
+            .push(d);
+    }
+    // Ended tracklets open to continuation: (root id, its current members).
+    let mut open: Vec<(u64, Vec<usize>)> = Vec::new();
+    let mut remap: HashMap<u64, u64> = HashMap::new();
+    let first_frame = |id: &u64| nodes.frame[members[id][0]];
+    let mut i = 0;
+    while i < order.len() {
+        let start = first_frame(&order[i]);
+        let mut j = i;
+        while j < order.len() && first_frame(&order[j]) == start {
+            j += 1;
+        }
+        let starting: Vec<u64> = order[i..j]
+            .iter()
+            .copied()
+            .filter(|id| members[id].len() >= cfg.min_len)
+            .collect();
+        let cands: Vec<usize> = (0..open.len())
+            .filter(|&k| {
+                let Some(&last) = open[k].1.last() else {
+                    return false;
+                };
+                // Only tracklets that ended before `start`.
+                let end = nodes.frame[last];
+                end < start && start - end > reach && start - end <= cfg.max_gap
+            })
+            .collect();
+        if !starting.is_empty() && !cands.is_empty() {
+            let cost: Vec<Vec<Option<f64>>> = cands
+                .iter()
+                .map(|&k| {
+                    let m = &open[k].1;
+                    let last = m[m.len() - 1];
+                    let gap = (start - nodes.frame[last]) as f64;
+                    let gate = (cfg.gate + cfg.gate_per_frame * (gap - reach as f64 - 1.0))
+                        .min(cfg.max_gate);
+                    let predicted = extrapolate(nodes, m, start);
+                    starting
+                        .iter()
+                        .map(|id| {
+                            let first = members[id][0];
+                            let c = nodes.centre[first];
+                            let dist = (c - nodes.centre[last])
+                                .norm()
+                                .min(predicted.map_or(f64::INFINITY, |p| (c - p).norm()));
+                            (nodes.class[first] == nodes.class[last] && dist <= gate)
+                                .then_some(dist)
+                        })
+                        .collect()
+                })
+                .collect();
+            for (r, c) in hungarian(&cost) {
+                let k = cands[r];
+                remap.insert(starting[c], open[k].0);
+                // The continued tracklet now ends where its continuation ends.
+                open[k].1.extend_from_slice(&members[&starting[c]]);
+            }
+        }
+        for id in &order[i..j] {
+            if members[id].len() >= cfg.min_len && !remap.contains_key(id) {
+                open.push((*id, members[id].clone()));
+            }
+        }
+        i = j;
+    }
+    if remap.is_empty() {
+        return;
+    }
+    for id in ids.iter_mut() {
+        if let Some(&root) = remap.get(id) {
+            *id = root;
+        }
+    }
+}
+
+/// Constant-velocity prediction of a tracklet's centre at frame `t`, from
+/// its last detection and the one about four frames earlier; `None` when
+/// the tracklet spans less than two frames.
+fn extrapolate(nodes: &Nodes, members: &[usize], t: usize) -> Option<Vector3<f64>> {
+    let last = *members.last()?;
+    let fl = nodes.frame[last];
+    let prev = members
+        .iter()
+        .rev()
+        .copied()
+        .find(|&d| fl - nodes.frame[d] >= 4)
+        .or_else(|| members.first().copied().filter(|&d| d != last))?;
+    let dt = (fl - nodes.frame[prev]) as f64;
+    let v = (nodes.centre[last] - nodes.centre[prev]) / dt;
+    Some(nodes.centre[last] + v * (t - fl) as f64)
+}
+
+/// Interpolates between two poses at `s ∈ [0, 1]`.
+pub fn interpolate_pose(a: &Pose, b: &Pose, s: f64) -> Pose {
+    Pose::new(
+        a.translation.lerp(&b.translation, s),
+        a.rotation.slerp(&b.rotation, s),
+        (a.scale.ln() * (1.0 - s) + b.scale.ln() * s).exp(),
+    )
+}
+
+/// Share of `voxels` (placed by `pose`) that `camera` sees unoccluded in
+/// `depth`: points in the image whose pixel's measured depth is not in
+/// front of the object's nearest point by more than `slack`. Pixels
+/// without a measurement count as unseen.
+pub fn visible_share(
+    voxels: &[f32],
+    pose: &Pose,
+    camera: &Camera,
+    depth: &[f32],
+    stride: usize,
+    slack: f64,
+) -> f64 {
+    let pts = voxel_points(voxels, pose, stride);
+    if pts.is_empty() {
+        return 0.0;
+    }
+    let k = &camera.intrinsics;
+    let (w, h) = (k.width as usize, k.height as usize);
+    if depth.len() != w * h {
+        return 0.0;
+    }
+    let mut near = f64::INFINITY;
+    let mut proj = Vec::with_capacity(pts.len());
+    for p in &pts {
+        let q = camera.world_to_pixel(p);
+        if let Some((_, _, z)) = q {
+            near = near.min(z);
+        }
+        proj.push(q);
+    }
+    let mut seen = 0usize;
+    for q in proj.into_iter().flatten() {
+        let (u, v, _) = q;
+        if u < 0.0 || v < 0.0 || u >= w as f64 || v >= h as f64 {
+            continue;
+        }
+        let m = f64::from(depth[v as usize * w + u as usize]);
+        if m.is_finite() && m > 0.0 && m >= near - slack {
+            seen += 1;
+        }
+    }
+    seen as f64 / pts.len() as f64
+}
+
+/// The tracks of `frames` under `ids`, plus interpolated tracks in the
+/// visible frames of each gap of at most `cfg.max_gap` frames (see the
+/// module docs). Filled rows carry the lower of the two detections'
+/// scores, halved. Rows are ordered by frame, then track id.
+pub fn build_tracks(
+    name: &str,
+    frames: &[Vec<Detection>],
+    ids: &[Vec<u64>],
+    views: Option<&SceneViews>,
+    cfg: &FillConfig,
+) -> Vec<Track> {
+    let mut out = Vec::new();
+    // Last detection of each track: (frame, pose, score, class, voxels).
+    type Last<'a> = (usize, Pose, f32, Class, Option<&'a [f32]>);
+    let mut last: HashMap<u64, Last<'_>> = HashMap::new();
+    for (t, (dets, ids)) in frames.iter().zip(ids).enumerate() {
+        for (d, &id) in dets.iter().zip(ids) {
+            let Some(pose) = d.pose else { continue };
+            if let (true, Some(v), Some(&(t0, p0, s0, _, vox))) =
+                (cfg.enabled, views, last.get(&id))
+            {
+                let gap = t - t0;
+                if gap >= 2 && gap <= cfg.max_gap {
+                    for tm in t0 + 1..t {
+                        let s = (tm - t0) as f64 / gap as f64;
+                        let p = interpolate_pose(&p0, &pose, s);
+                        let vox = vox.or(d.voxels.as_deref());
+                        let (Some(cam), Some(dm), Some(vox)) =
+                            (v.cameras.get(tm), v.depth.get(tm), vox)
+                        else {
+                            continue;
+                        };
+                        let share =
+                            visible_share(vox, &p, cam, dm, cfg.voxel_stride, cfg.depth_slack);
+                        if share >= cfg.min_visible {
+                            out.push(Track {
+                                sequence: name.to_string(),
+                                frame: tm,
+                                track_id: id,
+                                class: d.class,
+                                pose: p,
+                                score: 0.5 * s0.min(d.score),
+                            });
+                        }
+                    }
+                }
+            }
+            last.insert(id, (t, pose, d.score, d.class, d.voxels.as_deref()));
+            out.push(Track {
+                sequence: name.to_string(),
+                frame: t,
+                track_id: id,
+                class: d.class,
+                pose,
+                score: d.score,
+            });
+        }
+    }
+    out.sort_by_key(|r| (r.frame, r.track_id));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::box_voxels;
+    use motfront::Intrinsics;
+    use nalgebra::{Point3, UnitQuaternion};
+
+    fn det(frame: usize, class: Class, x: f64, y: f64) -> Detection {
+        let v = box_voxels([0.8, 0.8, 0.8]);
+        Detection {
+            frame,
+            class,
+            score: 0.9,
+            bbox_2d: [0.0; 4],
+            mask: None,
+            nocs: None,
+            voxels: Some(v.data.iter().map(|&b| f32::from(b)).collect()),
+            pose: Some(Pose::new(
+                Vector3::new(x, y, 0.5),
+                UnitQuaternion::identity(),
+                1.0,
+            )),
+            gt_instance: None,
+        }
+    }
+
+    /// Flat ids from a per-frame layout of detections.
+    fn run_reid(frames: &[Vec<Detection>], ids: &[u64], reach: usize) -> Vec<u64> {
+        let nodes = Nodes::new("x", frames).unwrap();
+        let mut ids = ids.to_vec();
+        reidentify(&nodes, &mut ids, reach, &ReidConfig::default());
+        ids
+    }
+
+    #[test]
+    fn long_occlusion_is_reidentified_by_class_and_distance() {
+        // A chair at x = 0 (frames 0–2), hidden 8 frames, back at x = 0.2
+        // (frames 10–11); a table elsewhere throughout. Association gave the
+        // returning chair a new id 3.
+        let mut frames = Vec::new();
+        let mut ids = Vec::new();
+        for t in 0..12 {
+            let mut f = vec![det(t, Class::Table, 3.0, 0.0)];
+            ids.push(1);
+            if t < 3 {
+                f.push(det(t, Class::Chair, 0.0, 0.0));
+                ids.push(2);
+            } else if t >= 10 {
+                f.push(det(t, Class::Chair, 0.2, 0.0));
+                ids.push(3);
+            }
+            frames.push(f);
+        }
+        let out = run_reid(&frames, &ids, 4);
+        let chair: Vec<u64> = out
+            .iter()
+            .zip(frames.iter().flatten())
+            .filter(|(_, d)| d.class == Class::Chair)
+            .map(|(i, _)| *i)
+            .collect();
+        assert!(chair.iter().all(|&i| i == 2), "{out:?}");
+        assert!(out
+            .iter()
+            .zip(frames.iter().flatten())
+            .filter(|(_, d)| d.class == Class::Table)
+            .all(|(i, _)| *i == 1));
+    }
+
+    #[test]
+    fn reid_respects_class_gate_and_reach() {
+        // Same layout, but the returning object is a sofa: no link.
+        let mk = |class: Class, x: f64, gap_end: usize| {
+            let mut frames = Vec::new();
+            let mut ids = Vec::new();
+            for t in 0..gap_end + 2 {
+                let mut f = Vec::new();
+                if t < 3 {
+                    f.push(det(t, Class::Chair, 0.0, 0.0));
+                    ids.push(1);
+                } else if t >= gap_end {
+                    f.push(det(t, class, x, 0.0));
+                    ids.push(2);
+                }
+                frames.push(f);
+            }
+            (frames, ids)
+        };
+        let (f, i) = mk(Class::Sofa, 0.0, 10);
+        assert_eq!(run_reid(&f, &i, 4), i);
+        // Too far for the gate (1.0 m at the shortest re-identified gap).
+        let (f, i) = mk(Class::Chair, 1.2, 8);
+        assert_eq!(run_reid(&f, &i, 4), i);
+        // Within the association's reach (gap 3 ≤ 4): left to the tracker.
+        let (f, i) = mk(Class::Chair, 0.0, 5);
+        assert_eq!(run_reid(&f, &i, 4), i);
+        // The same gap with reach 1 is re-identified.
+        assert_eq!(run_reid(&f, &i, 1), vec![1; i.len()]);
+        // An object that kept moving at constant velocity is found by the
+        // extrapolation even beyond the static gate.
+        let mut frames = Vec::new();
+        let mut ids = Vec::new();
+        for t in 0..16 {
+            let mut f = Vec::new();
+            if !(5..14).contains(&t) {
+                f.push(det(t, Class::Chair, 0.2 * t as f64, 0.0));
+                ids.push(if t < 5 { 1 } else { 2 });
+            }
+            frames.push(f);
+        }
+        assert_eq!(run_reid(&frames, &ids, 4), vec![1; ids.len()]);
+    }
+
+    /// A 64×48 camera at the origin looking along +y at the object row.
+    fn camera() -> Camera {
+        let k = Intrinsics {
+            fx: 60.0,
+            fy: 60.0,
+            cx: 32.0,
+            cy: 24.0,
+            width: 64,
+            height: 48,
+        };
+        Camera::look_at(k, Point3::new(0.0, -4.0, 0.5), Point3::new(0.0, 0.0, 0.5)).unwrap()
+    }
+
+    #[test]
+    fn gaps_are_filled_only_where_the_object_should_be_seen() {
+        // One object moving along x, detected in frames 0 and 3 only.
+        let frames: Vec<Vec<Detection>> = (0..4)
+            .map(|t| {
+                if t == 0 || t == 3 {
+                    vec![det(t, Class::Chair, -0.3 + 0.2 * t as f64, 0.0)]
+                } else {
+                    vec![]
+                }
+            })
+            .collect();
+        let ids: Vec<Vec<u64>> = frames.iter().map(|f| vec![7; f.len()]).collect();
+        let far = vec![10.0f32; 64 * 48];
+        let near = vec![1.0f32; 64 * 48]; // an occluder 1 m from the camera
+        let views = SceneViews {
+            cameras: vec![camera(); 4],
+            depth: vec![far.clone(), far.clone(), near, far],
+        };
+        let out = build_tracks("x", &frames, &ids, Some(&views), &FillConfig::default());
+        let got: Vec<(usize, u64)> = out.iter().map(|r| (r.frame, r.track_id)).collect();
+        // Frame 1 is filled (free view), frame 2 is not (occluded).
+        assert_eq!(got, vec![(0, 7), (1, 7), (3, 7)]);
+        let f1 = &out[1];
+        assert!(
+            (f1.pose.translation.x - (-0.1)).abs() < 1e-9,
+            "{:?}",
+            f1.pose
+        );
+        assert!((f1.score - 0.45).abs() < 1e-6);
+        // Without views, or with filling off, nothing is added.
+        assert_eq!(
+            build_tracks("x", &frames, &ids, None, &FillConfig::default()).len(),
+            2
+        );
+        assert_eq!(
+            build_tracks("x", &frames, &ids, Some(&views), &FillConfig::off()).len(),
+            2
+        );
+        // A gap longer than max_gap is not filled.
+        let cfg = FillConfig {
+            max_gap: 2,
+            ..FillConfig::default()
+        };
+        assert_eq!(
+            build_tracks("x", &frames, &ids, Some(&views), &cfg).len(),
+            2
+        );
+    }
+
+    #[test]
+    fn visibility_share_in_view_occluded_and_out_of_view() {
+        let d = det(0, Class::Chair, 0.0, 0.0);
+        let v = d.voxels.clone().unwrap();
+        let p = d.pose.unwrap();
+        let cam = camera();
+        let far = vec![10.0f32; 64 * 48];
+        assert!(visible_share(&v, &p, &cam, &far, 4, 0.1) > 0.99);
+        let near = vec![1.0f32; 64 * 48];
+        assert_eq!(visible_share(&v, &p, &cam, &near, 4, 0.1), 0.0);
+        let none = vec![0.0f32; 64 * 48];
+        assert_eq!(visible_share(&v, &p, &cam, &none, 4, 0.1), 0.0);
+        // Far to the side: outside the image.
+        let side = Pose::new(Vector3::new(30.0, 0.0, 0.5), p.rotation, 1.0);
+        assert_eq!(visible_share(&v, &side, &cam, &far, 4, 0.1), 0.0);
+        // The object's own surface does not occlude its back half.
+        let surface = vec![3.6f32; 64 * 48];
+        assert!(visible_share(&v, &p, &cam, &surface, 4, 0.1) > 0.99);
+    }
+
+    #[test]
+    fn interpolation_endpoints_and_midpoint() {
+        let a = Pose::new(Vector3::new(0.0, 0.0, 0.0), UnitQuaternion::identity(), 1.0);
+        let b = Pose::new(
+            Vector3::new(2.0, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0),
+            4.0,
+        );
+        let m = interpolate_pose(&a, &b, 0.5);
+        assert!((m.translation.x - 1.0).abs() < 1e-12);
+        assert!((m.scale - 2.0).abs() < 1e-12);
+        assert!((m.rotation.angle() - 0.5).abs() < 1e-12);
+        assert!((interpolate_pose(&a, &b, 1.0).translation - b.translation).norm() < 1e-12);
+    }
+}

@@ -1,0 +1,154 @@
+//! `--detections model`: the detector plus the `pose` stage, per scene.
+//!
+//! For every frame the RGB image and the depth map are read (never the
+//! instance or NOCS ground truth), the detector runs on batches of frames,
+//! and each detection's 7-DoF pose is solved from its NOCS patch, its mask
+//! and the depth map (`pose::estimate`: back-projection, statistical and
+//! RANSAC outlier removal, Umeyama) and placed in the world with the
+//! frame's camera. Detections whose pose cannot be solved (too few valid
+//! depth pixels under the mask, a degenerate point set) are dropped and
+//! counted.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::Context;
+use detector::{Detector, FrameInput, Image};
+use graph_tracker::source::{DetectionSource, PrecomputedDetections, SceneData};
+use motfront::io::{read_depth_exr, read_rgb8, SceneDir};
+use motfront::Detection;
+use pose::{PoseConfig, PoseInput};
+use rayon::prelude::*;
+
+/// Counts of a detection run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DetectStats {
+    /// Frames run through the detector.
+    pub frames: usize,
+    /// Detections with a pose.
+    pub kept: usize,
+    /// Detections dropped because their pose could not be solved.
+    pub pose_failures: usize,
+}
+
+impl std::ops::AddAssign for DetectStats {
+    fn add_assign(&mut self, o: Self) {
+        self.frames += o.frames;
+        self.kept += o.kept;
+        self.pose_failures += o.pose_failures;
+    }
+}
+
+/// Frames per detector forward pass.
+const BATCH: usize = 4;
+
+/// The detector's detections, with world poses, for every frame of a scene.
+pub fn detect_scene(
+    det: &Detector,
+    dir: &Path,
+    scene: &SceneData,
+    pose_cfg: &PoseConfig,
+) -> anyhow::Result<(Vec<Vec<Detection>>, DetectStats)> {
+    let sd = SceneDir::new(dir);
+    let seq = &scene.seq;
+    let mut out = Vec::with_capacity(seq.frames.len());
+    let mut stats = DetectStats::default();
+    let frames: Vec<usize> = (0..seq.frames.len()).collect();
+    for chunk in frames.chunks(BATCH) {
+        // Read the chunk's images in parallel.
+        let images = chunk
+            .par_iter()
+            .map(|&t| -> anyhow::Result<_> {
+                let (w, h, rgb) = read_rgb8(&sd.rgb(t))?;
+                let (dw, dh, depth) = read_depth_exr(&sd.depth(t))?;
+                if (dw, dh) != (w, h) {
+                    anyhow::bail!(
+                        "{}: depth is {dw}×{dh} but the RGB image is {w}×{h}",
+                        sd.depth(t).display()
+                    );
+                }
+                Ok((w, h, rgb, depth))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let inputs: Vec<FrameInput> = chunk
+            .iter()
+            .zip(&images)
+            .map(|(&t, (w, h, rgb, depth))| FrameInput {
+                frame: t,
+                image: Image {
+                    width: *w,
+                    height: *h,
+                    rgb,
+                },
+                depth: Some(depth),
+            })
+            .collect();
+        let results = det
+            .detect_batch(&inputs)
+            .with_context(|| format!("{}: running the detector", dir.display()))?;
+        for ((&t, (_, _, _, depth)), fd) in chunk.iter().zip(&images).zip(results) {
+            let camera = seq.camera(t)?;
+            let posed: Vec<Option<Detection>> = fd
+                .detections
+                .into_par_iter()
+                .map(|mut d| {
+                    let est = PoseInput::from_detection(&d, depth, camera)
+                        .and_then(|inp| pose::estimate(&inp, pose_cfg))
+                        .ok()?;
+                    d.pose = Some(est.world);
+                    Some(d)
+                })
+                .collect();
+            let n = posed.len();
+            let kept: Vec<Detection> = posed.into_iter().flatten().collect();
+            stats.frames += 1;
+            stats.kept += kept.len();
+            stats.pose_failures += n - kept.len();
+            out.push(kept);
+        }
+    }
+    Ok((out, stats))
+}
+
+/// Runs the detector over every scene and returns the detections as a
+/// [`DetectionSource::Precomputed`].
+pub fn model_source(
+    det: &Detector,
+    dirs: &[PathBuf],
+    scenes: &[SceneData],
+    quiet: bool,
+) -> anyhow::Result<(DetectionSource, DetectStats)> {
+    let pose_cfg = PoseConfig::default();
+    let mut map = PrecomputedDetections::new();
+    let mut total = DetectStats::default();
+    let t0 = std::time::Instant::now();
+    for (dir, scene) in dirs.iter().zip(scenes) {
+        let (frames, st) = detect_scene(det, dir, scene, &pose_cfg)?;
+        total += st;
+        map.insert(scene.seq.name.clone(), frames);
+    }
+    if !quiet {
+        let s = t0.elapsed().as_secs_f64();
+        eprintln!(
+            "detector: {} frames in {s:.1} s ({:.1} frames/s with poses), {} detections, {} dropped (pose failed)",
+            total.frames,
+            total.frames as f64 / s.max(1e-9),
+            total.kept,
+            total.pose_failures
+        );
+    }
+    Ok((DetectionSource::Precomputed(Arc::new(map)), total))
+}
+
+/// Loads the detector from `dir`, or the shipped default model.
+pub fn load_detector(dir: Option<&Path>) -> anyhow::Result<Detector> {
+    let dev = candle_core::Device::Cpu;
+    match dir {
+        Some(d) => {
+            Detector::load(d, &dev).with_context(|| format!("loading the detector from {}", d.display()))
+        }
+        None => Detector::load_default(&dev).context(
+            "loading the default detector (models/default/detector; set $MOT_DETECTOR_MODEL or pass --detector-model)",
+        ),
+    }
+}
