@@ -99,6 +99,9 @@ pub const WEIGHTS_FILE: &str = "model.safetensors";
 /// Name of the configuration file in a model folder.
 pub const CONFIG_FILE: &str = "config.json";
 
+/// Voxel grids per encoder forward pass.
+const ENCODE_CHUNK: usize = 8;
+
 /// The graph tracker: a network and its graph and assembly settings.
 pub struct GraphTracker {
     /// The configuration it was built from.
@@ -232,9 +235,11 @@ impl GraphTracker {
                 &self.device,
             )?);
         }
-        // Encode in chunks to bound memory.
+        // Encode in small chunks: the first conv's columns take 1 MB per
+        // grid, and a chunk that stays in cache is several times faster
+        // than one large batch (docs/tracker.md).
         let mut parts = Vec::new();
-        for chunk in grids.chunks(256) {
+        for chunk in grids.chunks(ENCODE_CHUNK) {
             let v = voxel_tensor(chunk, self.dtype, &self.device)?;
             parts.push(
                 self.net

@@ -69,7 +69,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .iter()
         .flat_map(|s| metrics::gt_from_sequence(&s.seq))
         .collect();
-    let source = a.det.source(&dirs, &scenes)?;
+    // Model detections are computed once for all the trackers.
+    let source = crate::track::SceneSource::Ready(a.det.source(&dirs, &scenes)?);
     let rows: [(&str, TrackerKind, bool, bool); 6] = [
         ("graph", TrackerKind::Graph, false, false),
         ("graph --no-geometry", TrackerKind::Graph, true, false),

@@ -14,6 +14,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use detector::{Detector, FrameInput, Image};
+use graph_tracker::post::SceneViews;
 use graph_tracker::source::{DetectionSource, PrecomputedDetections, SceneData};
 use motfront::io::{read_depth_exr, read_rgb8, SceneDir};
 use motfront::Detection;
@@ -42,17 +43,22 @@ impl std::ops::AddAssign for DetectStats {
 /// Frames per detector forward pass.
 const BATCH: usize = 4;
 
-/// The detector's detections, with world poses, for every frame of a scene.
+/// The detector's detections, with world poses, for every frame of a
+/// scene, and the views (cameras and depth maps) they were computed from.
 pub fn detect_scene(
     det: &Detector,
     dir: &Path,
     scene: &SceneData,
     pose_cfg: &PoseConfig,
-) -> anyhow::Result<(Vec<Vec<Detection>>, DetectStats)> {
+) -> anyhow::Result<(Vec<Vec<Detection>>, SceneViews, DetectStats)> {
     let sd = SceneDir::new(dir);
     let seq = &scene.seq;
     let mut out = Vec::with_capacity(seq.frames.len());
     let mut stats = DetectStats::default();
+    let mut views = SceneViews {
+        cameras: Vec::with_capacity(seq.frames.len()),
+        depth: Vec::with_capacity(seq.frames.len()),
+    };
     let frames: Vec<usize> = (0..seq.frames.len()).collect();
     for chunk in frames.chunks(BATCH) {
         // Read the chunk's images in parallel.
@@ -88,6 +94,7 @@ pub fn detect_scene(
             .with_context(|| format!("{}: running the detector", dir.display()))?;
         for ((&t, (_, _, _, depth)), fd) in chunk.iter().zip(&images).zip(results) {
             let camera = seq.camera(t)?;
+            views.cameras.push(camera);
             let posed: Vec<Option<Detection>> = fd
                 .detections
                 .into_par_iter()
@@ -106,8 +113,11 @@ pub fn detect_scene(
             stats.pose_failures += n - kept.len();
             out.push(kept);
         }
+        views
+            .depth
+            .extend(images.into_iter().map(|(_, _, _, depth)| depth));
     }
-    Ok((out, stats))
+    Ok((out, views, stats))
 }
 
 /// Runs the detector over every scene and returns the detections as a
@@ -123,21 +133,25 @@ pub fn model_source(
     let mut total = DetectStats::default();
     let t0 = std::time::Instant::now();
     for (dir, scene) in dirs.iter().zip(scenes) {
-        let (frames, st) = detect_scene(det, dir, scene, &pose_cfg)?;
+        let (frames, _, st) = detect_scene(det, dir, scene, &pose_cfg)?;
         total += st;
         map.insert(scene.seq.name.clone(), frames);
     }
     if !quiet {
-        let s = t0.elapsed().as_secs_f64();
-        eprintln!(
-            "detector: {} frames in {s:.1} s ({:.1} frames/s with poses), {} detections, {} dropped (pose failed)",
-            total.frames,
-            total.frames as f64 / s.max(1e-9),
-            total.kept,
-            total.pose_failures
-        );
+        report(&total, t0.elapsed().as_secs_f64());
     }
     Ok((DetectionSource::Precomputed(Arc::new(map)), total))
+}
+
+/// Prints a detection run's summary to stderr.
+pub fn report(total: &DetectStats, seconds: f64) {
+    eprintln!(
+        "detector: {} frames in {seconds:.1} s ({:.1} frames/s including reading and poses), {} detections, {} dropped (pose failed)",
+        total.frames,
+        total.frames as f64 / seconds.max(1e-9),
+        total.kept,
+        total.pose_failures
+    );
 }
 
 /// Loads the detector from `dir`, or the shipped default model.

@@ -64,10 +64,31 @@ pub struct DetectionArgs {
     pub detector_threshold: Option<f32>,
 }
 
+/// Detections for tracking: ready-made per scene, or the detector run
+/// scene by scene (so that each scene's depth maps are read once, for the
+/// poses and the tracker's gap filling alike).
+pub enum SceneSource {
+    /// Oracle or precomputed detections.
+    Ready(DetectionSource),
+    /// The detector with the `pose` stage.
+    Model(Box<detector::Detector>),
+}
+
 impl DetectionArgs {
-    /// The detection source for these scenes (`dirs[i]` holds `scenes[i]`).
-    /// With `--detections model` this runs the detector and the pose stage
-    /// over every frame first.
+    fn detector(&self) -> anyhow::Result<detector::Detector> {
+        let mut det = crate::detect::load_detector(self.detector_model.as_deref())?;
+        if let Some(t) = self.detector_threshold {
+            if !(0.0..=1.0).contains(&t) {
+                bail!("--detector-threshold {t}: expected a score in [0, 1]");
+            }
+            det.options.score_threshold = t;
+        }
+        Ok(det)
+    }
+
+    /// The detection source for these scenes as one [`DetectionSource`]
+    /// (`dirs[i]` holds `scenes[i]`). With `--detections model` this runs
+    /// the detector and the pose stage over every frame first.
     pub fn source(
         &self,
         dirs: &[PathBuf],
@@ -76,15 +97,18 @@ impl DetectionArgs {
         match self.detections {
             DetectionsArg::Oracle => Ok(DetectionSource::Oracle(self.oracle_noise.config())),
             DetectionsArg::Model => {
-                let mut det = crate::detect::load_detector(self.detector_model.as_deref())?;
-                if let Some(t) = self.detector_threshold {
-                    if !(0.0..=1.0).contains(&t) {
-                        bail!("--detector-threshold {t}: expected a score in [0, 1]");
-                    }
-                    det.options.score_threshold = t;
-                }
-                Ok(crate::detect::model_source(&det, dirs, scenes, false)?.0)
+                Ok(crate::detect::model_source(&self.detector()?, dirs, scenes, false)?.0)
             }
+        }
+    }
+
+    /// The source for [`track_scenes`].
+    pub fn scene_source(&self) -> anyhow::Result<SceneSource> {
+        match self.detections {
+            DetectionsArg::Oracle => Ok(SceneSource::Ready(DetectionSource::Oracle(
+                self.oracle_noise.config(),
+            ))),
+            DetectionsArg::Model => Ok(SceneSource::Model(Box::new(self.detector()?))),
         }
     }
 }
@@ -245,28 +269,47 @@ pub fn read_scenes(dirs: &[PathBuf]) -> anyhow::Result<Vec<SceneData>> {
 }
 
 /// Tracks every scene. With gap filling on, each scene's depth maps are
-/// read as the tracker's views.
+/// the tracker's views.
 pub fn track_scenes(
     tracker: &Tracker,
     scenes: &[SceneData],
-    source: &DetectionSource,
+    source: &SceneSource,
     seed: u64,
     post: &PostConfig,
 ) -> anyhow::Result<Vec<motfront::Track>> {
     let mut out = Vec::new();
+    let pose_cfg = pose::PoseConfig::default();
+    let mut stats = crate::detect::DetectStats::default();
+    let t0 = std::time::Instant::now();
     for s in scenes {
-        let frames = source.detections(s, seed)?;
-        let views = if post.fill.enabled {
-            s.views()
-                .with_context(|| format!("reading the depth maps of {}", s.seq.name))?
-        } else {
-            None
+        let (frames, views) = match source {
+            SceneSource::Ready(src) => {
+                let frames = src.detections(s, seed)?;
+                let views = if post.fill.enabled {
+                    s.views()
+                        .with_context(|| format!("reading the depth maps of {}", s.seq.name))?
+                } else {
+                    None
+                };
+                (frames, views)
+            }
+            SceneSource::Model(det) => {
+                let dir = s.dir.as_deref().with_context(|| {
+                    format!("{}: model detections need the scene folder", s.seq.name)
+                })?;
+                let (frames, views, st) = crate::detect::detect_scene(det, dir, s, &pose_cfg)?;
+                stats += st;
+                (frames, Some(views))
+            }
         };
         out.extend(
             tracker
                 .track_with(&s.seq.name, &frames, views.as_ref(), post)
                 .with_context(|| format!("tracking {}", s.seq.name))?,
         );
+    }
+    if matches!(source, SceneSource::Model(_)) {
+        crate::detect::report(&stats, t0.elapsed().as_secs_f64());
     }
     Ok(out)
 }
@@ -278,7 +321,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let dirs = scene_dirs(&a.path, a.split.as_deref())?;
     let scenes = read_scenes(&dirs)?;
     let t0 = std::time::Instant::now();
-    let source = a.det.source(&dirs, &scenes)?;
+    let source = a.det.scene_source()?;
     let post = a.post.apply(&tracker);
     let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed, &post)?;
     let frames: usize = scenes.iter().map(|s| s.seq.frames.len()).sum();

@@ -1,0 +1,78 @@
+//! Where inference time goes: the image-level part and each per-detection
+//! head, on K boxes. Prints milliseconds (median of 5 runs).
+//!
+//! `cargo run --release -p detector --example profile -- MODEL_DIR [K]`
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use detector::{Detector, FrameInput, Image};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time<F: FnMut() -> anyhow::Result<()>>(mut f: F) -> anyhow::Result<f64> {
+    f()?;
+    let mut v = Vec::new();
+    for _ in 0..5 {
+        let t = Instant::now();
+        f()?;
+        v.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(median(v))
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let Some(model) = args.get(1) else {
+        anyhow::bail!("usage: profile MODEL_DIR [K]");
+    };
+    let k: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(5);
+    let dev = Device::Cpu;
+    let mut det = Detector::load(&PathBuf::from(model), &dev)?;
+    let (w, h) = (320usize, 240usize);
+    let rgb: Vec<u8> = (0..3 * w * h).map(|i| ((i * 7) % 251) as u8).collect();
+    let depth = vec![2.5f32; w * h];
+    let one = [FrameInput {
+        frame: 0,
+        image: Image {
+            width: w as u32,
+            height: h as u32,
+            rgb: &rgb,
+        },
+        depth: Some(&depth),
+    }];
+    det.options.score_threshold = 1.1;
+    let image_level = time(|| Ok(det.detect_batch(&one).map(|_| ())?))?;
+    let c = det.config().input.channels();
+    let x = Tensor::zeros((1, c, h, w), candle_core::DType::F32, &dev)?;
+    let net = det.net();
+    let backbone = time(|| Ok(net.backbone.forward(&x).map(|_| ())?))?;
+    let feats = net.backbone.forward(&x)?;
+    let rois: Vec<f32> = (0..k)
+        .flat_map(|i| {
+            let o = 10.0 * i as f32;
+            [0.0, 20.0 + o, 30.0 + o, 120.0 + o, 150.0 + o]
+        })
+        .collect();
+    let rois = Tensor::from_vec(rois, (k, 5), &dev)?;
+    let pool = time(|| Ok(net.pool(&feats, &rois, 14).map(|_| ())?))?;
+    let x14 = net.pool(&feats, &rois, 14)?;
+    let mask = time(|| Ok(net.mask_head.forward(&x14).map(|_| ())?))?;
+    let nocs = time(|| Ok(net.nocs_head.forward(&x14).map(|_| ())?))?;
+    let vox = time(|| Ok(net.voxel_head.forward(&x14, false).map(|_| ())?))?;
+    det.options.score_threshold = 0.0;
+    det.options.max_detections = k;
+    let full = time(|| Ok(det.detect_batch(&one).map(|_| ())?))?;
+    println!("image level (backbone+RPN+box head, 0 detections): {image_level:.1} ms");
+    println!("  backbone+FPN alone: {backbone:.1} ms");
+    println!("per-detection heads on {k} boxes: RoIAlign {pool:.1} ms, mask {mask:.1} ms, NOCS {nocs:.1} ms, voxel {vox:.1} ms");
+    println!(
+        "detect with {k} detections end to end: {full:.1} ms ({:.1} frames/s)",
+        1e3 / full
+    );
+    Ok(())
+}
