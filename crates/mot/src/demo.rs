@@ -21,8 +21,16 @@ pub struct Args {
     #[arg(long, default_value_t = 2024)]
     pub seed: u64,
     /// Keep the generated dataset here instead of a temporary folder.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "data")]
     pub keep: Option<PathBuf>,
+    /// Use this existing dataset (all scenes, or `--split`) instead of
+    /// generating one: the table for a test set, with the detections
+    /// computed once for every tracker.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// With `--data`: only this split (train, val, test).
+    #[arg(long, requires = "data")]
+    pub split: Option<String>,
     /// Detection source settings.
     #[command(flatten)]
     pub det: DetectionArgs,
@@ -54,16 +62,22 @@ pub fn table_header() -> String {
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let t0 = std::time::Instant::now();
     let tmp = tempfile::tempdir().context("creating a temporary folder")?;
-    let root = a.keep.clone().unwrap_or_else(|| tmp.path().join("demo"));
-    let mut opts = motfront_gen::dataset::GenerateOptions::new(&root, a.scenes, a.seed);
-    opts.quiet = true;
-    let cfg = motfront_gen::config::GenConfig::default();
-    let assets = motfront_gen::assets::AssetLibrary::procedural();
-    eprintln!("generating {} scenes into {} ...", a.scenes, root.display());
-    motfront_gen::dataset::generate(&cfg, &assets, &opts)
-        .with_context(|| format!("generating into {}", root.display()))?;
+    let root = match &a.data {
+        Some(d) => d.clone(),
+        None => {
+            let root = a.keep.clone().unwrap_or_else(|| tmp.path().join("demo"));
+            let mut opts = motfront_gen::dataset::GenerateOptions::new(&root, a.scenes, a.seed);
+            opts.quiet = true;
+            let cfg = motfront_gen::config::GenConfig::default();
+            let assets = motfront_gen::assets::AssetLibrary::procedural();
+            eprintln!("generating {} scenes into {} ...", a.scenes, root.display());
+            motfront_gen::dataset::generate(&cfg, &assets, &opts)
+                .with_context(|| format!("generating into {}", root.display()))?;
+            root
+        }
+    };
     let t_gen = t0.elapsed().as_secs_f64();
-    let dirs = scene_dirs(&root, None)?;
+    let dirs = scene_dirs(&root, a.split.as_deref())?;
     let scenes = read_scenes(&dirs)?;
     let gt: Vec<metrics::TrackRecord> = scenes
         .iter()
@@ -71,23 +85,27 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .collect();
     // Model detections are computed once for all the trackers.
     let source = crate::track::SceneSource::Ready(a.det.source(&dirs, &scenes)?);
-    let rows: [(&str, TrackerKind, bool, bool); 6] = [
-        ("graph", TrackerKind::Graph, false, false),
-        ("graph --no-geometry", TrackerKind::Graph, true, false),
-        ("graph --no-pose", TrackerKind::Graph, false, true),
-        ("l2", TrackerKind::L2, false, false),
-        ("f2f", TrackerKind::F2f, false, false),
-        ("kalman", TrackerKind::Kalman, false, false),
+    // (row, tracker, --no-geometry, --no-pose, gap filling override)
+    let rows: [(&str, TrackerKind, bool, bool, Option<bool>); 8] = [
+        ("graph", TrackerKind::Graph, false, false, None),
+        ("graph --no-geometry", TrackerKind::Graph, true, false, None),
+        ("graph --no-pose", TrackerKind::Graph, false, true, None),
+        ("graph --no-fill-gaps", TrackerKind::Graph, false, false, Some(false)),
+        ("l2", TrackerKind::L2, false, false, None),
+        ("l2 --fill-gaps", TrackerKind::L2, false, false, Some(true)),
+        ("f2f", TrackerKind::F2f, false, false, None),
+        ("kalman", TrackerKind::Kalman, false, false, None),
     ];
     println!(
-        "mot demo: {} generated scenes, {:?} detections ({:?} noise), default model {}",
+        "mot demo: {} scenes in {}, {:?} detections ({:?} noise), default model {}",
         scenes.len(),
+        root.display(),
         a.det.detections,
         a.det.oracle_noise,
         default_model_dir().display()
     );
-    println!("{}", table_header());
-    for (name, kind, ng, np) in rows {
+    println!("{}  {:>6}", table_header(), "secs");
+    for (name, kind, ng, np, fill) in rows {
         let tracker = match load_tracker(kind, None, ng, np) {
             Ok(t) => t,
             Err(e) if kind == TrackerKind::Graph && (ng || np) => {
@@ -96,14 +114,22 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             }
             Err(e) => return Err(e),
         };
-        let post = tracker.default_post();
+        let mut post = tracker.default_post();
+        if let Some(f) = fill {
+            post.fill.enabled = f;
+        }
+        let t_row = std::time::Instant::now();
         let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed, &post)?;
         let pred: Vec<metrics::TrackRecord> = tracks
             .iter()
             .map(metrics::TrackRecord::from_track)
             .collect();
         let r = metrics::evaluate(&gt, &pred, &metrics::EvalConfig::default())?;
-        println!("{}", table_row(name, &r.overall));
+        println!(
+            "{}  {:>6.1}",
+            table_row(name, &r.overall),
+            t_row.elapsed().as_secs_f64()
+        );
     }
     println!(
         "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; generation {:.1} s, total {:.1} s)",
