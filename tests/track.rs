@@ -84,5 +84,76 @@ fn track_reports_bad_input_clearly() -> anyhow::Result<()> {
     let args = ["mot", "track", "x", "--tracker", "nope", "--out", "t.csv"];
     let e = mot::run(mot::Cli::try_parse_from(args)?).unwrap_err();
     assert!(format!("{e:#}").contains("unknown tracker"), "{e:#}");
+    // Model detections: a missing detector folder, a bad threshold, and a
+    // scene whose depth map is corrupt are named in the error.
+    let root = dir.path().join("data");
+    motfront::fixture::write_tiny_dataset(&root, 1, 3)?;
+    let r = root.to_str().unwrap_or_default();
+    let o = out.to_str().unwrap_or_default();
+    let base = [
+        "mot",
+        "track",
+        r,
+        "--tracker",
+        "l2",
+        "--detections",
+        "model",
+        "--out",
+        o,
+    ];
+    let run = |extra: &[&str]| {
+        let mut a = base.to_vec();
+        a.extend_from_slice(extra);
+        mot::run(mot::Cli::try_parse_from(a).expect("parses")).unwrap_err()
+    };
+    let e = run(&["--detector-model", "/nonexistent/detector"]);
+    assert!(format!("{e:#}").contains("/nonexistent/detector"), "{e:#}");
+    let e = run(&["--detector-threshold", "2"]);
+    assert!(format!("{e:#}").contains("--detector-threshold 2"), "{e:#}");
+    let idx = motfront::io::read_dataset_index(&root)?;
+    let depth = motfront::io::SceneDir::new(root.join(&idx.scenes[0])).depth(1);
+    std::fs::write(&depth, b"not an exr")?;
+    let e = run(&[]);
+    assert!(
+        format!("{e:#}").contains(&depth.display().to_string()),
+        "{e:#}"
+    );
+    assert!(!out.exists(), "no output is written on failure");
+    Ok(())
+}
+
+/// Floors for the shipped detector on fresh scenes (docs/detector.md has
+/// the measured figures on a 20-scene held-out set).
+const MIN_RECALL: f64 = 0.3;
+const MIN_PRECISION: f64 = 0.5;
+
+#[test]
+fn model_detections_are_tracked_end_to_end() -> anyhow::Result<()> {
+    // The shipped detector on 2 freshly generated scenes (a seed never
+    // used for training), poses from `pose`, then every tracker.
+    let dir = tempfile::tempdir()?;
+    let root = dir.path().join("data");
+    generate(&root, 5151)?;
+    let out = dir.path().join("tracks.csv");
+    let g = track_and_eval(
+        &root,
+        &["--tracker", "graph", "--detections", "model"],
+        &out,
+    )?;
+    eprintln!(
+        "model detections, graph: {:?}, MOTA {:.3}",
+        g.counts, g.mota
+    );
+    assert!(g.counts.gt > 0);
+    // The detector finds most objects (recall well above chance) and the
+    // tracker keeps them mostly apart.
+    assert!(g.recall > MIN_RECALL, "recall {}", g.recall);
+    assert!(g.precision > MIN_PRECISION, "precision {}", g.precision);
+    let rows = metrics::read_tracks(&out)?;
+    assert!(rows
+        .iter()
+        .all(|r| r.rotation.is_some() && r.score.is_some()));
+    let l2 = track_and_eval(&root, &["--tracker", "l2", "--detections", "model"], &out)?;
+    eprintln!("model detections, l2: {:?}, MOTA {:.3}", l2.counts, l2.mota);
     Ok(())
 }

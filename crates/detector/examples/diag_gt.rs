@@ -30,31 +30,66 @@ fn main() -> anyhow::Result<()> {
         if t.boxes.is_empty() {
             continue;
         }
-        let x = input_tensor(a.width, a.height, &a.rgb, Some(&a.depth), det.config().input, &dev)?
-            .unsqueeze(0)?;
+        let x = input_tensor(
+            a.width,
+            a.height,
+            &a.rgb,
+            Some(&a.depth),
+            det.config().input,
+            &dev,
+        )?
+        .unsqueeze(0)?;
         let feats = net.backbone.forward(&x)?;
-        let rows: Vec<f32> = t.boxes.iter().flat_map(|b| [0.0, b[0], b[1], b[2], b[3]]).collect();
+        let rows: Vec<f32> = t
+            .boxes
+            .iter()
+            .flat_map(|b| [0.0, b[0], b[1], b[2], b[3]])
+            .collect();
         let rois = Tensor::from_vec(rows, (t.boxes.len(), 5), &dev)?;
         let (logits, _, _) = net.box_head.forward(&net.pool(&feats, &rois, 7)?)?;
         let pred: Vec<u32> = logits.argmax(1)?.to_vec1()?;
         let probs: Vec<Vec<f32>> = candle_nn::ops::softmax(&logits, 1)?.to_vec2()?;
         for ((p, c), pr) in pred.iter().zip(&t.classes).zip(&probs) {
-            println!("gt class {} pred {} p(gt) {:.3} p(bg) {:.3}", c + 1, p, pr[c + 1], pr[0]);
+            println!(
+                "gt class {} pred {} p(gt) {:.3} p(bg) {:.3}",
+                c + 1,
+                p,
+                pr[c + 1],
+                pr[0]
+            );
             total += 1;
             correct += usize::from(*p as usize == c + 1);
         }
         let out = net.mask_heads(&feats, &rois, false)?;
-        let m: Vec<Vec<f32>> = candle_nn::ops::sigmoid(&out.mask_logits)?.flatten_from(1)?.to_vec2()?;
+        let m: Vec<Vec<f32>> = candle_nn::ops::sigmoid(&out.mask_logits)?
+            .flatten_from(1)?
+            .to_vec2()?;
         for (si, &(dx, dy)) in shifts.iter().enumerate() {
             let rows: Vec<f32> = t
                 .boxes
                 .iter()
                 .enumerate()
-                .flat_map(|(g, b)| [g as f32, b[0] + dx as f32, b[1] + dy as f32, b[2] + dx as f32, b[3] + dy as f32])
+                .flat_map(|(g, b)| {
+                    [
+                        g as f32,
+                        b[0] + dx as f32,
+                        b[1] + dy as f32,
+                        b[2] + dx as f32,
+                        b[3] + dy as f32,
+                    ]
+                })
                 .collect();
             let r = Tensor::from_vec(rows, (t.boxes.len(), 5), &dev)?;
-            let cfg = nn_ops::RoiAlignConfig { output_size: (28, 28), spatial_scale: 1.0, sampling_ratio: 2, aligned: true };
-            let crop = nn_ops::roi_align(&t.stack, &r, &cfg)?.narrow(1, 0, 1)?.flatten_from(1)?.to_dtype(DType::F32)?;
+            let cfg = nn_ops::RoiAlignConfig {
+                output_size: (28, 28),
+                spatial_scale: 1.0,
+                sampling_ratio: 2,
+                aligned: true,
+            };
+            let crop = nn_ops::roi_align(&t.stack, &r, &cfg)?
+                .narrow(1, 0, 1)?
+                .flatten_from(1)?
+                .to_dtype(DType::F32)?;
             let g: Vec<Vec<f32>> = crop.to_vec2()?;
             for (pm, gm) in m.iter().zip(&g) {
                 let (mut i, mut u) = (0, 0);
@@ -70,7 +105,10 @@ fn main() -> anyhow::Result<()> {
     let per: usize = total.max(1);
     println!("class accuracy on GT boxes: {correct}/{total}");
     for (k, s) in shifts.iter().enumerate() {
-        println!("mask IoU, target shifted {s:?}: {:.3}", iou_sum[k] / per as f64);
+        println!(
+            "mask IoU, target shifted {s:?}: {:.3}",
+            iou_sum[k] / per as f64
+        );
     }
     Ok(())
 }

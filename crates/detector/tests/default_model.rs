@@ -1,9 +1,6 @@
-//! The shipped default weights load without setup and run on a freshly
-//! generated scene (a seed never used for training). The current weights
-//! are under-trained (see models/default/detector/MODEL_CARD.md): they find
-//! no object at ν = 0.35, so this test checks loading and the output
-//! contract, and reports the hits; the "detects objects" criterion
-//! is not met yet.
+//! The shipped default weights load without setup and detect the objects
+//! of a freshly generated scene (a seed never used for training) at the
+//! default threshold ν = 0.35.
 
 use candle_core::Device;
 use detector::data::OpenScene;
@@ -11,6 +8,9 @@ use detector::{Detector, Image};
 use motfront::io::SceneDir;
 use motfront_gen::assets::AssetLibrary;
 use motfront_gen::config::GenConfig;
+
+/// Share of well-visible objects the shipped weights must find.
+const MIN_HIT_SHARE: f64 = 0.5;
 
 #[test]
 fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
@@ -36,7 +36,7 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
                 height: a.height,
                 rgb: &a.rgb,
             },
-            None,
+            Some(&a.depth),
         )?;
         total_dets += dets.len();
         for d in &dets {
@@ -57,6 +57,11 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
     }
     eprintln!("{hits} of {visible} well-visible objects found, {total_dets} detections");
     assert!(visible > 0, "the fresh scene shows no object");
+    // Most well-visible objects are found (2D IoU ≥ 0.5).
+    assert!(
+        hits as f64 >= MIN_HIT_SHARE * visible as f64,
+        "{hits} of {visible} found"
+    );
     // Batched inference over the scene's frames gives one result per frame.
     let frames: Vec<_> = (0..scene.seq.num_frames)
         .map(|f| scene.frame(f))

@@ -127,3 +127,37 @@ impl DetectionSource {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::random_sequence;
+
+    #[test]
+    fn precomputed_detections_are_looked_up_and_checked() {
+        let scene = SceneData::from_sequence(random_sequence(3, 6, 0.05, 9));
+        let frames = oracle_detections(&scene.seq, &scene.voxels, &OracleConfig::none(), 0);
+        let mut map = PrecomputedDetections::new();
+        map.insert(scene.seq.name.clone(), frames.clone());
+        let src = DetectionSource::Precomputed(Arc::new(map));
+        assert_eq!(src.detections(&scene, 123).unwrap(), frames);
+        // A sequence without detections, and one with the wrong frame count.
+        let other = SceneData::from_sequence(random_sequence(3, 6, 0.05, 10));
+        let mut renamed = other.clone();
+        renamed.seq.name = "elsewhere".into();
+        let e = src.detections(&renamed, 0).unwrap_err().to_string();
+        assert!(
+            e.contains("elsewhere") && e.contains("no precomputed"),
+            "{e}"
+        );
+        let mut map = PrecomputedDetections::new();
+        map.insert(scene.seq.name.clone(), frames[..4].to_vec());
+        let e = DetectionSource::Precomputed(Arc::new(map))
+            .detections(&scene, 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("4 frames of detections for a 6-frame"), "{e}");
+        // A scene not read from disk has no views.
+        assert!(scene.views().unwrap().is_none());
+    }
+}
