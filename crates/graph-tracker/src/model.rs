@@ -174,6 +174,31 @@ impl VoxelEncoder {
     }
 }
 
+impl VoxelEncoder {
+    /// The same function as [`Module::forward`] without autograd. Layers
+    /// whose output rows are at least 16 voxels wide (the first one, on
+    /// the 32³ grid) use `nn_ops::conv3d_direct`, which skips the 1 MB of
+    /// columns per grid; the narrower ones keep the im2col path, which is
+    /// faster there (`cargo run --release -p nn-ops --example
+    /// encoder_layers`). For inference only.
+    pub fn forward_inference(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        let mut x = xs.detach();
+        for c in &self.convs {
+            let cfg = c.config();
+            let wide = x.dim(4)? / cfg.stride.max(1) >= 16;
+            let y = if wide && cfg.dilation == 1 {
+                nn_ops::conv3d_direct(&x, c.weight(), c.bias(), cfg.padding, cfg.stride)?
+            } else {
+                c.forward(&x)?
+            };
+            x = candle_nn::ops::leaky_relu(&y, self.slope)?;
+        }
+        let x = x.flatten_from(1)?;
+        let x = candle_nn::ops::leaky_relu(&self.fc1.forward(&x)?, self.slope)?;
+        candle_nn::ops::leaky_relu(&self.fc2.forward(&x)?, self.slope)
+    }
+}
+
 impl Module for VoxelEncoder {
     fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
         let mut x = xs.clone();
@@ -318,6 +343,21 @@ impl TrackerNet {
             (Some(enc), Some(v)) => enc.forward(v),
             (Some(_), None) => candle_core::bail!("the voxel encoder needs voxel grids"),
             (None, _) => Tensor::zeros((n, self.cfg.node_dim), dtype, dev),
+        }
+    }
+
+    /// [`Self::embed_nodes`] without autograd, through
+    /// [`VoxelEncoder::forward_inference`]; for inference only.
+    pub fn embed_nodes_inference(
+        &self,
+        voxels: Option<&Tensor>,
+        n: usize,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        match (&self.voxel, voxels) {
+            (Some(enc), Some(v)) if dtype == DType::F32 && dev.is_cpu() => enc.forward_inference(v),
+            _ => self.embed_nodes(voxels, n, dtype, dev),
         }
     }
 
@@ -528,5 +568,18 @@ mod tests {
         let x = Tensor::zeros((3, 1, 32, 32, 32), DType::F32, &Device::Cpu).unwrap();
         assert_eq!(enc.forward(&x).unwrap().dims(), &[3, 16]);
         assert_eq!(cfg.num_outputs(), 3);
+    }
+
+    #[test]
+    fn inference_encoder_matches_the_autograd_one() {
+        let cfg = ModelConfig::default();
+        let vm = VarMap::new();
+        let enc = VoxelEncoder::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))
+            .unwrap();
+        let x = Tensor::rand(0f32, 1f32, (5, 1, 32, 32, 32), &Device::Cpu).unwrap();
+        let a = enc.forward(&x).unwrap();
+        let b = enc.forward_inference(&x).unwrap();
+        let err = (a - &b).unwrap().abs().unwrap().max_all().unwrap();
+        assert!(err.to_scalar::<f32>().unwrap() < 1e-5);
     }
 }

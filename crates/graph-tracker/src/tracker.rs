@@ -209,8 +209,18 @@ impl GraphTracker {
         self.dtype
     }
 
-    /// Node embeddings of every detection, `(D, node_dim)`.
+    /// Node embeddings of every detection, `(D, node_dim)`, differentiable
+    /// in the network's weights (training).
     pub fn node_embeddings(&self, name: &str, frames: &[Vec<Detection>]) -> Result<Tensor> {
+        self.node_embeddings_with(name, frames, true)
+    }
+
+    fn node_embeddings_with(
+        &self,
+        name: &str,
+        frames: &[Vec<Detection>],
+        grad: bool,
+    ) -> Result<Tensor> {
         let n: usize = frames.iter().map(Vec::len).sum();
         if !self.file.model.use_geometry {
             return Ok(self.net.embed_nodes(None, n, self.dtype, &self.device)?);
@@ -241,10 +251,13 @@ impl GraphTracker {
         let mut parts = Vec::new();
         for chunk in grids.chunks(ENCODE_CHUNK) {
             let v = voxel_tensor(chunk, self.dtype, &self.device)?;
-            parts.push(
+            parts.push(if grad {
                 self.net
-                    .embed_nodes(Some(&v), chunk.len(), self.dtype, &self.device)?,
-            );
+                    .embed_nodes(Some(&v), chunk.len(), self.dtype, &self.device)?
+            } else {
+                self.net
+                    .embed_nodes_inference(Some(&v), chunk.len(), self.dtype, &self.device)?
+            });
         }
         Ok(Tensor::cat(&parts, 0)?)
     }
@@ -261,7 +274,7 @@ impl GraphTracker {
         if g.num_edges() == 0 {
             return Ok((nodes, HashMap::new()));
         }
-        let emb = self.node_embeddings(name, frames)?;
+        let emb = self.node_embeddings_with(name, frames, false)?;
         let gt = GraphTensors::new(&g, self.file.model.use_pose, self.dtype, &self.device)?;
         let logits = self.net.forward(&emb, &gt)?;
         let last = logits

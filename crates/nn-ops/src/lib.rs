@@ -23,6 +23,7 @@
 pub mod boxes;
 mod col;
 mod conv;
+mod direct;
 mod error;
 mod norm;
 mod roi;
@@ -33,6 +34,7 @@ pub use conv::{
     conv2d, conv2d_im2col, conv3d, conv_transpose3d, Conv2d, Conv2dAlgo, Conv3d, ConvConfig,
     ConvTranspose3d,
 };
+pub use direct::conv3d_direct;
 pub use error::{Error, Result};
 pub use norm::{BatchNorm2d, BatchNorm3d};
 pub use roi::{multi_level_roi_align, roi_align, FpnLevels, RoiAlignConfig};
