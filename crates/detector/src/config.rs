@@ -112,6 +112,13 @@ pub struct RoiConfig {
     /// At most this many foreground RoIs per image feed the mask, NOCS and
     /// voxel heads in training (the voxel head is the costly one).
     pub max_mask_rois: usize,
+    /// Subtracted from the voxel logits before the sigmoid at inference.
+    /// The balanced voxel loss weighs occupied and free voxels equally,
+    /// which biases the logits toward "occupied" by about
+    /// ln(free / occupied); this shift, chosen on the validation split
+    /// (`examples/voxel_calibration.rs`), undoes it. 0 = none (default).
+    #[serde(default)]
+    pub voxel_logit_shift: f32,
 }
 
 /// Loss weights.
@@ -205,6 +212,7 @@ impl Config {
                 batch_per_image: 128,
                 positive_fraction: 0.25,
                 max_mask_rois: 8,
+                voxel_logit_shift: 0.0,
             },
             loss: LossWeights::default(),
         }

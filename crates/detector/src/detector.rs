@@ -141,6 +141,12 @@ impl Detector {
         &self.cfg
     }
 
+    /// Sets the voxel calibration shift ([`crate::config::RoiConfig::voxel_logit_shift`]);
+    /// it is saved with the model.
+    pub fn set_voxel_logit_shift(&mut self, shift: f32) {
+        self.cfg.roi.voxel_logit_shift = shift;
+    }
+
     /// The network.
     pub fn net(&self) -> &DetectorNet {
         &self.net

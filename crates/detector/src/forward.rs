@@ -474,7 +474,8 @@ pub fn infer(
         .flatten_from(1)?
         .to_vec2::<f32>()?;
     let nocs = heads.nocs.flatten_from(1)?.to_vec2::<f32>()?;
-    let vox = candle_nn::ops::sigmoid(&heads.voxel_logits)?.to_vec2::<f32>()?;
+    let shift = f64::from(cfg.roi.voxel_logit_shift);
+    let vox = candle_nn::ops::sigmoid(&(&heads.voxel_logits - shift)?)?.to_vec2::<f32>()?;
     let fidx = idx_tensor(&finals.iter().map(|f| f.0).collect::<Vec<_>>(), &dev)?;
     let embs = emb
         .index_select(&fidx, 0)?

@@ -7,9 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use graph_tracker::TrackerKind;
 
-use crate::track::{
-    default_model_dir, load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs,
-};
+use crate::track::{load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs};
 
 /// Arguments of `mot demo`.
 #[derive(Debug, clap::Args)]
@@ -103,16 +101,16 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         ("kalman", TrackerKind::Kalman, false, false, None),
     ];
     println!(
-        "mot demo: {} scenes in {}, {:?} detections ({:?} noise), default model {}",
+        "mot demo: {} scenes in {}, {:?} detections ({:?} noise), graph model {}",
         scenes.len(),
         root.display(),
         a.det.detections,
         a.det.oracle_noise,
-        default_model_dir().display()
+        crate::track::model_dir(None, false, false, a.det.detections)?.display()
     );
     println!("{}  {:>6}", table_header(), "secs");
     for (name, kind, ng, np, fill) in rows {
-        let tracker = match load_tracker(kind, None, ng, np) {
+        let tracker = match load_tracker(kind, None, ng, np, a.det.detections) {
             Ok(t) => t,
             Err(e) if kind == TrackerKind::Graph && (ng || np) => {
                 println!("{name:<22} (skipped: {e:#})");

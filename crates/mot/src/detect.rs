@@ -5,9 +5,12 @@
 //! and each detection's 7-DoF pose is solved from its NOCS patch, its mask
 //! and the depth map (`pose::estimate`: back-projection, statistical and
 //! RANSAC outlier removal, Umeyama) and placed in the world with the
-//! frame's camera. Detections whose pose cannot be solved (too few valid
-//! depth pixels under the mask, a degenerate point set) are dropped and
-//! counted.
+//! frame's camera. When RANSAC finds too few pairs that agree (noisy
+//! predicted NOCS: the paper's inlier threshold is 10% of the object's
+//! spread), the pose is fitted by Umeyama on every pair that survived the
+//! statistical outlier removal instead, and counted as a fallback.
+//! Detections whose pose cannot be solved at all (too few valid depth
+//! pixels under the mask, a degenerate point set) are dropped and counted.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -28,6 +31,9 @@ pub struct DetectStats {
     pub frames: usize,
     /// Detections with a pose.
     pub kept: usize,
+    /// Of those, poses fitted without RANSAC because RANSAC found too few
+    /// agreeing pairs (see the module docs).
+    pub fallback: usize,
     /// Detections dropped because their pose could not be solved.
     pub pose_failures: usize,
 }
@@ -36,6 +42,7 @@ impl std::ops::AddAssign for DetectStats {
     fn add_assign(&mut self, o: Self) {
         self.frames += o.frames;
         self.kept += o.kept;
+        self.fallback += o.fallback;
         self.pose_failures += o.pose_failures;
     }
 }
@@ -95,23 +102,35 @@ pub fn detect_scene(
         for ((&t, (_, _, _, depth)), fd) in chunk.iter().zip(&images).zip(results) {
             let camera = seq.camera(t)?;
             views.cameras.push(camera);
-            let posed: Vec<Option<Detection>> = fd
+            let posed: Vec<Option<(Detection, bool)>> = fd
                 .detections
                 .into_par_iter()
                 .map(|mut d| {
-                    let est = PoseInput::from_detection(&d, depth, camera)
-                        .and_then(|inp| pose::estimate(&inp, pose_cfg))
-                        .ok()?;
+                    let inp = PoseInput::from_detection(&d, depth, camera).ok()?;
+                    let (est, fallback) = match pose::estimate(&inp, pose_cfg) {
+                        Ok(e) => (e, false),
+                        // RANSAC found too few agreeing pairs (noisy NOCS):
+                        // fit all pairs that survived outlier removal.
+                        Err(pose::Error::NoPose { .. }) => {
+                            let loose = PoseConfig {
+                                ransac: None,
+                                ..pose_cfg.clone()
+                            };
+                            (pose::estimate(&inp, &loose).ok()?, true)
+                        }
+                        Err(_) => return None,
+                    };
                     d.pose = Some(est.world);
-                    Some(d)
+                    Some((d, fallback))
                 })
                 .collect();
             let n = posed.len();
-            let kept: Vec<Detection> = posed.into_iter().flatten().collect();
+            let kept: Vec<(Detection, bool)> = posed.into_iter().flatten().collect();
             stats.frames += 1;
             stats.kept += kept.len();
+            stats.fallback += kept.iter().filter(|(_, f)| *f).count();
             stats.pose_failures += n - kept.len();
-            out.push(kept);
+            out.push(kept.into_iter().map(|(d, _)| d).collect());
         }
         views
             .depth
@@ -146,10 +165,11 @@ pub fn model_source(
 /// Prints a detection run's summary to stderr.
 pub fn report(total: &DetectStats, seconds: f64) {
     eprintln!(
-        "detector: {} frames in {seconds:.1} s ({:.1} frames/s including reading and poses), {} detections, {} dropped (pose failed)",
+        "detector: {} frames in {seconds:.1} s ({:.1} frames/s including reading and poses), {} detections ({} posed without RANSAC), {} dropped (pose failed)",
         total.frames,
         total.frames as f64 / seconds.max(1e-9),
         total.kept,
+        total.fallback,
         total.pose_failures
     );
 }

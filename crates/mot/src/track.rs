@@ -118,8 +118,9 @@ impl DetectionArgs {
 pub struct Args {
     /// A dataset root (with `dataset.json`) or one scene folder.
     pub path: PathBuf,
-    /// Graph tracker model folder [default: models/default/tracker, or its
-    /// ablations/ subfolder with --no-geometry / --no-pose].
+    /// Graph tracker model folder [default: models/default/tracker; its
+    /// on-model-detections/ subfolder with --detections model; its
+    /// ablations/ subfolders with --no-geometry / --no-pose].
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Detection source settings.
@@ -187,11 +188,19 @@ pub fn default_model_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/tracker")
 }
 
-/// The model folder for the graph tracker and its ablations.
+/// Subfolder of the default tracker holding the model trained on the
+/// detector's output, the default for `--detections model`.
+pub const ON_MODEL_DETECTIONS: &str = "on-model-detections";
+
+/// The model folder for the graph tracker and its ablations. Without
+/// `--model`, model detections get the tracker trained on detector output
+/// (`models/default/tracker/on-model-detections`) when it is there; the
+/// ablations are trained on oracle detections only.
 pub fn model_dir(
     model: Option<&Path>,
     no_geometry: bool,
     no_pose: bool,
+    detections: DetectionsArg,
 ) -> anyhow::Result<PathBuf> {
     if no_geometry && no_pose {
         bail!("--no-geometry and --no-pose together leave the graph tracker no features");
@@ -200,6 +209,14 @@ pub fn model_dir(
         Some(m) => m.to_path_buf(),
         None if no_geometry => default_model_dir().join("ablations/no-geometry"),
         None if no_pose => default_model_dir().join("ablations/no-pose"),
+        None if detections == DetectionsArg::Model
+            && default_model_dir()
+                .join(ON_MODEL_DETECTIONS)
+                .join(graph_tracker::CONFIG_FILE)
+                .is_file() =>
+        {
+            default_model_dir().join(ON_MODEL_DETECTIONS)
+        }
         None => default_model_dir(),
     })
 }
@@ -211,6 +228,7 @@ pub fn load_tracker(
     model: Option<&Path>,
     no_geometry: bool,
     no_pose: bool,
+    detections: DetectionsArg,
 ) -> anyhow::Result<Tracker> {
     if kind != TrackerKind::Graph {
         if no_geometry || no_pose {
@@ -218,7 +236,7 @@ pub fn load_tracker(
         }
         return Ok(Tracker::baseline(kind)?);
     }
-    let dir = model_dir(model, no_geometry, no_pose)?;
+    let dir = model_dir(model, no_geometry, no_pose, detections)?;
     let g = GraphTracker::load(&dir, &candle_core::Device::Cpu)
         .with_context(|| format!("loading the graph tracker from {}", dir.display()))?;
     let m = &g.file.model;
@@ -317,7 +335,13 @@ pub fn track_scenes(
 /// Runs `mot track`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let kind: TrackerKind = a.tracker.parse()?;
-    let tracker = load_tracker(kind, a.model.as_deref(), a.no_geometry, a.no_pose)?;
+    let tracker = load_tracker(
+        kind,
+        a.model.as_deref(),
+        a.no_geometry,
+        a.no_pose,
+        a.det.detections,
+    )?;
     let dirs = scene_dirs(&a.path, a.split.as_deref())?;
     let scenes = read_scenes(&dirs)?;
     let t0 = std::time::Instant::now();
