@@ -1,5 +1,7 @@
-//! `mot demo`: generate a small dataset, track it with the default model
-//! and the baselines, evaluate against ground truth, print the table.
+//! `mot demo`: generate a small dataset, track it with the default models
+//! and the baselines, evaluate against ground truth, print the tables: one
+//! on oracle detections (tracking alone) and one on the detector's output
+//! (the whole pipeline).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -7,7 +9,20 @@ use std::process::ExitCode;
 use anyhow::Context;
 use graph_tracker::TrackerKind;
 
-use crate::track::{load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs};
+use crate::track::{
+    load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs, DetectionsArg, NoiseArg,
+};
+
+/// Which tables `mot demo` prints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoDetections {
+    /// Oracle detections, then model detections.
+    Both,
+    /// Oracle detections only.
+    Oracle,
+    /// Model detections only.
+    Model,
+}
 
 /// Arguments of `mot demo`.
 #[derive(Debug, clap::Args)]
@@ -29,9 +44,21 @@ pub struct Args {
     /// With `--data`: only this split (train, val, test).
     #[arg(long, requires = "data")]
     pub split: Option<String>,
-    /// Detection source settings.
-    #[command(flatten)]
-    pub det: DetectionArgs,
+    /// Which detections to track: both tables, or one.
+    #[arg(long, value_enum, default_value = "both")]
+    pub detections: DemoDetections,
+    /// Oracle corruption.
+    #[arg(long, value_enum, default_value = "moderate")]
+    pub oracle_noise: NoiseArg,
+    /// Seed of the oracle corruption.
+    #[arg(long, default_value_t = 0)]
+    pub oracle_seed: u64,
+    /// Detector model folder [default: models/default/detector].
+    #[arg(long)]
+    pub detector_model: Option<PathBuf>,
+    /// Detector score threshold ν [default: the model's, 0.35].
+    #[arg(long)]
+    pub detector_threshold: Option<f32>,
 }
 
 /// One table row: the paper's Table 1 columns.
@@ -81,8 +108,41 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .iter()
         .flat_map(|s| metrics::gt_from_sequence(&s.seq))
         .collect();
+    let kinds: &[DetectionsArg] = match a.detections {
+        DemoDetections::Both => &[DetectionsArg::Oracle, DetectionsArg::Model],
+        DemoDetections::Oracle => &[DetectionsArg::Oracle],
+        DemoDetections::Model => &[DetectionsArg::Model],
+    };
+    for &detections in kinds {
+        let det = DetectionArgs {
+            detections,
+            oracle_noise: a.oracle_noise,
+            oracle_seed: a.oracle_seed,
+            detector_model: a.detector_model.clone(),
+            detector_threshold: a.detector_threshold,
+        };
+        table(&root, &dirs, &scenes, &gt, &det)?;
+    }
+    println!(
+        "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; generation {:.1} s, total {:.1} s)",
+        gt.len(),
+        t_gen,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Tracks `scenes` with every tracker on one detection source and prints
+/// the table.
+fn table(
+    root: &std::path::Path,
+    dirs: &[PathBuf],
+    scenes: &[graph_tracker::source::SceneData],
+    gt: &[metrics::TrackRecord],
+    det: &DetectionArgs,
+) -> anyhow::Result<()> {
     // Model detections are computed once for all the trackers.
-    let source = crate::track::SceneSource::Ready(a.det.source(&dirs, &scenes)?);
+    let source = crate::track::SceneSource::Ready(det.source(dirs, scenes)?);
     // (row, tracker, --no-geometry, --no-pose, gap filling override)
     let rows: [(&str, TrackerKind, bool, bool, Option<bool>); 8] = [
         ("graph", TrackerKind::Graph, false, false, None),
@@ -100,17 +160,19 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         ("f2f", TrackerKind::F2f, false, false, None),
         ("kalman", TrackerKind::Kalman, false, false, None),
     ];
+    let what = match det.detections {
+        DetectionsArg::Oracle => format!("oracle detections ({:?} noise)", det.oracle_noise),
+        DetectionsArg::Model => "model detections (detector + pose)".to_string(),
+    };
     println!(
-        "mot demo: {} scenes in {}, {:?} detections ({:?} noise), graph model {}",
+        "\nmot demo: {} scenes in {}, {what}, graph model {}",
         scenes.len(),
         root.display(),
-        a.det.detections,
-        a.det.oracle_noise,
-        crate::track::model_dir(None, false, false, a.det.detections)?.display()
+        crate::track::model_dir(None, false, false, det.detections)?.display()
     );
     println!("{}  {:>6}", table_header(), "secs");
     for (name, kind, ng, np, fill) in rows {
-        let tracker = match load_tracker(kind, None, ng, np, a.det.detections) {
+        let tracker = match load_tracker(kind, None, ng, np, det.detections) {
             Ok(t) => t,
             Err(e) if kind == TrackerKind::Graph && (ng || np) => {
                 println!("{name:<22} (skipped: {e:#})");
@@ -123,23 +185,17 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             post.fill.enabled = f;
         }
         let t_row = std::time::Instant::now();
-        let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed, &post)?;
+        let tracks = track_scenes(&tracker, scenes, &source, det.oracle_seed, &post)?;
         let pred: Vec<metrics::TrackRecord> = tracks
             .iter()
             .map(metrics::TrackRecord::from_track)
             .collect();
-        let r = metrics::evaluate(&gt, &pred, &metrics::EvalConfig::default())?;
+        let r = metrics::evaluate(gt, &pred, &metrics::EvalConfig::default())?;
         println!(
             "{}  {:>6.1}",
             table_row(name, &r.overall),
             t_row.elapsed().as_secs_f64()
         );
     }
-    println!(
-        "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; generation {:.1} s, total {:.1} s)",
-        gt.len(),
-        t_gen,
-        t0.elapsed().as_secs_f64()
-    );
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }
