@@ -30,3 +30,8 @@ bench:
 
 doc:
     RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
+
+# docs/results.md's tables on a test dataset: just results /work/data/test /tmp/res
+results data out:
+    cargo build --release -p mot
+    tools/results.sh {{data}} {{out}}

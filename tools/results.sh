@@ -27,7 +27,7 @@ row() { # name, tag, mot track flags...
 import json, sys
 r = json.load(open(sys.argv[1]))["overall"]
 print(f"| {sys.argv[2]} | {r['misses']} | {r['false_positives']} | {r['id_switches']} | "
-      f"{r['f1']:.3f} | {r['precision']:.3f} | {r['recall']:.3f} | {100 * r['mota']:.1f} | "
+      f"{r['f1']:.3f} | {r['precision']:.3f} | {r['recall']:.3f} | {100 * r['mota']:.2f} | "
       f"{float(sys.argv[3]):.1f} | `{sys.argv[4]}` |")
 EOF
 }

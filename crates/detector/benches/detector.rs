@@ -34,6 +34,8 @@ fn inference(c: &mut Criterion) {
         },
     };
     let frames: Vec<Vec<u8>> = (0..4).map(frame).collect();
+    // RGB-D models need a depth map: a plane 2.5 m away.
+    let depth = vec![2.5f32; 320 * 240];
     let mut g = c.benchmark_group("detect_small_320x240");
     g.sample_size(10);
     for n in [1usize, 4] {
@@ -47,14 +49,13 @@ fn inference(c: &mut Criterion) {
                     height: 240,
                     rgb: f,
                 },
-                depth: None,
+                depth: Some(&depth),
             })
             .collect();
         g.bench_with_input(BenchmarkId::new("frames", n), &inputs, |b, inp| {
-            b.iter(|| {
-                det.detect_batch(black_box(inp))
-                    .map(|r| r.len())
-                    .unwrap_or(0)
+            b.iter(|| match det.detect_batch(black_box(inp)) {
+                Ok(r) => r.len(),
+                Err(e) => panic!("detect_batch: {e}"),
             })
         });
     }
@@ -71,13 +72,12 @@ fn inference(c: &mut Criterion) {
             height: 240,
             rgb: &frames[0],
         },
-        depth: None,
+        depth: Some(&depth),
     }];
     g.bench_function("frames/1", |b| {
-        b.iter(|| {
-            det.detect_batch(black_box(&one))
-                .map(|r| r.len())
-                .unwrap_or(0)
+        b.iter(|| match det.detect_batch(black_box(&one)) {
+            Ok(r) => r.len(),
+            Err(e) => panic!("detect_batch: {e}"),
         })
     });
     g.finish();

@@ -5,7 +5,8 @@
 //! and each detection's 7-DoF pose is solved from its NOCS patch, its mask
 //! and the depth map (`pose::estimate`: back-projection, statistical and
 //! RANSAC outlier removal, Umeyama) and placed in the world with the
-//! frame's camera. When RANSAC finds too few pairs that agree (noisy
+//! frame's camera; large masks are subsampled evenly to at most 2,000
+//! pairs first. When RANSAC finds too few pairs that agree (noisy
 //! predicted NOCS: the paper's inlier threshold is 10% of the object's
 //! spread), the pose is fitted by Umeyama on every pair that survived the
 //! statistical outlier removal instead, and counted as a fallback.
@@ -49,6 +50,10 @@ impl std::ops::AddAssign for DetectStats {
 
 /// Frames per detector forward pass.
 const BATCH: usize = 4;
+
+/// Most correspondences per pose fit (evenly subsampled), as in the `pose`
+/// crate's benchmark.
+const MAX_POINTS: usize = 2000;
 
 /// The detector's detections, with world poses, for every frame of a
 /// scene, and the views (cameras and depth maps) they were computed from.
@@ -107,20 +112,28 @@ pub fn detect_scene(
                 .into_par_iter()
                 .map(|mut d| {
                     let inp = PoseInput::from_detection(&d, depth, camera).ok()?;
-                    let (est, fallback) = match pose::estimate(&inp, pose_cfg) {
-                        Ok(e) => (e, false),
-                        // RANSAC found too few agreeing pairs (noisy NOCS):
-                        // fit all pairs that survived outlier removal.
-                        Err(pose::Error::NoPose { .. }) => {
-                            let loose = PoseConfig {
-                                ransac: None,
-                                ..pose_cfg.clone()
-                            };
-                            (pose::estimate(&inp, &loose).ok()?, true)
-                        }
-                        Err(_) => return None,
-                    };
-                    d.pose = Some(est.world);
+                    let corr = pose::backproject(&inp).ok()?;
+                    // At most MAX_POINTS evenly spaced pairs: the k-NN
+                    // outlier filter dominates the cost on large masks.
+                    let step = corr.len().div_ceil(MAX_POINTS).max(1);
+                    let nocs: Vec<_> = corr.nocs.iter().step_by(step).copied().collect();
+                    let obs: Vec<_> = corr.observed.iter().step_by(step).copied().collect();
+                    let (cam_pose, fallback) =
+                        match pose::fit_correspondences(&nocs, &obs, pose_cfg) {
+                            Ok((p, _, _)) => (p, false),
+                            // RANSAC found too few agreeing pairs (noisy
+                            // NOCS): fit every pair that survived the
+                            // outlier removal.
+                            Err(pose::Error::NoPose { .. }) => {
+                                let loose = PoseConfig {
+                                    ransac: None,
+                                    ..pose_cfg.clone()
+                                };
+                                (pose::fit_correspondences(&nocs, &obs, &loose).ok()?.0, true)
+                            }
+                            Err(_) => return None,
+                        };
+                    d.pose = Some(cam_pose.transformed_by(&camera.cam_to_world));
                     Some((d, fallback))
                 })
                 .collect();
