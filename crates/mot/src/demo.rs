@@ -10,7 +10,8 @@ use anyhow::Context;
 use graph_tracker::TrackerKind;
 
 use crate::track::{
-    load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs, DetectionsArg, NoiseArg,
+    load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs, DetectionsArg,
+    SourceSettings,
 };
 
 /// Which tables `mot demo` prints.
@@ -47,18 +48,9 @@ pub struct Args {
     /// Which detections to track: both tables, or one.
     #[arg(long, value_enum, default_value = "both")]
     pub detections: DemoDetections,
-    /// Oracle corruption.
-    #[arg(long, value_enum, default_value = "moderate")]
-    pub oracle_noise: NoiseArg,
-    /// Seed of the oracle corruption.
-    #[arg(long, default_value_t = 0)]
-    pub oracle_seed: u64,
-    /// Detector model folder [default: models/default/detector].
-    #[arg(long)]
-    pub detector_model: Option<PathBuf>,
-    /// Detector score threshold ν [default: the model's, 0.35].
-    #[arg(long)]
-    pub detector_threshold: Option<f32>,
+    /// The sources' settings.
+    #[command(flatten)]
+    pub settings: SourceSettings,
 }
 
 /// One table row: the paper's Table 1 columns.
@@ -116,10 +108,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     for &detections in kinds {
         let det = DetectionArgs {
             detections,
-            oracle_noise: a.oracle_noise,
-            oracle_seed: a.oracle_seed,
-            detector_model: a.detector_model.clone(),
-            detector_threshold: a.detector_threshold,
+            settings: a.settings.clone(),
         };
         table(&root, &dirs, &scenes, &gt, &det)?;
     }
@@ -161,7 +150,9 @@ fn table(
         ("kalman", TrackerKind::Kalman, false, false, None),
     ];
     let what = match det.detections {
-        DetectionsArg::Oracle => format!("oracle detections ({:?} noise)", det.oracle_noise),
+        DetectionsArg::Oracle => {
+            format!("oracle detections ({:?} noise)", det.settings.oracle_noise)
+        }
         DetectionsArg::Model => "model detections (detector + pose)".to_string(),
     };
     println!(
@@ -185,7 +176,7 @@ fn table(
             post.fill.enabled = f;
         }
         let t_row = std::time::Instant::now();
-        let tracks = track_scenes(&tracker, scenes, &source, det.oracle_seed, &post)?;
+        let tracks = track_scenes(&tracker, scenes, &source, det.settings.oracle_seed, &post)?;
         let pred: Vec<metrics::TrackRecord> = tracks
             .iter()
             .map(metrics::TrackRecord::from_track)

@@ -42,12 +42,21 @@ impl NoiseArg {
     }
 }
 
-/// Options shared by `mot track`, `mot train tracker` and `mot demo`.
+/// Where detections come from, for `mot track` and `mot train tracker`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DetectionArgs {
     /// Detection source.
     #[arg(long, value_enum, default_value = "oracle")]
     pub detections: DetectionsArg,
+    /// The sources' settings.
+    #[command(flatten)]
+    pub settings: SourceSettings,
+}
+
+/// Settings of the two detection sources, shared by `mot track`, `mot
+/// train tracker` and `mot demo`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SourceSettings {
     /// Oracle corruption.
     #[arg(long, value_enum, default_value = "moderate")]
     pub oracle_noise: NoiseArg,
@@ -76,8 +85,8 @@ pub enum SceneSource {
 
 impl DetectionArgs {
     fn detector(&self) -> anyhow::Result<detector::Detector> {
-        let mut det = crate::detect::load_detector(self.detector_model.as_deref())?;
-        if let Some(t) = self.detector_threshold {
+        let mut det = crate::detect::load_detector(self.settings.detector_model.as_deref())?;
+        if let Some(t) = self.settings.detector_threshold {
             if !(0.0..=1.0).contains(&t) {
                 bail!("--detector-threshold {t}: expected a score in [0, 1]");
             }
@@ -95,7 +104,9 @@ impl DetectionArgs {
         scenes: &[SceneData],
     ) -> anyhow::Result<DetectionSource> {
         match self.detections {
-            DetectionsArg::Oracle => Ok(DetectionSource::Oracle(self.oracle_noise.config())),
+            DetectionsArg::Oracle => {
+                Ok(DetectionSource::Oracle(self.settings.oracle_noise.config()))
+            }
             DetectionsArg::Model => {
                 Ok(crate::detect::model_source(&self.detector()?, dirs, scenes, false)?.0)
             }
@@ -106,7 +117,7 @@ impl DetectionArgs {
     pub fn scene_source(&self) -> anyhow::Result<SceneSource> {
         match self.detections {
             DetectionsArg::Oracle => Ok(SceneSource::Ready(DetectionSource::Oracle(
-                self.oracle_noise.config(),
+                self.settings.oracle_noise.config(),
             ))),
             DetectionsArg::Model => Ok(SceneSource::Model(Box::new(self.detector()?))),
         }
@@ -347,7 +358,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let t0 = std::time::Instant::now();
     let source = a.det.scene_source()?;
     let post = a.post.apply(&tracker);
-    let tracks = track_scenes(&tracker, &scenes, &source, a.det.oracle_seed, &post)?;
+    let tracks = track_scenes(
+        &tracker,
+        &scenes,
+        &source,
+        a.det.settings.oracle_seed,
+        &post,
+    )?;
     let frames: usize = scenes.iter().map(|s| s.seq.frames.len()).sum();
     metrics::write_track_outputs(&a.out, &tracks)
         .with_context(|| format!("writing {}", a.out.display()))?;
