@@ -131,7 +131,8 @@ fn table(
     det: &DetectionArgs,
 ) -> anyhow::Result<()> {
     // Model detections are computed once for all the trackers.
-    let source = crate::track::SceneSource::Ready(det.source(dirs, scenes)?);
+    let source =
+        crate::track::SceneSource::Ready(det.source(dirs, &scenes.iter().collect::<Vec<_>>())?);
     // (row, tracker, --no-geometry, --no-pose, gap filling override)
     let rows: [(&str, TrackerKind, bool, bool, Option<bool>); 8] = [
         ("graph", TrackerKind::Graph, false, false, None),

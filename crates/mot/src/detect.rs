@@ -3,8 +3,8 @@
 //! For every frame the RGB image and the depth map are read (never the
 //! instance or NOCS ground truth), the detector runs on batches of frames,
 //! and each detection's 7-DoF pose is solved from its NOCS patch, its mask
-//! and the depth map (`pose::estimate`: back-projection, statistical and
-//! RANSAC outlier removal, Umeyama) and placed in the world with the
+//! and the depth map (`pose::backproject`, then `pose::fit_correspondences`:
+//! statistical and RANSAC outlier removal, Umeyama) and placed in the world with the
 //! frame's camera; large masks are subsampled evenly to at most 2,000
 //! pairs first. When RANSAC finds too few pairs that agree (noisy
 //! predicted NOCS: the paper's inlier threshold is 10% of the object's
@@ -157,7 +157,7 @@ pub fn detect_scene(
 pub fn model_source(
     det: &Detector,
     dirs: &[PathBuf],
-    scenes: &[SceneData],
+    scenes: &[&SceneData],
     quiet: bool,
 ) -> anyhow::Result<(DetectionSource, DetectStats)> {
     let pose_cfg = PoseConfig::default();

@@ -101,7 +101,7 @@ impl DetectionArgs {
     pub fn source(
         &self,
         dirs: &[PathBuf],
-        scenes: &[SceneData],
+        scenes: &[&SceneData],
     ) -> anyhow::Result<DetectionSource> {
         match self.detections {
             DetectionsArg::Oracle => {

@@ -109,7 +109,7 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     let t0 = std::time::Instant::now();
     // Model detections are computed once for both splits.
     let all_dirs: Vec<_> = train_dirs.iter().chain(&val_dirs).cloned().collect();
-    let all_sc: Vec<_> = train_sc.iter().chain(&val_sc).cloned().collect();
+    let all_sc: Vec<_> = train_sc.iter().chain(&val_sc).collect();
     let source = a.det.source(&all_dirs, &all_sc)?;
     let state = train(
         file,
