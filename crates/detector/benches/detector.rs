@@ -8,6 +8,10 @@ use candle_core::Device;
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use detector::{Config, Detector, FrameInput, Image};
 
+// As in the `mot` binary (see its main.rs).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn frame(seed: u32) -> Vec<u8> {
     // A deterministic textured frame: gradients and blocks.
     let (w, h) = (320usize, 240usize);

@@ -1,13 +1,20 @@
 //! Where inference time goes: the image-level part and each per-detection
 //! head, on K boxes. Prints milliseconds (median of 5 runs).
 //!
-//! `cargo run --release -p detector --example profile -- MODEL_DIR [K]`
+//! `cargo run --release -p detector --example profile -- MODEL_DIR [K] [N]`
+//!
+//! With `N`, it only runs the end-to-end detection with K detections N times
+//! (a steady load for `perf record`).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use detector::{Detector, FrameInput, Image};
+
+// As in the `mot` binary (see its main.rs).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -28,9 +35,10 @@ fn time<F: FnMut() -> anyhow::Result<()>>(mut f: F) -> anyhow::Result<f64> {
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let Some(model) = args.get(1) else {
-        anyhow::bail!("usage: profile MODEL_DIR [K]");
+        anyhow::bail!("usage: profile MODEL_DIR [K] [N]");
     };
     let k: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(5);
+    let repeat: Option<usize> = args.get(3).map(|s| s.parse()).transpose()?;
     let dev = Device::Cpu;
     let mut det = Detector::load(&PathBuf::from(model), &dev)?;
     let (w, h) = (320usize, 240usize);
@@ -45,6 +53,23 @@ fn main() -> anyhow::Result<()> {
         },
         depth: Some(&depth),
     }];
+    if let Some(n) = repeat {
+        det.options.score_threshold = 0.0;
+        det.options.max_detections = k;
+        for _ in 0..3 {
+            det.detect_batch(&one)?;
+        }
+        let mut v = Vec::with_capacity(n);
+        for _ in 0..n {
+            let t = Instant::now();
+            det.detect_batch(&one)?;
+            v.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let med = median(v);
+        println!("detect with {k} detections, {n} runs: median {med:.1} ms, mean {mean:.1} ms");
+        return Ok(());
+    }
     det.options.score_threshold = 1.1;
     let image_level = time(|| Ok(det.detect_batch(&one).map(|_| ())?))?;
     let c = det.config().input.channels();

@@ -314,7 +314,8 @@ pub(crate) fn pixel_box(b: &[f32; 4], w: u32, h: u32) -> (u32, u32, u32, u32) {
 }
 
 /// Resizes the 28×28 mask and NOCS patches onto the detection's pixel box
-/// with RoIAlign (one sample per pixel centre) and builds the Detection.
+/// (one bilinear sample per pixel centre, see [`paste`]) and builds the
+/// Detection.
 fn to_detection(
     d: &RawDetection,
     frame: usize,
@@ -324,47 +325,28 @@ fn to_detection(
 ) -> Result<Detection> {
     let (x0, y0, x1, y1) = pixel_box(&d.bbox, w, h);
     let (pw, ph) = ((x1 - x0) as usize, (y1 - y0) as usize);
-    let mut patch = Vec::with_capacity(4 * 784);
-    patch.extend_from_slice(&d.mask28);
-    patch.extend_from_slice(&d.nocs28);
-    let feat = Tensor::from_vec(patch, (1, 4, 28, 28), &Device::Cpu)?;
     let (bw, bh) = (
-        (d.bbox[2] - d.bbox[0]).max(1e-3),
-        (d.bbox[3] - d.bbox[1]).max(1e-3),
+        f64::from((d.bbox[2] - d.bbox[0]).max(1e-3)),
+        f64::from((d.bbox[3] - d.bbox[1]).max(1e-3)),
     );
-    let to_u = |x: f32| (x - d.bbox[0]) / bw * 28.0;
-    let to_v = |y: f32| (y - d.bbox[1]) / bh * 28.0;
-    let roi = Tensor::from_vec(
-        vec![
-            0f32,
-            to_u(x0 as f32),
-            to_v(y0 as f32),
-            to_u(x1 as f32),
-            to_v(y1 as f32),
-        ],
-        (1, 5),
-        &Device::Cpu,
-    )?;
-    let cfg = nn_ops::RoiAlignConfig {
-        output_size: (ph.max(1), pw.max(1)),
-        spatial_scale: 1.0,
-        sampling_ratio: 1,
-        aligned: true,
-    };
-    let out = nn_ops::roi_align(&feat, &roi, &cfg)?
-        .flatten_all()?
-        .to_vec1::<f32>()?;
+    let to_u = |x: u32| (f64::from(x) - f64::from(d.bbox[0])) / bw * 28.0;
+    let to_v = |y: u32| (f64::from(y) - f64::from(d.bbox[1])) / bh * 28.0;
+    let window = [to_u(x0), to_v(y0), to_u(x1), to_v(y1)];
     let n = pw * ph;
+    let mut prob = vec![0f32; n];
+    paste(&d.mask28, window, pw, ph, 1, &mut prob);
+    let mut nocs = vec![[0f32; 3]; n];
+    paste(&d.nocs28, window, pw, ph, 3, nocs.as_flattened_mut());
+    for v in nocs.as_flattened_mut() {
+        *v -= 0.5;
+    }
     let mask = Mask {
         x0,
         y0,
         width: pw as u32,
         height: ph as u32,
-        data: out[..n].iter().map(|&p| p >= mask_threshold).collect(),
+        data: prob.iter().map(|&p| p >= mask_threshold).collect(),
     };
-    let nocs = (0..n)
-        .map(|i| [out[n + i] - 0.5, out[2 * n + i] - 0.5, out[3 * n + i] - 0.5])
-        .collect();
     let class = Class::ALL
         .get(d.class)
         .copied()
@@ -380,6 +362,62 @@ fn to_detection(
         pose: None,
         gt_instance: None,
     })
+}
+
+/// Samples the `(ch, 28, 28)` planar patch `src` on a `pw×ph` grid over
+/// `window` (`[u0, v0, u1, v1]` in patch coordinates): one bilinear sample
+/// at each cell centre, with torchvision RoIAlign's border rules (aligned,
+/// one sample per bin), written interleaved as `out[(y·pw + x)·ch + c]`.
+/// Equal to [`nn_ops::roi_align`] with those settings (tested), without
+/// building a tensor per detection.
+pub(crate) fn paste(
+    src: &[f32],
+    window: [f64; 4],
+    pw: usize,
+    ph: usize,
+    ch: usize,
+    out: &mut [f32],
+) {
+    const S: usize = 28;
+    // One axis: the two taps and their weights, or None outside the patch.
+    let axis = |lo: f64, hi: f64, cells: usize, i: usize| -> Option<(usize, usize, f64)> {
+        let p = lo - 0.5 + (i as f64 + 0.5) * (hi - lo) / cells as f64;
+        if !(-1.0..=S as f64).contains(&p) {
+            return None;
+        }
+        let p = p.max(0.0);
+        let a = p.floor() as usize;
+        if a >= S - 1 {
+            Some((S - 1, S - 1, 0.0))
+        } else {
+            Some((a, a + 1, p - a as f64))
+        }
+    };
+    let plane = S * S;
+    for y in 0..ph {
+        let row = &mut out[y * pw * ch..(y + 1) * pw * ch];
+        let Some((y_lo, y_hi, ly)) = axis(window[1], window[3], ph, y) else {
+            row.fill(0.0);
+            continue;
+        };
+        for x in 0..pw {
+            let cell = &mut row[x * ch..(x + 1) * ch];
+            let Some((x_lo, x_hi, lx)) = axis(window[0], window[2], pw, x) else {
+                cell.fill(0.0);
+                continue;
+            };
+            let taps = [
+                (y_lo * S + x_lo, (1.0 - ly) * (1.0 - lx)),
+                (y_lo * S + x_hi, (1.0 - ly) * lx),
+                (y_hi * S + x_lo, ly * (1.0 - lx)),
+                (y_hi * S + x_hi, ly * lx),
+            ];
+            for (c, v) in cell.iter_mut().enumerate() {
+                let p = &src[c * plane..(c + 1) * plane];
+                *v = taps.iter().map(|&(i, t)| (t as f32) * p[i]).sum();
+            }
+        }
+    }
 }
 
 /// Evaluation only: the paper's κ filter, which drops detections whose best
@@ -399,4 +437,58 @@ pub fn evaluation_only_gt_iou_filter(
                 .any(|g| nn_ops::boxes::iou(&d.bbox_2d, g) >= kappa)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paste_equals_roi_align_with_one_sample_per_pixel() -> Result<()> {
+        let ch = 4;
+        let src: Vec<f32> = (0..ch * 784)
+            .map(|i| ((i * 7919) % 1000) as f32 / 1000.0)
+            .collect();
+        let feat = Tensor::from_vec(src.clone(), (1, ch, 28, 28), &Device::Cpu)?;
+        // Inside, partly outside on every side, wholly outside, tiny.
+        let windows = [
+            [0.0, 0.0, 28.0, 28.0],
+            [-3.2, 1.5, 20.7, 31.0],
+            [10.0, -5.0, 35.0, 12.3],
+            [30.0, 30.0, 40.0, 40.0],
+            [5.5, 6.5, 5.9, 7.0],
+        ];
+        for (k, win) in windows.into_iter().enumerate() {
+            let (pw, ph) = (13 + 4 * k, 9 + 3 * k);
+            let mut got = vec![0f32; pw * ph * ch];
+            paste(&src, win, pw, ph, ch, &mut got);
+            let roi = Tensor::from_vec(
+                vec![
+                    0f32,
+                    win[0] as f32,
+                    win[1] as f32,
+                    win[2] as f32,
+                    win[3] as f32,
+                ],
+                (1, 5),
+                &Device::Cpu,
+            )?;
+            let cfg = nn_ops::RoiAlignConfig {
+                output_size: (ph, pw),
+                spatial_scale: 1.0,
+                sampling_ratio: 1,
+                aligned: true,
+            };
+            let want = nn_ops::roi_align(&feat, &roi, &cfg)?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
+            for c in 0..ch {
+                for i in 0..pw * ph {
+                    let (g, w) = (got[i * ch + c], want[c * pw * ph + i]);
+                    assert!((g - w).abs() < 1e-5, "window {k} c{c} i{i}: {g} vs {w}");
+                }
+            }
+        }
+        Ok(())
+    }
 }

@@ -1,8 +1,10 @@
 //! The network: ResNet-like backbone, FPN, RPN head and the four RoI heads.
 
 use candle_core::{Module, Result, Tensor, D};
-use candle_nn::{BatchNormConfig, ConvTranspose2dConfig, GroupNorm, Linear, VarBuilder};
-use nn_ops::{BatchNorm3d, Conv2d, ConvConfig, ConvTranspose3d, FpnLevels, RoiAlignConfig};
+use candle_nn::{BatchNormConfig, GroupNorm, Linear, VarBuilder};
+use nn_ops::{
+    BatchNorm3d, Conv2d, ConvConfig, ConvTranspose2d, ConvTranspose3d, FpnLevels, RoiAlignConfig,
+};
 
 use crate::config::{BlockKind, Config, NUM_CLASSES};
 
@@ -275,7 +277,7 @@ impl BoxHead {
 /// predictor. `(K, F, 14, 14)` → `(K, out, 28, 28)` (raw, no activation).
 pub struct MaskLikeHead {
     convs: Vec<Conv2d>,
-    up: candle_nn::ConvTranspose2d,
+    up: ConvTranspose2d,
     pred: Conv2d,
 }
 
@@ -286,11 +288,11 @@ impl MaskLikeHead {
         let convs = (0..cfg.roi.mask_convs)
             .map(|i| conv(f, f, 3, 1, true, vb.pp(format!("conv{i}"))))
             .collect::<Result<Vec<_>>>()?;
-        let up = candle_nn::conv_transpose2d(
+        let up = ConvTranspose2d::new(
             f,
             f,
             2,
-            ConvTranspose2dConfig {
+            ConvConfig {
                 stride: 2,
                 ..Default::default()
             },
@@ -352,25 +354,43 @@ impl VoxelHead {
         })
     }
 
-    /// Logits; `train` selects batch statistics in the BatchNorm3d layers.
+    /// Logits; `train` selects batch statistics in the BatchNorm3d layers
+    /// (and updates their running statistics). In eval mode each BatchNorm3d
+    /// is folded into the transposed conv before it (the same map, to float
+    /// rounding, in one pass instead of five).
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let k = x.dim(0)?;
-        let y = self
+        let mut y = self
             .reduce
             .forward(x)?
             .relu()?
             .reshape((k, self.embed, 4, 4, 4))?;
-        let bn = |b: &BatchNorm3d, y: &Tensor| {
-            if train {
-                b.forward_train(y)
+        for (up, bn) in self.up.iter().zip(&self.bn) {
+            y = if train {
+                bn.forward_train(&up.forward(&y)?)?
             } else {
-                b.forward_eval(y)
+                fold_batch_norm(up, bn)?.forward(&y)?
             }
-        };
-        let y = bn(&self.bn[0], &self.up[0].forward(&y)?)?.relu()?;
-        let y = bn(&self.bn[1], &self.up[1].forward(&y)?)?.relu()?;
+            .relu()?;
+        }
         self.up[2].forward(&y)?.reshape((k, 32 * 32 * 32))
     }
+}
+
+/// `bn(up(x))` in eval mode as one transposed conv: the weight `(in, out,
+/// k, k, k)` scaled per output channel, the bias `b·scale + shift`.
+fn fold_batch_norm(up: &ConvTranspose3d, bn: &BatchNorm3d) -> Result<ConvTranspose3d> {
+    let (scale, shift) = bn.eval_affine()?;
+    let out = scale.dim(0)?;
+    let w = up
+        .weight()
+        .detach()
+        .broadcast_mul(&scale.reshape((1, out, 1, 1, 1))?)?;
+    let b = match up.bias() {
+        Some(b) => ((b.detach() * &scale)? + shift)?,
+        None => shift,
+    };
+    Ok(ConvTranspose3d::from_tensors(w, Some(b), *up.config()))
 }
 
 /// The outputs of the per-RoI heads that need 14×14 features.

@@ -4,6 +4,14 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
+/// mimalloc instead of the system allocator: the detector's per-frame
+/// tensors are a few MB each, and glibc's malloc hands blocks that large
+/// straight back to the kernel, so every frame paid for fresh zeroed pages
+/// (about a third of detection time with five detections; measured with
+/// `examples/profile` in docs/detector.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     match mot::run(mot::Cli::parse()) {
         Ok(code) => code,

@@ -5,7 +5,10 @@
 //!   the depth taps;
 //! - the voxel decoder 4³ → 32³: three transposed conv3d layers k4 s2 p1,
 //!   64 → 32 → 16 → 1 channels, batch 8 RoIs;
-//! - RoIAlign of 100 boxes on a `(1, 64, 60, 80)` map to 7×7, sampling 2.
+//! - RoIAlign of 100 boxes on a `(1, 64, 60, 80)` map to 7×7, sampling 2;
+//! - the mask head's 2× upsampling, a transposed conv2d k2 s2 on 5 RoIs
+//!   `(5, 64, 14, 14)` → `(5, 64, 28, 28)`: [`nn_ops::conv_transpose2d`]
+//!   (gemm and pixel shuffle) against candle's CPU `conv_transpose2d`.
 //!
 //! Each forward, and forward plus backward of `sum(y · r)` for a fixed random
 //! `r` (a dense output gradient, as a real loss gives; `sum(y)` alone would
@@ -17,7 +20,7 @@
 
 use candle_core::{Device, Result, Tensor, Var};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use nn_ops::{conv3d, conv_transpose3d, roi_align, RoiAlignConfig};
+use nn_ops::{conv3d, conv_transpose2d, conv_transpose3d, roi_align, RoiAlignConfig};
 
 /// conv3d as a sum over depth taps of candle conv2d calls (the alternative
 /// the issue names), for comparison.
@@ -154,5 +157,38 @@ fn roi(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, encoder, decoder, roi);
+fn upsample(c: &mut Criterion) {
+    let dev = Device::Cpu;
+    let x = Var::randn(0f32, 1., (5, 64, 14, 14), &dev).unwrap();
+    let w = Var::randn(0f32, 0.1, (64, 64, 2, 2), &dev).unwrap();
+    let (xt, wt) = (x.as_tensor(), w.as_tensor());
+    let ours = conv_transpose2d(xt, wt, None, 0, 0, 2, 1).unwrap();
+    let theirs = xt.conv_transpose2d(wt, 0, 0, 2, 1).unwrap();
+    let diff = (&ours - &theirs).unwrap().abs().unwrap().max_all().unwrap();
+    assert!(diff.to_scalar::<f32>().unwrap() < 1e-4);
+    let r = Tensor::randn(0f32, 1., ours.shape(), &dev).unwrap();
+    let mut g = c.benchmark_group("conv_transpose2d_5x64x14x14_k2s2");
+    g.throughput(Throughput::Elements(2 * 5 * 64 * 64 * 4 * 196));
+    g.bench_function("gemm_shuffle/forward", |b| {
+        b.iter(|| conv_transpose2d(xt, wt, None, 0, 0, 2, 1).unwrap())
+    });
+    g.bench_function("candle/forward", |b| {
+        b.iter(|| xt.conv_transpose2d(wt, 0, 0, 2, 1).unwrap())
+    });
+    g.bench_function("gemm_shuffle/forward_backward", |b| {
+        b.iter(|| {
+            let y = conv_transpose2d(xt, wt, None, 0, 0, 2, 1).unwrap();
+            (y * &r).unwrap().sum_all().unwrap().backward().unwrap()
+        })
+    });
+    g.bench_function("candle/forward_backward", |b| {
+        b.iter(|| {
+            let y = xt.conv_transpose2d(wt, 0, 0, 2, 1).unwrap();
+            (y * &r).unwrap().sum_all().unwrap().backward().unwrap()
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, encoder, decoder, roi, upsample);
 criterion_main!(benches);

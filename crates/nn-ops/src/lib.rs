@@ -31,8 +31,8 @@ mod roi;
 pub use boxes::{batched_nms, box_iou, decode_boxes, encode_boxes, nms};
 
 pub use conv::{
-    conv2d, conv2d_im2col, conv3d, conv_transpose3d, Conv2d, Conv2dAlgo, Conv3d, ConvConfig,
-    ConvTranspose3d,
+    conv2d, conv2d_im2col, conv3d, conv_transpose2d, conv_transpose3d, Conv2d, Conv2dAlgo, Conv3d,
+    ConvConfig, ConvTranspose2d, ConvTranspose3d,
 };
 pub use direct::conv3d_direct;
 pub use error::{Error, Result};

@@ -74,6 +74,25 @@ macro_rules! batch_norm_nd {
             pub fn running_var(&self) -> &Tensor {
                 self.inner.running_var()
             }
+
+            /// The eval-mode normalisation as a per-channel affine map:
+            /// `(scale, shift)`, each `(C)` and detached, with
+            /// `forward_eval(x) = x · scale + shift` along axis 1. A
+            /// preceding linear layer can absorb it (folding its weights
+            /// and bias), which saves four passes over the activations.
+            pub fn eval_affine(&self) -> Result<(Tensor, Tensor)> {
+                let inv_std = (self.running_var().detach() + self.inner.eps())?
+                    .sqrt()?
+                    .recip()?;
+                let mean = self.running_mean().detach();
+                let (scale, shift) = match self.inner.weight_and_bias() {
+                    Some((w, b)) => (w.detach(), b.detach()),
+                    None => (inv_std.ones_like()?, inv_std.zeros_like()?),
+                };
+                let scale = (scale * inv_std)?;
+                let shift = (shift - (mean * &scale)?)?;
+                Ok((scale, shift))
+            }
         }
 
         impl ModuleT for $name {

@@ -1,4 +1,4 @@
-//! conv3d, conv_transpose3d and conv2d against naive loops, autodiff against
+//! conv3d, conv_transpose3d, conv2d and conv_transpose2d against naive loops, autodiff against
 //! finite differences, adjointness, modules and error messages.
 
 use crate::common::{grad_check, max_abs_diff, project, rand_t};
@@ -6,8 +6,8 @@ use anyhow::Result;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use nn_ops::{
-    conv2d, conv2d_im2col, conv3d, conv_transpose3d, Conv2dAlgo, Conv3d, ConvConfig,
-    ConvTranspose3d,
+    conv2d, conv2d_im2col, conv3d, conv_transpose2d, conv_transpose3d, Conv2dAlgo, Conv3d,
+    ConvConfig, ConvTranspose2d, ConvTranspose3d,
 };
 
 /// Naive f64 conv3d (cross-correlation).
@@ -310,6 +310,92 @@ fn conv2d_im2col_grad_check() -> Result<()> {
         )
         .map_err(|e| e.context(format!("conv2d k{k} s{s} p{p}")))?;
     }
+    Ok(())
+}
+
+/// (kernel, stride, padding, output_padding, dilation): the gemm path
+/// (kernel = stride) and the candle fallback.
+const TRANSPOSED_2D: [(usize, usize, usize, usize, usize); 6] = [
+    (2, 2, 0, 0, 1),
+    (3, 3, 0, 0, 1),
+    (1, 1, 0, 0, 1),
+    (4, 2, 1, 0, 1),
+    (3, 2, 1, 1, 1),
+    (2, 2, 0, 0, 2),
+];
+
+#[test]
+fn conv_transpose2d_agrees_with_candle() -> Result<()> {
+    let dev = Device::Cpu;
+    let mut seed = 500;
+    for (k, s, p, op, d) in TRANSPOSED_2D {
+        let x = rand_t(&[2, 3, 5, 6], seed, &dev)?.to_dtype(DType::F32)?;
+        let w = rand_t(&[3, 4, k, k], seed + 1, &dev)?.to_dtype(DType::F32)?;
+        let b = rand_t(&[4], seed + 2, &dev)?.to_dtype(DType::F32)?;
+        seed += 3;
+        let want = x
+            .conv_transpose2d(&w, p, op, s, d)?
+            .broadcast_add(&b.reshape((1, 4, 1, 1))?)?;
+        let got = conv_transpose2d(&x, &w, Some(&b), p, op, s, d)?;
+        assert_eq!(got.dims(), want.dims(), "k{k} s{s} p{p} op{op} d{d}");
+        let err = max_abs_diff(&got, &want)?;
+        assert!(err < 1e-5, "k{k} s{s} p{p} op{op} d{d}: {err}");
+    }
+    Ok(())
+}
+
+#[test]
+fn conv_transpose2d_grad_check() -> Result<()> {
+    let dev = Device::Cpu;
+    let mut seed = 600;
+    for (k, s, p, op, d) in TRANSPOSED_2D.into_iter().take(3) {
+        let x = rand_t(&[2, 2, 4, 3], seed, &dev)?;
+        let w = rand_t(&[2, 3, k, k], seed + 1, &dev)?;
+        let b = rand_t(&[3], seed + 2, &dev)?;
+        seed += 3;
+        grad_check(
+            &[x, w, b],
+            &|t| {
+                project(
+                    &conv_transpose2d(&t[0], &t[1], Some(&t[2]), p, op, s, d)?,
+                    11,
+                )
+            },
+            200,
+        )
+        .map_err(|e| e.context(format!("conv_transpose2d k{k} s{s}")))?;
+    }
+    Ok(())
+}
+
+#[test]
+fn conv_transpose2d_module_keys_and_shape() -> Result<()> {
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let cfg = ConvConfig {
+        stride: 2,
+        ..Default::default()
+    };
+    let up = ConvTranspose2d::new(8, 4, 2, cfg, vb.pp("up"))?;
+    assert_eq!(up.weight().dims(), &[8, 4, 2, 2]);
+    assert_eq!(up.bias().map(|b| b.dims().to_vec()), Some(vec![4]));
+    let y = up.forward(&Tensor::zeros((3, 8, 14, 14), DType::F32, &dev)?)?;
+    assert_eq!(y.dims(), &[3, 4, 28, 28]);
+    let mut names: Vec<String> = varmap.data().lock().unwrap().keys().cloned().collect();
+    names.sort();
+    assert_eq!(names, ["up.bias", "up.weight"]);
+    let bad = conv_transpose2d(
+        &Tensor::zeros((1, 3, 4, 4), DType::F32, &dev)?,
+        &Tensor::zeros((2, 4, 2, 2), DType::F32, &dev)?,
+        None,
+        0,
+        0,
+        2,
+        1,
+    );
+    let msg = bad.expect_err("channel mismatch").to_string();
+    assert!(msg.contains("conv_transpose2d"), "{msg}");
     Ok(())
 }
 

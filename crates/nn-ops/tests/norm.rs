@@ -167,3 +167,35 @@ fn batch_norm2d_and_shape_errors() -> Result<()> {
     assert!(e.contains("C = 3"), "{e}");
     Ok(())
 }
+
+#[test]
+fn eval_affine_reproduces_forward_eval() -> Result<()> {
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let bn = BatchNorm3d::new(3, BatchNormConfig::default(), vb.pp("bn"))?;
+    // Move the running statistics and the affine parameters off their defaults.
+    for seed in 0..3 {
+        let x = rand_t(&[2, 3, 2, 3, 2], 20 + seed, &dev)?
+            .affine(2.0, 0.7)?
+            .to_dtype(DType::F32)?;
+        bn.forward_train(&x)?;
+    }
+    {
+        let data = varmap.data().lock().unwrap();
+        data["bn.weight"].set(&rand_t(&[3], 30, &dev)?.to_dtype(DType::F32)?)?;
+        data["bn.bias"].set(&rand_t(&[3], 31, &dev)?.to_dtype(DType::F32)?)?;
+    }
+    let x = rand_t(&[2, 3, 3, 2, 2], 32, &dev)?.to_dtype(DType::F32)?;
+    let (scale, shift) = bn.eval_affine()?;
+    let folded = x
+        .broadcast_mul(&scale.reshape((1, 3, 1, 1, 1))?)?
+        .broadcast_add(&shift.reshape((1, 3, 1, 1, 1))?)?;
+    let err = max_abs_diff(&folded, &bn.forward_eval(&x)?)?;
+    assert!(err < 1e-5, "{err}");
+    assert!(
+        max_abs_diff(&bn.forward_eval(&x)?, &x)? > 0.1,
+        "stats unchanged"
+    );
+    Ok(())
+}
