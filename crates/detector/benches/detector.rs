@@ -1,12 +1,29 @@
-//! Inference speed of the `small` preset at 320×240 (one frame, and a
-//! batch of 4), with the default weights when present (their detection
-//! count drives the per-detection heads), else a seeded random network.
+//! Inference speed of the `small` preset at 320×240, with the default
+//! weights when present (their detection count drives the per-detection
+//! heads), else a seeded random network:
+//!
+//! - `detect_small_320x240_scene`: the frames of a freshly generated scene
+//!   (seed 424242, never used for training), one frame per iteration in
+//!   turn, and batches of 4; the setup prints the mean number of detections
+//!   per frame;
+//! - `detect_small_320x240`: a synthetic textured frame (few detections),
+//!   one frame and a batch of 4;
+//! - `detect_small_320x240_20dets`: ν = 0, the worst case of 20 detections
+//!   through every head.
+//!
+//! `cargo bench -p detector --bench detector -- --warm-up-time 1 --measurement-time 3`
 
 #![allow(missing_docs)] // criterion_group! defines an undocumented pub fn
 
+use std::cell::Cell;
+
 use candle_core::Device;
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use detector::data::OpenScene;
 use detector::{Config, Detector, FrameInput, Image};
+use motfront::io::SceneDir;
+use motfront_gen::assets::AssetLibrary;
+use motfront_gen::config::GenConfig;
 
 // As in the `mot` binary (see its main.rs).
 #[global_allocator]
@@ -28,15 +45,106 @@ fn frame(seed: u32) -> Vec<u8> {
     v
 }
 
-fn inference(c: &mut Criterion) {
+fn detector() -> Detector {
     let dev = Device::Cpu;
-    let mut det = match Detector::load_default(&dev) {
+    match Detector::load_default(&dev) {
         Ok(d) => d,
         Err(_) => match Detector::new(Config::small(), 0, &dev) {
             Ok(d) => d,
             Err(e) => panic!("building the small detector: {e}"),
         },
+    }
+}
+
+/// RGB and depth of every frame of a freshly generated 8-frame scene.
+fn scene_frames() -> Vec<(Vec<u8>, Vec<f32>)> {
+    let cfg = GenConfig {
+        num_frames: 8,
+        ..Default::default()
     };
+    let run = || -> anyhow::Result<Vec<(Vec<u8>, Vec<f32>)>> {
+        let spec =
+            motfront_gen::sample::sample_scene(&cfg, &AssetLibrary::procedural(), 424_242, 0)?;
+        let tmp = tempfile::tempdir()?;
+        let dir = tmp.path().join("scene");
+        let sd = SceneDir::new(&dir);
+        let (seq, _) = motfront_gen::dataset::render_and_write(&spec, &cfg.render, &sd, None)?;
+        sd.write_sequence(&seq)?;
+        let scene = OpenScene::open(&dir)?;
+        (0..scene.seq.num_frames)
+            .map(|f| {
+                let a = scene.frame(f)?;
+                Ok((a.rgb, a.depth))
+            })
+            .collect()
+    };
+    match run() {
+        Ok(v) => v,
+        Err(e) => panic!("generating the bench scene: {e:#}"),
+    }
+}
+
+fn input<'a>(i: usize, (rgb, depth): &'a (Vec<u8>, Vec<f32>)) -> FrameInput<'a> {
+    FrameInput {
+        frame: i,
+        image: Image {
+            width: 320,
+            height: 240,
+            rgb,
+        },
+        depth: Some(depth),
+    }
+}
+
+fn scene(c: &mut Criterion) {
+    let det = detector();
+    let frames = scene_frames();
+    let mut dets = 0;
+    for (i, f) in frames.iter().enumerate() {
+        match det.detect_batch(&[input(i, f)]) {
+            Ok(r) => dets += r[0].detections.len(),
+            Err(e) => panic!("detect_batch: {e}"),
+        }
+    }
+    println!(
+        "generated scene: {} frames, {:.2} detections per frame at ν = {}",
+        frames.len(),
+        dets as f64 / frames.len() as f64,
+        det.options.score_threshold
+    );
+    let inputs: Vec<FrameInput> = frames
+        .iter()
+        .enumerate()
+        .map(|(i, f)| input(i, f))
+        .collect();
+    let mut g = c.benchmark_group("detect_small_320x240_scene");
+    g.sample_size(10);
+    let next = Cell::new(0usize);
+    g.bench_function("frames/1", |b| {
+        b.iter(|| {
+            let i = next.get();
+            next.set((i + 1) % inputs.len());
+            match det.detect_batch(black_box(&inputs[i..i + 1])) {
+                Ok(r) => r.len(),
+                Err(e) => panic!("detect_batch: {e}"),
+            }
+        })
+    });
+    g.bench_function("frames/4", |b| {
+        b.iter(|| {
+            let i = 4 * (next.get() % 2);
+            next.set(next.get() + 1);
+            match det.detect_batch(black_box(&inputs[i..i + 4])) {
+                Ok(r) => r.len(),
+                Err(e) => panic!("detect_batch: {e}"),
+            }
+        })
+    });
+    g.finish();
+}
+
+fn inference(c: &mut Criterion) {
+    let mut det = detector();
     let frames: Vec<Vec<u8>> = (0..4).map(frame).collect();
     // RGB-D models need a depth map: a plane 2.5 m away.
     let depth = vec![2.5f32; 320 * 240];
@@ -87,5 +195,5 @@ fn inference(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, inference);
+criterion_group!(benches, scene, inference);
 criterion_main!(benches);

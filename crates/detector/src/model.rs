@@ -464,3 +464,47 @@ impl DetectorNet {
 pub(crate) fn softmax_last(x: &Tensor) -> Result<Tensor> {
     candle_nn::ops::softmax(x, D::Minus1)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+    use candle_nn::VarMap;
+
+    /// The eval path with each BatchNorm3d folded into its transposed conv
+    /// equals the unfolded composition `relu(bn(up(x)))`.
+    #[test]
+    fn folded_voxel_head_equals_unfolded() -> Result<()> {
+        let dev = Device::Cpu;
+        let cfg = Config::tiny();
+        let varmap = VarMap::new();
+        let head = VoxelHead::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+        crate::seeded_init(&varmap, 3).map_err(candle_core::Error::wrap)?;
+        // Running statistics and affine parameters away from their defaults.
+        for (name, var) in varmap.data().lock().expect("varmap lock").iter() {
+            let n = var.elem_count();
+            let v: Vec<f32> = (0..n)
+                .map(|i| 0.5 + ((i * 37) % 11) as f32 / 10.0)
+                .collect();
+            if name.contains("bn") {
+                var.set(&Tensor::from_vec(v, var.shape(), &dev)?)?;
+            }
+        }
+        let f = cfg.fpn_channels;
+        let x = Tensor::randn(0f32, 1.0, (2, f, 14, 14), &dev)?;
+        let got = head.forward(&x, false)?;
+        let mut y = head
+            .reduce
+            .forward(&x)?
+            .relu()?
+            .reshape((2, head.embed, 4, 4, 4))?;
+        for (up, bn) in head.up.iter().zip(&head.bn) {
+            y = bn.forward_eval(&up.forward(&y)?)?.relu()?;
+        }
+        let want = head.up[2].forward(&y)?.reshape((2, 32 * 32 * 32))?;
+        let err = (got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        let scale = want.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(err <= 1e-5 * scale.max(1.0), "err {err}, scale {scale}");
+        Ok(())
+    }
+}
