@@ -1,6 +1,9 @@
-//! Chooses the voxel calibration shift on a validation split: evaluates the
-//! voxel IoU of the true-positive detections for each candidate shift and,
-//! with `--write`, saves the best one into the model's `config.json`.
+//! Calibrates the shipped voxel probabilities on a validation split: the
+//! logit shift and the weight of the class-mean shape prior
+//! (`detector::prior`). One detection pass, then the voxel IoU of the
+//! true positives for every pair of the grid; with `--write`, the best pair
+//! (and the prior, computed from DATA_ROOT's train split if the model has
+//! none) is saved into the model folder.
 //!
 //! `cargo run --release -p detector --example voxel_calibration -- MODEL_DIR DATA_ROOT SPLIT [MAX_FRAMES] [--write]`
 //!
@@ -9,9 +12,10 @@
 use std::path::PathBuf;
 
 use candle_core::Device;
-use detector::data::split_dirs;
-use detector::eval::{evaluate, EvalConfig};
-use detector::Detector;
+use detector::data::{split_dirs, OpenScene};
+use detector::eval::EvalConfig;
+use detector::prior::calibrate;
+use detector::{Detector, ShapePrior};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -25,33 +29,59 @@ fn main() -> anyhow::Result<()> {
         .transpose()?
         .unwrap_or(40);
     let write = args.iter().any(|a| a == "--write");
-    let dirs = split_dirs(&PathBuf::from(data), split)?;
+    let root = PathBuf::from(data);
+    let mut det = Detector::load(&PathBuf::from(model), &Device::Cpu)?;
+    if det.voxel_prior().is_none() {
+        let scenes = split_dirs(&root, "train")?
+            .iter()
+            .map(|d| OpenScene::open(d))
+            .collect::<Result<Vec<_>, _>>()?;
+        let prior = ShapePrior::from_scenes(&scenes);
+        println!(
+            "shape prior from {} train scenes, objects per class {:?}",
+            scenes.len(),
+            prior.counts()
+        );
+        det.set_voxel_prior(Some(prior));
+    }
     let cfg = EvalConfig {
         max_frames,
         frame_stride: 5,
-        pose: false,
         ..Default::default()
     };
-    let mut det = Detector::load(&PathBuf::from(model), &Device::Cpu)?;
-    let mut best = (f64::NEG_INFINITY, 0f32);
-    for shift in [0.0f32, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0] {
-        det.set_voxel_logit_shift(shift);
-        let m = evaluate(&det, &dirs, &cfg)?;
-        let iou = m.voxel_iou.unwrap_or(f64::NAN);
-        println!(
-            "shift {shift:.1}: voxel IoU {iou:.4} ({} detections)",
-            m.detections
-        );
-        if iou > best.0 {
-            best = (iou, shift);
+    let shifts = [0.0f32, 0.5, 1.0, 1.5, 2.0, 2.5];
+    let weights = [0.0f32, 0.2, 0.4, 0.5, 0.6, 0.8, 1.0];
+    let (grid, tps) = calibrate(
+        &mut det,
+        &split_dirs(&root, split)?,
+        &cfg,
+        &shifts,
+        &weights,
+    )?;
+    println!("voxel IoU of the {tps} true positives on {split} ({max_frames} frames):");
+    print!("shift \\ prior weight");
+    for w in weights {
+        print!(" {w:>6.1}");
+    }
+    println!();
+    let mut best = grid[0];
+    for row in grid.chunks(weights.len()) {
+        print!("{:>20.1}", row[0].shift);
+        for p in row {
+            print!(" {:>6.4}", p.iou);
+            if p.iou > best.iou {
+                best = *p;
+            }
         }
+        println!();
     }
     println!(
-        "best shift {:.1} (voxel IoU {:.4} on {split})",
-        best.1, best.0
+        "best: shift {:.1}, prior weight {:.1} (voxel IoU {:.4} on {split})",
+        best.shift, best.weight, best.iou
     );
     if write {
-        det.set_voxel_logit_shift(best.1);
+        det.set_voxel_logit_shift(best.shift);
+        det.set_voxel_prior_weight(best.weight)?;
         det.save(&PathBuf::from(model))?;
         println!("saved into {model}");
     }

@@ -119,6 +119,13 @@ pub struct RoiConfig {
     /// (`examples/voxel_calibration.rs`), undoes it. 0 = none (default).
     #[serde(default)]
     pub voxel_logit_shift: f32,
+    /// Weight `w` of the class-mean shape prior in the shipped voxel
+    /// probabilities, `(1 − w)·head + w·prior[class]` ([`crate::ShapePrior`],
+    /// computed from the training split). Chosen on the validation split
+    /// with the shift (`examples/voxel_calibration.rs`); 0 = the head alone
+    /// (default). A model with `w > 0` needs its `voxel_prior.safetensors`.
+    #[serde(default)]
+    pub voxel_prior_weight: f32,
 }
 
 /// Loss weights.
@@ -213,6 +220,7 @@ impl Config {
                 positive_fraction: 0.25,
                 max_mask_rois: 8,
                 voxel_logit_shift: 0.0,
+                voxel_prior_weight: 0.0,
             },
             loss: LossWeights::default(),
         }
@@ -312,6 +320,15 @@ impl Config {
             return Err(Error::config(
                 "roi.voxel_reduce",
                 format!("{} is not a positive multiple of 16", self.roi.voxel_reduce),
+            ));
+        }
+        if !self.roi.voxel_logit_shift.is_finite() {
+            return Err(Error::config("roi.voxel_logit_shift", "must be finite"));
+        }
+        if !(0.0..=1.0).contains(&self.roi.voxel_prior_weight) {
+            return Err(Error::config(
+                "roi.voxel_prior_weight",
+                format!("{} is not in [0, 1]", self.roi.voxel_prior_weight),
             ));
         }
         if self.rpn.aspect_ratios.is_empty()

@@ -251,6 +251,11 @@ impl OpenScene {
         Ok(Self { dir, seq, voxels })
     }
 
+    /// The voxel grid of object `instance_id`, if it has one.
+    pub fn voxels(&self, instance_id: u32) -> Option<&Arc<VoxelGrid>> {
+        self.voxels.get(&instance_id)
+    }
+
     /// Frame `index` with its annotations.
     pub fn frame(&self, index: usize) -> Result<Annotated> {
         let im = self.dir.read_frame(&self.seq, index)?;

@@ -12,6 +12,7 @@ use crate::config::Config;
 use crate::data::input_tensor;
 use crate::forward::{infer, DetectOptions, RawDetection};
 use crate::model::DetectorNet;
+use crate::prior::{blend_prior, ShapePrior, PRIOR_FILE};
 use crate::{Error, Result};
 
 /// Weights file name in a model folder.
@@ -57,6 +58,7 @@ pub struct Detector {
     net: DetectorNet,
     varmap: VarMap,
     device: Device,
+    prior: Option<ShapePrior>,
     /// Inference thresholds (ν = 0.35 by default).
     pub options: DetectOptions,
 }
@@ -73,11 +75,14 @@ impl Detector {
             net,
             varmap,
             device: device.clone(),
+            prior: None,
             options: DetectOptions::default(),
         })
     }
 
-    /// Loads `config.json` and `model.safetensors` from a model folder.
+    /// Loads `config.json`, `model.safetensors` and, when present,
+    /// `voxel_prior.safetensors` from a model folder (a config with
+    /// `roi.voxel_prior_weight > 0` requires the prior).
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let cfg_path = dir.join(CONFIG_FILE);
         let text = std::fs::read_to_string(&cfg_path).map_err(|source| Error::Io {
@@ -102,11 +107,26 @@ impl Detector {
             path: w.clone(),
             message: e.to_string(),
         })?;
+        let prior_path = dir.join(PRIOR_FILE);
+        let prior = if prior_path.is_file() {
+            Some(ShapePrior::load(&prior_path)?)
+        } else if cfg.roi.voxel_prior_weight > 0.0 {
+            return Err(Error::Model {
+                path: prior_path,
+                message: format!(
+                    "missing, but {} sets roi.voxel_prior_weight = {}",
+                    CONFIG_FILE, cfg.roi.voxel_prior_weight
+                ),
+            });
+        } else {
+            None
+        };
         Ok(Self {
             cfg,
             net,
             varmap,
             device: device.clone(),
+            prior,
             options: DetectOptions::default(),
         })
     }
@@ -122,7 +142,8 @@ impl Detector {
         Self::load(&dir, device)
     }
 
-    /// Writes `config.json` and `model.safetensors` atomically into `dir`.
+    /// Writes `config.json`, `model.safetensors` and the shape prior (if
+    /// any) atomically into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|source| Error::Io {
             path: dir.into(),
@@ -132,6 +153,16 @@ impl Detector {
             path: dir.join(CONFIG_FILE),
             source,
         })?;
+        match &self.prior {
+            Some(p) => p.save(&dir.join(PRIOR_FILE))?,
+            None if self.cfg.roi.voxel_prior_weight > 0.0 => {
+                return Err(Error::config(
+                    "roi.voxel_prior_weight",
+                    "is above 0 but the model has no shape prior",
+                ))
+            }
+            None => {}
+        }
         motfront::io::write_atomic(&dir.join(CONFIG_FILE), &json)?;
         save_varmap_atomic(&self.varmap, &dir.join(WEIGHTS_FILE))
     }
@@ -145,6 +176,30 @@ impl Detector {
     /// it is saved with the model.
     pub fn set_voxel_logit_shift(&mut self, shift: f32) {
         self.cfg.roi.voxel_logit_shift = shift;
+    }
+
+    /// Sets the class-mean shape prior (saved with the model).
+    pub fn set_voxel_prior(&mut self, prior: Option<ShapePrior>) {
+        self.prior = prior;
+    }
+
+    /// The class-mean shape prior, if the model has one.
+    pub fn voxel_prior(&self) -> Option<&ShapePrior> {
+        self.prior.as_ref()
+    }
+
+    /// Sets the prior's weight in the voxel probabilities
+    /// ([`crate::config::RoiConfig::voxel_prior_weight`]); saved with the
+    /// model. Outside [0, 1] is an error.
+    pub fn set_voxel_prior_weight(&mut self, weight: f32) -> Result<()> {
+        if !(0.0..=1.0).contains(&weight) {
+            return Err(Error::config(
+                "roi.voxel_prior_weight",
+                format!("{weight} is not in [0, 1]"),
+            ));
+        }
+        self.cfg.roi.voxel_prior_weight = weight;
+        Ok(())
     }
 
     /// The network.
@@ -208,13 +263,11 @@ impl Detector {
                     embeddings: Vec::new(),
                 };
                 for d in dets {
-                    out.detections.push(to_detection(
-                        &d,
-                        f.frame,
-                        w,
-                        h,
-                        self.options.mask_threshold,
-                    )?);
+                    let mut det = to_detection(&d, f.frame, w, h, self.options.mask_threshold)?;
+                    if let (Some(v), Some(p)) = (det.voxels.as_mut(), &self.prior) {
+                        blend_prior(v, p.mean(det.class), self.cfg.roi.voxel_prior_weight);
+                    }
+                    out.detections.push(det);
                     out.embeddings.push(d.embedding);
                 }
                 Ok(out)

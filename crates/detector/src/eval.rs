@@ -3,13 +3,15 @@
 //! `pose` crate (symmetry-aware rotation error).
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
-use motfront::{Class, Detection};
+use motfront::{Class, Detection, VoxelGrid};
 use pose::{PoseConfig, PoseInput, SymmetryTable};
 use serde::{Deserialize, Serialize};
 
 use crate::data::OpenScene;
 use crate::detector::{Detector, FrameInput, Image};
+use crate::prior::voxel_iou;
 use crate::Result;
 
 /// What to evaluate on.
@@ -159,6 +161,18 @@ fn greedy_match(
 
 /// Runs `detector` over the scenes in `dirs` and computes [`ValMetrics`].
 pub fn evaluate(detector: &Detector, dirs: &[PathBuf], cfg: &EvalConfig) -> Result<ValMetrics> {
+    evaluate_with(detector, dirs, cfg, &mut |_, _, _| {})
+}
+
+/// [`evaluate`], also handing every true positive's class, voxel
+/// probabilities and ground-truth grid to `visit` (what
+/// [`crate::prior::calibrate`] re-scores).
+pub fn evaluate_with(
+    detector: &Detector,
+    dirs: &[PathBuf],
+    cfg: &EvalConfig,
+    visit: &mut dyn FnMut(Class, &[f32], Arc<VoxelGrid>),
+) -> Result<ValMetrics> {
     let mut m = ValMetrics {
         voxel_iou_per_class: vec![None; 7],
         ..Default::default()
@@ -250,14 +264,9 @@ pub fn evaluate(detector: &Detector, dirs: &[PathBuf], cfg: &EvalConfig) -> Resu
                     &d.voxels,
                     a.objects.iter().find(|o| o.instance_id == u32::from(gt.id)),
                 ) {
-                    let (mut inter, mut union) = (0usize, 0usize);
-                    for (p, &t) in v.iter().zip(obj.voxels.data.iter()) {
-                        let (p, t) = (*p >= 0.5, t != 0);
-                        inter += usize::from(p && t);
-                        union += usize::from(p || t);
-                    }
-                    if union > 0 {
-                        vox[gt.class.index()].push(inter as f64 / union as f64);
+                    visit(gt.class, v, obj.voxels.clone());
+                    if let Some(iou) = voxel_iou(v, &obj.voxels) {
+                        vox[gt.class.index()].push(iou);
                     }
                 }
                 // NOCS L1 over the predicted mask's pixels on the object.

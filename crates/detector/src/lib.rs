@@ -24,6 +24,7 @@ pub mod eval;
 pub mod forward;
 pub mod losses;
 pub mod model;
+pub mod prior;
 pub mod rpn;
 pub mod train;
 
@@ -36,3 +37,4 @@ pub use detector::{
 };
 pub use error::{Error, Result};
 pub use forward::{DetectOptions, LossValues};
+pub use prior::{ShapePrior, PRIOR_FILE};

@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::{augment, input_tensor, split_dirs, targets, AugmentConfig, OpenScene};
 use crate::eval::{evaluate, EvalConfig, ValMetrics};
 use crate::forward::{training_losses, LossValues};
+use crate::prior::ShapePrior;
 use crate::{Config, Detector, Error, Result};
 
 /// Optimizer state file in a model folder.
@@ -321,7 +322,7 @@ impl Trainer {
         device: &Device,
     ) -> Result<Self> {
         let state_path = out.join(STATE_FILE);
-        let (detector, state, cfg) = if resume && state_path.is_file() {
+        let (mut detector, state, cfg) = if resume && state_path.is_file() {
             let text = std::fs::read_to_string(&state_path).map_err(|source| Error::Io {
                 path: state_path.clone(),
                 source,
@@ -369,6 +370,9 @@ impl Trainer {
             .iter()
             .map(|d| OpenScene::open(d))
             .collect::<Result<Vec<_>>>()?;
+        // The class-mean shapes of the training objects, saved with every
+        // checkpoint; their weight is calibrated after training.
+        detector.set_voxel_prior(Some(ShapePrior::from_scenes(&scenes)));
         let mut items = Vec::new();
         for (s, sc) in scenes.iter().enumerate() {
             for f in (0..sc.seq.num_frames).step_by(cfg.frame_stride.max(1)) {

@@ -49,3 +49,55 @@ fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
     assert!(err.contains("model.safetensors"), "{err}");
     Ok(())
 }
+
+#[test]
+fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
+    use motfront::{Class, VoxelGrid};
+    let dev = Device::Cpu;
+    let a = crate::common::synthetic_frame();
+    let mut det = Detector::new(Config::tiny(), 5, &dev)?;
+    det.options = DetectOptions {
+        score_threshold: 0.0,
+        ..Default::default()
+    };
+    let head = outputs(&det, &a.rgb)?;
+    assert!(!head.is_empty());
+    // A prior of full grids for every class: with weight w every voxel
+    // probability p becomes (1 − w)·p + w.
+    let full = VoxelGrid {
+        data: vec![1; 32 * 32 * 32],
+    };
+    let prior = detector::ShapePrior::from_grids(Class::ALL.iter().map(|&c| (c, &full)));
+    det.set_voxel_prior(Some(prior.clone()));
+    det.set_voxel_prior_weight(0.25)?;
+    assert!(det.set_voxel_prior_weight(1.5).is_err());
+    let blended = outputs(&det, &a.rgb)?;
+    assert_eq!(head.len(), blended.len());
+    for (h, b) in head.iter().zip(&blended) {
+        let (hv, bv) = (
+            h.voxels.as_ref().expect("voxels"),
+            b.voxels.as_ref().expect("voxels"),
+        );
+        for (p, q) in hv.iter().zip(bv) {
+            assert!((0.75 * p + 0.25 - q).abs() < 1e-6, "{p} → {q}");
+        }
+    }
+    // Saved and loaded with the model.
+    let dir = tempfile::tempdir()?;
+    det.save(dir.path())?;
+    let mut back = Detector::load(dir.path(), &dev)?;
+    back.options = det.options.clone();
+    assert_eq!(back.voxel_prior(), Some(&prior));
+    assert_eq!(outputs(&back, &a.rgb)?, blended);
+    // A config that asks for the prior without its file is a clear error.
+    std::fs::remove_file(dir.path().join(detector::PRIOR_FILE))?;
+    let err = Detector::load(dir.path(), &dev)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_weight"),
+        "{err}"
+    );
+    Ok(())
+}
