@@ -164,6 +164,9 @@ pub fn evaluate(detector: &Detector, dirs: &[PathBuf], cfg: &EvalConfig) -> Resu
     evaluate_with(detector, dirs, cfg, &mut |_, _, _| {})
 }
 
+/// Sees a true positive's class, voxel probabilities and ground-truth grid.
+pub type VoxelVisitor<'a> = dyn FnMut(Class, &[f32], Arc<VoxelGrid>) + 'a;
+
 /// [`evaluate`], also handing every true positive's class, voxel
 /// probabilities and ground-truth grid to `visit` (what
 /// [`crate::prior::calibrate`] re-scores).
@@ -171,7 +174,7 @@ pub fn evaluate_with(
     detector: &Detector,
     dirs: &[PathBuf],
     cfg: &EvalConfig,
-    visit: &mut dyn FnMut(Class, &[f32], Arc<VoxelGrid>),
+    visit: &mut VoxelVisitor<'_>,
 ) -> Result<ValMetrics> {
     let mut m = ValMetrics {
         voxel_iou_per_class: vec![None; 7],
