@@ -193,6 +193,38 @@ pub fn conv_transpose3d(
     add_channel_bias(OP, &y, bias)
 }
 
+/// The dims of a 2D (transposed) convolution's input `(N, C_in, H, W)` and
+/// 4D weight, whose axis `in_axis` (1 for a convolution's `(C_out, C_in,
+/// kH, kW)`, 0 for a transposed one's `(C_in, C_out, kH, kW)`) must be
+/// `C_in`; shape errors name `op` and both shapes.
+fn dims_2d(
+    op: &'static str,
+    x: &Tensor,
+    w: &Tensor,
+    in_axis: usize,
+) -> Result<([usize; 4], [usize; 4])> {
+    let (Ok(xd), Ok(wd)) = (x.dims4(), w.dims4()) else {
+        bail_shape!(
+            op,
+            "expects input (N, C_in, H, W) and a 4D weight, got {:?} and {:?}",
+            x.shape(),
+            w.shape()
+        );
+    };
+    let (xd, wd) = (<[usize; 4]>::from(xd), <[usize; 4]>::from(wd));
+    if wd[in_axis] != xd[1] {
+        bail_shape!(
+            op,
+            "input {:?} has {} channels but weight {:?} expects {}",
+            x.shape(),
+            xd[1],
+            w.shape(),
+            wd[in_axis]
+        );
+    }
+    Ok((xd, wd))
+}
+
 /// 2D convolution as one full im2col and one gemm per layer.
 ///
 /// Same semantics as candle's `Tensor::conv2d` with groups = 1 (and agrees
@@ -210,22 +242,7 @@ pub fn conv2d_im2col(
     dilation: usize,
 ) -> Result<Tensor> {
     const OP: &str = "conv2d";
-    let (Ok((n, c, h, wd)), Ok((co, ci, kh, kw))) = (x.dims4(), w.dims4()) else {
-        bail_shape!(
-            OP,
-            "expects input (N, C_in, H, W) and weight (C_out, C_in, kH, kW), got {:?} and {:?}",
-            x.shape(),
-            w.shape()
-        );
-    };
-    if ci != c {
-        bail_shape!(
-            OP,
-            "input {:?} has {c} channels but weight {:?} expects {ci}",
-            x.shape(),
-            w.shape()
-        );
-    }
+    let ([n, c, h, wd], [co, _, kh, kw]) = dims_2d(OP, x, w, 1)?;
     let g = ColGeom::new(
         OP,
         c,
@@ -272,22 +289,7 @@ pub fn conv_transpose2d(
     dilation: usize,
 ) -> Result<Tensor> {
     const OP: &str = "conv_transpose2d";
-    let (Ok((n, c, h, wd)), Ok((ci, co, kh, kw))) = (x.dims4(), w.dims4()) else {
-        bail_shape!(
-            OP,
-            "expects input (N, C_in, H, W) and weight (C_in, C_out, kH, kW), got {:?} and {:?}",
-            x.shape(),
-            w.shape()
-        );
-    };
-    if ci != c {
-        bail_shape!(
-            OP,
-            "input {:?} has {c} channels but weight {:?} expects {ci}",
-            x.shape(),
-            w.shape()
-        );
-    }
+    let ([n, c, h, wd], [_, co, kh, kw]) = dims_2d(OP, x, w, 0)?;
     let patch = kh == stride && kw == stride && padding == 0 && output_padding == 0;
     let y = if patch && dilation == 1 {
         let wt = w.reshape((c, co * kh * kw))?.t()?;
