@@ -325,12 +325,7 @@ impl Config {
         if !self.roi.voxel_logit_shift.is_finite() {
             return Err(Error::config("roi.voxel_logit_shift", "must be finite"));
         }
-        if !(0.0..=1.0).contains(&self.roi.voxel_prior_weight) {
-            return Err(Error::config(
-                "roi.voxel_prior_weight",
-                format!("{} is not in [0, 1]", self.roi.voxel_prior_weight),
-            ));
-        }
+        check_prior_weight(self.roi.voxel_prior_weight)?;
         if self.rpn.aspect_ratios.is_empty()
             || self
                 .rpn
@@ -356,6 +351,18 @@ impl Config {
             return Err(Error::config("rpn.bg_iou", "must not exceed rpn.fg_iou"));
         }
         Ok(())
+    }
+}
+
+/// `roi.voxel_prior_weight` must lie in [0, 1].
+pub(crate) fn check_prior_weight(w: f32) -> Result<()> {
+    if (0.0..=1.0).contains(&w) {
+        Ok(())
+    } else {
+        Err(Error::config(
+            "roi.voxel_prior_weight",
+            format!("{w} is not in [0, 1]"),
+        ))
     }
 }
 

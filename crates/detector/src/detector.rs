@@ -192,12 +192,7 @@ impl Detector {
     /// ([`crate::config::RoiConfig::voxel_prior_weight`]); saved with the
     /// model. Outside [0, 1] is an error.
     pub fn set_voxel_prior_weight(&mut self, weight: f32) -> Result<()> {
-        if !(0.0..=1.0).contains(&weight) {
-            return Err(Error::config(
-                "roi.voxel_prior_weight",
-                format!("{weight} is not in [0, 1]"),
-            ));
-        }
+        crate::config::check_prior_weight(weight)?;
         self.cfg.roi.voxel_prior_weight = weight;
         Ok(())
     }
@@ -262,13 +257,14 @@ impl Detector {
                     detections: Vec::new(),
                     embeddings: Vec::new(),
                 };
-                for d in dets {
-                    let mut det = to_detection(&d, f.frame, w, h, self.options.mask_threshold)?;
+                for mut d in dets {
+                    let embedding = std::mem::take(&mut d.embedding);
+                    let mut det = to_detection(d, f.frame, w, h, self.options.mask_threshold)?;
                     if let (Some(v), Some(p)) = (det.voxels.as_mut(), &self.prior) {
                         blend_prior(v, p.mean(det.class), self.cfg.roi.voxel_prior_weight);
                     }
                     out.detections.push(det);
-                    out.embeddings.push(d.embedding);
+                    out.embeddings.push(embedding);
                 }
                 Ok(out)
             })
@@ -370,7 +366,7 @@ pub(crate) fn pixel_box(b: &[f32; 4], w: u32, h: u32) -> (u32, u32, u32, u32) {
 /// (one bilinear sample per pixel centre, see [`paste`]) and builds the
 /// Detection.
 fn to_detection(
-    d: &RawDetection,
+    d: RawDetection,
     frame: usize,
     w: u32,
     h: u32,
@@ -411,7 +407,7 @@ fn to_detection(
         bbox_2d: d.bbox,
         mask: Some(mask),
         nocs: Some(nocs),
-        voxels: Some(d.voxels.clone()),
+        voxels: Some(d.voxels),
         pose: None,
         gt_instance: None,
     })
