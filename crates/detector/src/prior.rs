@@ -203,21 +203,27 @@ pub fn calibrate(
     run?;
     let prior = detector.voxel_prior();
     let mut out = Vec::new();
+    let mut shifted = vec![0f32; CELLS];
     let mut p = vec![0f32; CELLS];
     for &shift in shifts {
-        for &weight in weights {
-            let mut sum = 0f64;
-            let mut n = 0usize;
-            for (class, probs, gt) in &pairs {
-                for (d, &s) in p.iter_mut().zip(probs) {
-                    *d = shift_probability(s, shift);
-                }
-                blend_prior(&mut p, prior.and_then(|pr| pr.mean(*class)), weight);
+        // Per weight: the IoU sum and count. The shift is applied once per
+        // pair, then each weight blends a copy.
+        let mut acc = vec![(0f64, 0usize); weights.len()];
+        for (class, probs, gt) in &pairs {
+            for (d, &s) in shifted.iter_mut().zip(probs) {
+                *d = shift_probability(s, shift);
+            }
+            let mean = prior.and_then(|pr| pr.mean(*class));
+            for (&weight, (sum, n)) in weights.iter().zip(acc.iter_mut()) {
+                p.copy_from_slice(&shifted);
+                blend_prior(&mut p, mean, weight);
                 if let Some(iou) = voxel_iou(&p, gt) {
-                    sum += iou;
-                    n += 1;
+                    *sum += iou;
+                    *n += 1;
                 }
             }
+        }
+        for (&weight, &(sum, n)) in weights.iter().zip(&acc) {
             out.push(CalibrationPoint {
                 shift,
                 weight,

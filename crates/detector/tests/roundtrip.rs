@@ -15,16 +15,30 @@ fn outputs(det: &Detector, rgb: &[u8]) -> anyhow::Result<Vec<motfront::Detection
     )?)
 }
 
-#[test]
-fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
-    let dev = Device::Cpu;
-    let a = crate::common::synthetic_frame();
-    let mut det = Detector::new(Config::tiny(), 5, &dev)?;
-    // Keep every candidate so that the comparison covers all heads.
+/// A tiny seeded network that keeps every candidate (ν = 0), so that
+/// comparisons cover all heads.
+fn tiny_keeping_all(seed: u64) -> anyhow::Result<Detector> {
+    let mut det = Detector::new(Config::tiny(), seed, &Device::Cpu)?;
     det.options = DetectOptions {
         score_threshold: 0.0,
         ..Default::default()
     };
+    Ok(det)
+}
+
+/// The message of loading `dir`, which must fail.
+fn load_error(dir: &std::path::Path) -> String {
+    Detector::load(dir, &Device::Cpu)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default()
+}
+
+#[test]
+fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
+    let dev = Device::Cpu;
+    let a = crate::common::synthetic_frame();
+    let det = tiny_keeping_all(5)?;
     let dir = tempfile::tempdir()?;
     det.save(dir.path())?;
     let mut back = Detector::load(dir.path(), &dev)?;
@@ -33,19 +47,11 @@ fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
     assert!(!x.is_empty());
     assert_eq!(x, y);
     // Another seed gives another network.
-    let other = Detector::new(Config::tiny(), 6, &dev)?;
-    let z = {
-        let mut o = other;
-        o.options = det.options.clone();
-        outputs(&o, &a.rgb)?
-    };
+    let z = outputs(&tiny_keeping_all(6)?, &a.rgb)?;
     assert_ne!(x, z);
     // A missing weights file is a clear error naming it.
     std::fs::remove_file(dir.path().join(detector::WEIGHTS_FILE))?;
-    let err = Detector::load(dir.path(), &dev)
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default();
+    let err = load_error(dir.path());
     assert!(err.contains("model.safetensors"), "{err}");
     Ok(())
 }
@@ -55,11 +61,7 @@ fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     use motfront::{Class, VoxelGrid};
     let dev = Device::Cpu;
     let a = crate::common::synthetic_frame();
-    let mut det = Detector::new(Config::tiny(), 5, &dev)?;
-    det.options = DetectOptions {
-        score_threshold: 0.0,
-        ..Default::default()
-    };
+    let mut det = tiny_keeping_all(5)?;
     let head = outputs(&det, &a.rgb)?;
     assert!(!head.is_empty());
     // A prior of full grids for every class: with weight w every voxel
@@ -91,10 +93,7 @@ fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     assert_eq!(outputs(&back, &a.rgb)?, blended);
     // A config that asks for the prior without its file is a clear error.
     std::fs::remove_file(dir.path().join(detector::PRIOR_FILE))?;
-    let err = Detector::load(dir.path(), &dev)
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default();
+    let err = load_error(dir.path());
     assert!(
         err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_weight"),
         "{err}"
