@@ -74,7 +74,7 @@ fn scene_frames() -> Vec<(Vec<u8>, Vec<f32>)> {
         (0..scene.seq.num_frames)
             .map(|f| {
                 let a = scene.frame(f)?;
-                Ok((a.rgb, a.depth))
+                Ok((a.images.rgb, a.images.depth))
             })
             .collect()
     };

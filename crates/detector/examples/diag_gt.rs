@@ -31,10 +31,10 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let x = input_tensor(
-            a.width,
-            a.height,
-            &a.rgb,
-            Some(&a.depth),
+            a.images.width,
+            a.images.height,
+            &a.images.rgb,
+            Some(&a.images.depth),
             det.config().input,
             &dev,
         )?

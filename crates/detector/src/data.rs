@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use candle_core::{Device, Tensor};
-use motfront::io::SceneDir;
+use motfront::io::{FrameImages, SceneDir};
 use motfront::{Class, Sequence, VoxelGrid};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -29,18 +29,8 @@ pub struct GtObject {
 /// A frame with everything the losses need.
 #[derive(Clone, Debug)]
 pub struct Annotated {
-    /// Width.
-    pub width: u32,
-    /// Height.
-    pub height: u32,
-    /// 8-bit RGB, `3·w·h`.
-    pub rgb: Vec<u8>,
-    /// Depth (m), `w·h`.
-    pub depth: Vec<f32>,
-    /// Instance ids, `w·h`.
-    pub instance: Vec<u16>,
-    /// 16-bit NOCS, `3·w·h`.
-    pub nocs: Vec<u16>,
+    /// The frame's images (RGB, depth, instance ids, NOCS).
+    pub images: FrameImages,
     /// The scene's objects.
     pub objects: Vec<GtObject>,
 }
@@ -68,8 +58,10 @@ impl Default for AugmentConfig {
 
 /// Scales and colour-jitters a frame (labels move with the pixels).
 pub fn augment<R: Rng>(a: &Annotated, cfg: &AugmentConfig, rng: &mut R) -> Annotated {
-    let (w, h) = (a.width as usize, a.height as usize);
+    let src = &a.images;
+    let (w, h) = (src.width as usize, src.height as usize);
     let mut out = a.clone();
+    let dst = &mut out.images;
     if cfg.scale_jitter > 0.0 {
         let s = 1.0 + rng.random_range(-cfg.scale_jitter..=cfg.scale_jitter);
         let (cx, cy) = (w as f32 / 2.0, h as f32 / 2.0);
@@ -80,15 +72,15 @@ pub fn augment<R: Rng>(a: &Annotated, cfg: &AugmentConfig, rng: &mut R) -> Annot
                 let o = y * w + x;
                 if sx >= 0.0 && sy >= 0.0 && (sx as usize) < w && (sy as usize) < h {
                     let i = sy as usize * w + sx as usize;
-                    out.rgb[3 * o..3 * o + 3].copy_from_slice(&a.rgb[3 * i..3 * i + 3]);
-                    out.nocs[3 * o..3 * o + 3].copy_from_slice(&a.nocs[3 * i..3 * i + 3]);
-                    out.depth[o] = a.depth[i];
-                    out.instance[o] = a.instance[i];
+                    dst.rgb[3 * o..3 * o + 3].copy_from_slice(&src.rgb[3 * i..3 * i + 3]);
+                    dst.nocs[3 * o..3 * o + 3].copy_from_slice(&src.nocs[3 * i..3 * i + 3]);
+                    dst.depth[o] = src.depth[i];
+                    dst.instance[o] = src.instance[i];
                 } else {
-                    out.rgb[3 * o..3 * o + 3].fill(0);
-                    out.nocs[3 * o..3 * o + 3].fill(0);
-                    out.depth[o] = 0.0;
-                    out.instance[o] = 0;
+                    dst.rgb[3 * o..3 * o + 3].fill(0);
+                    dst.nocs[3 * o..3 * o + 3].fill(0);
+                    dst.depth[o] = 0.0;
+                    dst.instance[o] = 0;
                 }
             }
         }
@@ -98,8 +90,8 @@ pub fn augment<R: Rng>(a: &Annotated, cfg: &AugmentConfig, rng: &mut R) -> Annot
         let b = 1.0 + rng.random_range(-j..=j);
         let c = 1.0 + rng.random_range(-j..=j);
         let s = 1.0 + rng.random_range(-j..=j);
-        let mean = out.rgb.iter().map(|&v| f32::from(v)).sum::<f32>() / out.rgb.len().max(1) as f32;
-        for px in out.rgb.chunks_exact_mut(3) {
+        let mean = dst.rgb.iter().map(|&v| f32::from(v)).sum::<f32>() / dst.rgb.len().max(1) as f32;
+        for px in dst.rgb.chunks_exact_mut(3) {
             let g = (f32::from(px[0]) + f32::from(px[1]) + f32::from(px[2])) / 3.0;
             for v in px.iter_mut() {
                 let sat = g + s * (f32::from(*v) - g);
@@ -173,12 +165,12 @@ pub struct Targets {
 
 /// The targets of a frame: objects with at least `min_pixels` visible pixels.
 pub fn targets(a: &Annotated, min_pixels: usize, dev: &Device) -> Result<Targets> {
-    let (w, h) = (a.width as usize, a.height as usize);
+    let (w, h) = (a.images.width as usize, a.images.height as usize);
     let n = w * h;
     let mut stats: HashMap<u16, (usize, usize, usize, usize, usize)> = HashMap::new();
     for y in 0..h {
         for x in 0..w {
-            let id = a.instance[y * w + x];
+            let id = a.images.instance[y * w + x];
             if id == 0 {
                 continue;
             }
@@ -211,10 +203,10 @@ pub fn targets(a: &Annotated, min_pixels: usize, dev: &Device) -> Result<Targets
         let base = stack.len();
         stack.resize(base + 4 * n, 0f32);
         for i in 0..n {
-            if a.instance[i] == id {
+            if a.images.instance[i] == id {
                 stack[base + i] = 1.0;
                 for k in 0..3 {
-                    stack[base + (k + 1) * n + i] = f32::from(a.nocs[3 * i + k]) / 65535.0;
+                    stack[base + (k + 1) * n + i] = f32::from(a.images.nocs[3 * i + k]) / 65535.0;
                 }
             }
         }
@@ -258,7 +250,6 @@ impl OpenScene {
 
     /// Frame `index` with its annotations.
     pub fn frame(&self, index: usize) -> Result<Annotated> {
-        let im = self.dir.read_frame(&self.seq, index)?;
         let objects = self
             .seq
             .objects
@@ -272,12 +263,7 @@ impl OpenScene {
             })
             .collect();
         Ok(Annotated {
-            width: im.width,
-            height: im.height,
-            rgb: im.rgb,
-            depth: im.depth,
-            instance: im.instance,
-            nocs: im.nocs,
+            images: self.dir.read_frame(&self.seq, index)?,
             objects,
         })
     }
@@ -305,12 +291,14 @@ mod tests {
         let (w, h) = (8u32, 6u32);
         let n = 48;
         let mut a = Annotated {
-            width: w,
-            height: h,
-            rgb: (0..3 * n).map(|i| (i * 5 % 256) as u8).collect(),
-            depth: vec![2.0; n],
-            instance: vec![0; n],
-            nocs: vec![0; 3 * n],
+            images: FrameImages {
+                width: w,
+                height: h,
+                rgb: (0..3 * n).map(|i| (i * 5 % 256) as u8).collect(),
+                depth: vec![2.0; n],
+                instance: vec![0; n],
+                nocs: vec![0; 3 * n],
+            },
             objects: vec![GtObject {
                 instance_id: 3,
                 class: Class::Table,
@@ -319,8 +307,8 @@ mod tests {
         };
         for y in 1..4 {
             for x in 2..6 {
-                a.instance[y * 8 + x] = 3;
-                a.nocs[3 * (y * 8 + x)] = 65535;
+                a.images.instance[y * 8 + x] = 3;
+                a.images.nocs[3 * (y * 8 + x)] = 65535;
             }
         }
         a
@@ -348,11 +336,11 @@ mod tests {
         };
         let x = augment(&a, &cfg, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4));
         let y = augment(&a, &cfg, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4));
-        assert_eq!(x.rgb, y.rgb);
-        assert_eq!(x.instance, y.instance);
+        assert_eq!(x.images.rgb, y.images.rgb);
+        assert_eq!(x.images.instance, y.images.instance);
         // Wherever the instance is, the NOCS moved with it.
         for i in 0..48 {
-            assert_eq!(x.instance[i] == 3, x.nocs[3 * i] == 65535);
+            assert_eq!(x.images.instance[i] == 3, x.images.nocs[3 * i] == 65535);
         }
         let none = augment(
             &a,
@@ -362,16 +350,23 @@ mod tests {
             },
             &mut rand_chacha::ChaCha8Rng::seed_from_u64(4),
         );
-        assert_eq!(none.rgb, a.rgb);
+        assert_eq!(none.images.rgb, a.images.rgb);
     }
 
     #[test]
     fn input_tensor_checks_sizes() -> anyhow::Result<()> {
         let a = frame();
-        let t = input_tensor(8, 6, &a.rgb, Some(&a.depth), InputKind::Rgbd, &Device::Cpu)?;
+        let t = input_tensor(
+            8,
+            6,
+            &a.images.rgb,
+            Some(&a.images.depth),
+            InputKind::Rgbd,
+            &Device::Cpu,
+        )?;
         assert_eq!(t.dims(), &[4, 6, 8]);
-        assert!(input_tensor(8, 5, &a.rgb, None, InputKind::Rgb, &Device::Cpu).is_err());
-        assert!(input_tensor(8, 6, &a.rgb, None, InputKind::Rgbd, &Device::Cpu).is_err());
+        assert!(input_tensor(8, 5, &a.images.rgb, None, InputKind::Rgb, &Device::Cpu).is_err());
+        assert!(input_tensor(8, 6, &a.images.rgb, None, InputKind::Rgbd, &Device::Cpu).is_err());
         Ok(())
     }
 }

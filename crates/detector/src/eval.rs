@@ -197,7 +197,7 @@ pub fn evaluate_with(
             }
             m.frames += 1;
             let a = scene.frame(f)?;
-            let w = a.width as usize;
+            let w = a.images.width as usize;
             let frame = &scene.seq.frames[f];
             let mut gts = Vec::new();
             for o in &frame.objects {
@@ -212,18 +212,18 @@ pub fn evaluate_with(
                     class: o.class,
                     bbox: [b[0] as f32, b[1] as f32, b[2] as f32, b[3] as f32],
                     visible_fraction: o.visible_fraction,
-                    pixels: a.instance.iter().filter(|&&v| v == id).count(),
+                    pixels: a.images.instance.iter().filter(|&&v| v == id).count(),
                     pose: o.pose(),
                 });
             }
             let input = FrameInput {
                 frame: f,
                 image: Image {
-                    width: a.width,
-                    height: a.height,
-                    rgb: &a.rgb,
+                    width: a.images.width,
+                    height: a.images.height,
+                    rgb: &a.images.rgb,
                 },
-                depth: Some(&a.depth),
+                depth: Some(&a.images.depth),
             };
             let dets = detector
                 .detect_batch(&[input])?
@@ -253,7 +253,7 @@ pub fn evaluate_with(
             let box_m = greedy_match(&dets, &gts, &|d, g| {
                 f64::from(nn_ops::boxes::iou(&d.bbox_2d, &g.bbox))
             });
-            let mask_m = greedy_match(&dets, &gts, &|d, g| mask_iou(d, &a.instance, w, g));
+            let mask_m = greedy_match(&dets, &gts, &|d, g| mask_iou(d, &a.images.instance, w, g));
             for (i, d) in dets.iter().enumerate() {
                 box_dets[d.class.index()].push((d.score, box_m[i].is_some()));
                 mask_dets[d.class.index()].push((d.score, mask_m[i].is_some()));
@@ -279,11 +279,11 @@ pub fn evaluate_with(
                         for c in 0..mask.width as usize {
                             let j = r * mask.width as usize + c;
                             let p = (mask.y0 as usize + r) * w + mask.x0 as usize + c;
-                            if !mask.data[j] || a.instance.get(p) != Some(&gt.id) {
+                            if !mask.data[j] || a.images.instance.get(p) != Some(&gt.id) {
                                 continue;
                             }
                             let t: [f64; 3] = std::array::from_fn(|k| {
-                                motfront::io::u16_to_nocs(a.nocs[3 * p + k])
+                                motfront::io::u16_to_nocs(a.images.nocs[3 * p + k])
                             });
                             let q = nocs[j].map(f64::from);
                             s0 += (0..3).map(|k| (q[k] - t[k]).abs()).sum::<f64>() / 3.0;
@@ -304,7 +304,7 @@ pub fn evaluate_with(
                 }
                 if cfg.pose {
                     pn += 1;
-                    let est = PoseInput::from_detection(d, &a.depth, camera)
+                    let est = PoseInput::from_detection(d, &a.images.depth, camera)
                         .and_then(|inp| pose::estimate(&inp, &pose_cfg));
                     match est {
                         Ok(e) => {

@@ -432,10 +432,10 @@ impl Trainer {
         for &(s, f) in batch {
             let a = augment(&self.scenes[s].frame(f)?, &self.cfg.augment, &mut rng);
             images.push(input_tensor(
-                a.width,
-                a.height,
-                &a.rgb,
-                Some(&a.depth),
+                a.images.width,
+                a.images.height,
+                &a.images.rgb,
+                Some(&a.images.depth),
                 self.detector.config().input,
                 &dev,
             )?);

@@ -3,6 +3,7 @@
 use std::sync::Arc;
 
 use detector::data::{Annotated, GtObject};
+use motfront::io::FrameImages;
 use motfront::{Class, VoxelGrid};
 
 /// A 64×48 frame with a chair and a table, flat-coloured, with NOCS ramps
@@ -11,12 +12,14 @@ pub fn synthetic_frame() -> Annotated {
     let (w, h) = (64usize, 48usize);
     let n = w * h;
     let mut a = Annotated {
-        width: w as u32,
-        height: h as u32,
-        rgb: vec![40; 3 * n],
-        depth: vec![3.0; n],
-        instance: vec![0; n],
-        nocs: vec![0; 3 * n],
+        images: FrameImages {
+            width: w as u32,
+            height: h as u32,
+            rgb: vec![40; 3 * n],
+            depth: vec![3.0; n],
+            instance: vec![0; n],
+            nocs: vec![0; 3 * n],
+        },
         objects: Vec::new(),
     };
     let rects = [
@@ -27,14 +30,14 @@ pub fn synthetic_frame() -> Annotated {
         for y in y0..y1 {
             for x in x0..x1 {
                 let i = y * w + x;
-                a.instance[i] = id;
-                a.rgb[3 * i..3 * i + 3].copy_from_slice(&col);
-                a.depth[i] = 2.0;
+                a.images.instance[i] = id;
+                a.images.rgb[3 * i..3 * i + 3].copy_from_slice(&col);
+                a.images.depth[i] = 2.0;
                 let u = (x - x0) as f32 / (x1 - x0) as f32;
                 let v = (y - y0) as f32 / (y1 - y0) as f32;
-                a.nocs[3 * i] = (u * 65535.0) as u16;
-                a.nocs[3 * i + 1] = (v * 65535.0) as u16;
-                a.nocs[3 * i + 2] = 32768;
+                a.images.nocs[3 * i] = (u * 65535.0) as u16;
+                a.images.nocs[3 * i + 1] = (v * 65535.0) as u16;
+                a.images.nocs[3 * i + 2] = 32768;
             }
         }
         let mut g = VoxelGrid::default();

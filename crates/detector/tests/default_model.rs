@@ -32,11 +32,11 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
         let a = scene.frame(f)?;
         let dets = det.detect(
             &Image {
-                width: a.width,
-                height: a.height,
-                rgb: &a.rgb,
+                width: a.images.width,
+                height: a.images.height,
+                rgb: &a.images.rgb,
             },
-            Some(&a.depth),
+            Some(&a.images.depth),
         )?;
         total_dets += dets.len();
         for d in &dets {
@@ -72,11 +72,11 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
         .map(|(i, a)| detector::FrameInput {
             frame: i,
             image: Image {
-                width: a.width,
-                height: a.height,
-                rgb: &a.rgb,
+                width: a.images.width,
+                height: a.images.height,
+                rgb: &a.images.rgb,
             },
-            depth: Some(&a.depth),
+            depth: Some(&a.images.depth),
         })
         .collect();
     let out = det.detect_batch(&inputs)?;

@@ -14,8 +14,15 @@ fn overfitting_one_image_drops_the_losses() -> anyhow::Result<()> {
     let mut cfg = Config::tiny();
     cfg.roi.max_mask_rois = 2;
     let det = Detector::new(cfg, 3, &dev)?;
-    let x =
-        input_tensor(a.width, a.height, &a.rgb, None, det.config().input, &dev)?.unsqueeze(0)?;
+    let x = input_tensor(
+        a.images.width,
+        a.images.height,
+        &a.images.rgb,
+        None,
+        det.config().input,
+        &dev,
+    )?
+    .unsqueeze(0)?;
     let t = vec![targets(&a, 10, &dev)?];
     assert_eq!(t[0].boxes.len(), 2);
     let mut opt = AdamW::new(&det, 0.0)?;

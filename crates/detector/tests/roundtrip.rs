@@ -43,11 +43,14 @@ fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
     det.save(dir.path())?;
     let mut back = Detector::load(dir.path(), &dev)?;
     back.options = det.options.clone();
-    let (x, y) = (outputs(&det, &a.rgb)?, outputs(&back, &a.rgb)?);
+    let (x, y) = (
+        outputs(&det, &a.images.rgb)?,
+        outputs(&back, &a.images.rgb)?,
+    );
     assert!(!x.is_empty());
     assert_eq!(x, y);
     // Another seed gives another network.
-    let z = outputs(&tiny_keeping_all(6)?, &a.rgb)?;
+    let z = outputs(&tiny_keeping_all(6)?, &a.images.rgb)?;
     assert_ne!(x, z);
     // A missing weights file is a clear error naming it.
     std::fs::remove_file(dir.path().join(detector::WEIGHTS_FILE))?;
@@ -62,7 +65,7 @@ fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     let dev = Device::Cpu;
     let a = crate::common::synthetic_frame();
     let mut det = tiny_keeping_all(5)?;
-    let head = outputs(&det, &a.rgb)?;
+    let head = outputs(&det, &a.images.rgb)?;
     assert!(!head.is_empty());
     // A prior of full grids for every class: with weight w every voxel
     // probability p becomes (1 − w)·p + w.
@@ -73,7 +76,7 @@ fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     det.set_voxel_prior(Some(prior.clone()));
     det.set_voxel_prior_weight(0.25)?;
     assert!(det.set_voxel_prior_weight(1.5).is_err());
-    let blended = outputs(&det, &a.rgb)?;
+    let blended = outputs(&det, &a.images.rgb)?;
     assert_eq!(head.len(), blended.len());
     for (h, b) in head.iter().zip(&blended) {
         let (hv, bv) = (
@@ -90,7 +93,7 @@ fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     let mut back = Detector::load(dir.path(), &dev)?;
     back.options = det.options.clone();
     assert_eq!(back.voxel_prior(), Some(&prior));
-    assert_eq!(outputs(&back, &a.rgb)?, blended);
+    assert_eq!(outputs(&back, &a.images.rgb)?, blended);
     // A config that asks for the prior without its file is a clear error.
     std::fs::remove_file(dir.path().join(detector::PRIOR_FILE))?;
     let err = load_error(dir.path());
