@@ -9,7 +9,11 @@
 //! - `detect_small_320x240`: a synthetic textured frame (few detections),
 //!   one frame and a batch of 4;
 //! - `detect_small_320x240_20dets`: ν = 0, the worst case of 20 detections
-//!   through every head.
+//!   through every head;
+//! - `shape_prior_600`: one detection's prior grid from a library of 600
+//!   seeded random shapes of one class (the size of the shipped library's
+//!   largest class): the class mean (`k = 0`) and the mean of the nearest
+//!   `k` shapes.
 //!
 //! `cargo bench -p detector --bench detector -- --warm-up-time 1 --measurement-time 3`
 
@@ -195,5 +199,40 @@ fn inference(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, scene, inference);
+fn shape_prior(c: &mut Criterion) {
+    use motfront::{Class, VoxelGrid};
+    // Seeded random boxes of occupancy, 600 of one class.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move |n: u64| {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1);
+        (state >> 33) % n
+    };
+    let shapes: Vec<VoxelGrid> = (0..600)
+        .map(|_| {
+            let (x, y, z) = (8 + next(24), 8 + next(24), 8 + next(24));
+            let mut g = VoxelGrid::default();
+            for (i, v) in g.data.iter_mut().enumerate() {
+                let (a, b, d) = ((i >> 10) as u64, ((i >> 5) & 31) as u64, (i & 31) as u64);
+                *v = u8::from(a < x && b < y && d < z);
+            }
+            g
+        })
+        .collect();
+    let prior = detector::ShapePrior::from_grids(shapes.iter().map(|g| (Class::Chair, g)));
+    let query: Vec<f32> = (0..32 * 32 * 32)
+        .map(|_| next(1000) as f32 / 1000.0)
+        .collect();
+    let mut out = vec![0f32; query.len()];
+    let mut g = c.benchmark_group("shape_prior_600");
+    for k in [0usize, 40, 160] {
+        g.bench_with_input(BenchmarkId::new("neighbours", k), &k, |b, &k| {
+            b.iter(|| prior.prior_for(Class::Chair, black_box(&query), k, &mut out))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, scene, inference, shape_prior);
 criterion_main!(benches);

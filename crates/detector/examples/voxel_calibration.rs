@@ -1,9 +1,10 @@
 //! Calibrates the shipped voxel probabilities on a validation split: the
-//! logit shift and the weight of the class-mean shape prior
-//! (`detector::prior`). One detection pass, then the voxel IoU of the
-//! true positives for every pair of the grid; with `--write`, the best pair
+//! logit shift, the number of nearest training shapes that make up the
+//! prior grid (0 = the class mean) and the prior's weight
+//! (`detector::prior`). One detection pass, then the voxel IoU of the true
+//! positives for every triple of the grid; with `--write`, the best triple
 //! (and the prior, computed from DATA_ROOT's train split if the model has
-//! none) is saved into the model folder.
+//! none or one without its shape library) is saved into the model folder.
 //!
 //! `cargo run --release -p detector --example voxel_calibration -- MODEL_DIR DATA_ROOT SPLIT [MAX_FRAMES] [--write]`
 //!
@@ -31,7 +32,7 @@ fn main() -> anyhow::Result<()> {
     let write = args.iter().any(|a| a == "--write");
     let root = PathBuf::from(data);
     let mut det = Detector::load(&PathBuf::from(model), &Device::Cpu)?;
-    if det.voxel_prior().is_none() {
+    if !det.voxel_prior().is_some_and(ShapePrior::has_library) {
         let scenes = split_dirs(&root, "train")?
             .iter()
             .map(|d| OpenScene::open(d))
@@ -50,23 +51,25 @@ fn main() -> anyhow::Result<()> {
         ..Default::default()
     };
     let shifts = [0.0f32, 0.5, 1.0, 1.5, 2.0, 2.5];
-    let weights = [0.0f32, 0.2, 0.4, 0.5, 0.6, 0.8, 1.0];
+    let neighbours = [0usize, 10, 20, 40, 80, 160];
+    let weights = [0.0f32, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0];
     let (grid, tps) = calibrate(
         &mut det,
         &split_dirs(&root, split)?,
         &cfg,
         &shifts,
+        &neighbours,
         &weights,
     )?;
     println!("voxel IoU of the {tps} true positives on {split} ({max_frames} frames):");
-    print!("shift \\ prior weight");
+    print!("shift neighbours \\ prior weight");
     for w in weights {
         print!(" {w:>6.1}");
     }
     println!();
     let mut best = grid[0];
     for row in grid.chunks(weights.len()) {
-        print!("{:>20.1}", row[0].shift);
+        print!("{:>5.1} {:>27}", row[0].shift, row[0].neighbours);
         for p in row {
             print!(" {:>6.4}", p.iou);
             if p.iou > best.iou {
@@ -76,12 +79,13 @@ fn main() -> anyhow::Result<()> {
         println!();
     }
     println!(
-        "best: shift {:.1}, prior weight {:.1} (voxel IoU {:.4} on {split})",
-        best.shift, best.weight, best.iou
+        "best: shift {:.1}, neighbours {}, prior weight {:.1} (voxel IoU {:.4} on {split})",
+        best.shift, best.neighbours, best.weight, best.iou
     );
     if write {
         det.set_voxel_logit_shift(best.shift);
         det.set_voxel_prior_weight(best.weight)?;
+        det.set_voxel_prior_neighbours(best.neighbours)?;
         det.save(&PathBuf::from(model))?;
         println!("saved into {model}");
     }

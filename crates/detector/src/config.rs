@@ -119,13 +119,19 @@ pub struct RoiConfig {
     /// (`examples/voxel_calibration.rs`), undoes it. 0 = none (default).
     #[serde(default)]
     pub voxel_logit_shift: f32,
-    /// Weight `w` of the class-mean shape prior in the shipped voxel
-    /// probabilities, `(1 − w)·head + w·prior[class]` ([`crate::ShapePrior`],
-    /// computed from the training split). Chosen on the validation split
-    /// with the shift (`examples/voxel_calibration.rs`); 0 = the head alone
+    /// Weight `w` of the shape prior in the shipped voxel probabilities,
+    /// `(1 − w)·head + w·prior` ([`crate::ShapePrior`], computed from the
+    /// training split). Chosen on the validation split with the shift and
+    /// the neighbours (`examples/voxel_calibration.rs`); 0 = the head alone
     /// (default). A model with `w > 0` needs its `voxel_prior.safetensors`.
     #[serde(default)]
     pub voxel_prior_weight: f32,
+    /// The prior grid is the mean of this many training shapes of the
+    /// predicted class, those nearest (voxel IoU) to the head's own
+    /// `p ≥ 0.5`; 0 = all of them, the class mean (default). `k > 0` needs
+    /// the prior's shape library.
+    #[serde(default)]
+    pub voxel_prior_neighbours: usize,
 }
 
 /// Loss weights.
@@ -221,6 +227,7 @@ impl Config {
                 max_mask_rois: 8,
                 voxel_logit_shift: 0.0,
                 voxel_prior_weight: 0.0,
+                voxel_prior_neighbours: 0,
             },
             loss: LossWeights::default(),
         }

@@ -12,7 +12,7 @@ use crate::config::Config;
 use crate::data::input_tensor;
 use crate::forward::{infer, DetectOptions, RawDetection};
 use crate::model::DetectorNet;
-use crate::prior::{blend_prior, ShapePrior, PRIOR_FILE};
+use crate::prior::{ShapePrior, PRIOR_FILE};
 use crate::{Error, Result};
 
 /// Weights file name in a model folder.
@@ -109,7 +109,20 @@ impl Detector {
         })?;
         let prior_path = dir.join(PRIOR_FILE);
         let prior = if prior_path.is_file() {
-            Some(ShapePrior::load(&prior_path)?)
+            let prior = ShapePrior::load(&prior_path)?;
+            if cfg.roi.voxel_prior_weight > 0.0
+                && cfg.roi.voxel_prior_neighbours > 0
+                && !prior.has_library()
+            {
+                return Err(Error::Model {
+                    path: prior_path,
+                    message: format!(
+                        "holds no shape library, but {} sets roi.voxel_prior_neighbours = {}",
+                        CONFIG_FILE, cfg.roi.voxel_prior_neighbours
+                    ),
+                });
+            }
+            Some(prior)
         } else if cfg.roi.voxel_prior_weight > 0.0 {
             return Err(Error::Model {
                 path: prior_path,
@@ -163,6 +176,15 @@ impl Detector {
             }
             None => {}
         }
+        if self.cfg.roi.voxel_prior_weight > 0.0
+            && self.cfg.roi.voxel_prior_neighbours > 0
+            && !self.prior.as_ref().is_some_and(ShapePrior::has_library)
+        {
+            return Err(Error::config(
+                "roi.voxel_prior_neighbours",
+                "is above 0 but the shape prior has no library",
+            ));
+        }
         motfront::io::write_atomic(&dir.join(CONFIG_FILE), &json)?;
         save_varmap_atomic(&self.varmap, &dir.join(WEIGHTS_FILE))
     }
@@ -178,12 +200,12 @@ impl Detector {
         self.cfg.roi.voxel_logit_shift = shift;
     }
 
-    /// Sets the class-mean shape prior (saved with the model).
+    /// Sets the shape prior (saved with the model).
     pub fn set_voxel_prior(&mut self, prior: Option<ShapePrior>) {
         self.prior = prior;
     }
 
-    /// The class-mean shape prior, if the model has one.
+    /// The shape prior, if the model has one.
     pub fn voxel_prior(&self) -> Option<&ShapePrior> {
         self.prior.as_ref()
     }
@@ -194,6 +216,21 @@ impl Detector {
     pub fn set_voxel_prior_weight(&mut self, weight: f32) -> Result<()> {
         crate::config::check_prior_weight(weight)?;
         self.cfg.roi.voxel_prior_weight = weight;
+        Ok(())
+    }
+
+    /// Sets how many nearest training shapes make up the prior grid
+    /// ([`crate::config::RoiConfig::voxel_prior_neighbours`], 0 = the class
+    /// mean); saved with the model. `k > 0` with a prior that has no
+    /// library is an error.
+    pub fn set_voxel_prior_neighbours(&mut self, k: usize) -> Result<()> {
+        if k > 0 && !self.prior.as_ref().is_some_and(ShapePrior::has_library) {
+            return Err(Error::config(
+                "roi.voxel_prior_neighbours",
+                format!("{k} needs a shape prior with its library"),
+            ));
+        }
+        self.cfg.roi.voxel_prior_neighbours = k;
         Ok(())
     }
 
@@ -261,7 +298,13 @@ impl Detector {
                     let embedding = std::mem::take(&mut d.embedding);
                     let mut det = to_detection(d, f.frame, w, h, self.options.mask_threshold)?;
                     if let (Some(v), Some(p)) = (det.voxels.as_mut(), &self.prior) {
-                        blend_prior(v, p.mean(det.class), self.cfg.roi.voxel_prior_weight);
+                        let roi = &self.cfg.roi;
+                        p.blend(
+                            det.class,
+                            v,
+                            roi.voxel_prior_weight,
+                            roi.voxel_prior_neighbours,
+                        );
                     }
                     out.detections.push(det);
                     out.embeddings.push(embedding);

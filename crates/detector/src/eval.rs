@@ -161,15 +161,16 @@ fn greedy_match(
 
 /// Runs `detector` over the scenes in `dirs` and computes [`ValMetrics`].
 pub fn evaluate(detector: &Detector, dirs: &[PathBuf], cfg: &EvalConfig) -> Result<ValMetrics> {
-    evaluate_with(detector, dirs, cfg, &mut |_, _, _| {})
+    evaluate_with(detector, dirs, cfg, &mut |_, _| {})
 }
 
-/// Sees a true positive's class, voxel probabilities and ground-truth grid.
-pub type VoxelVisitor<'a> = dyn FnMut(Class, &[f32], Arc<VoxelGrid>) + 'a;
+/// Sees a true positive that has voxels, and its object's ground-truth
+/// grid.
+pub type VoxelVisitor<'a> = dyn FnMut(&Detection, Arc<VoxelGrid>) + 'a;
 
-/// [`evaluate`], also handing every true positive's class, voxel
-/// probabilities and ground-truth grid to `visit` (what
-/// [`crate::prior::calibrate`] re-scores).
+/// [`evaluate`], also handing every true positive that has voxels to
+/// `visit` with its object's grid (what [`crate::prior::calibrate`]
+/// re-scores).
 pub fn evaluate_with(
     detector: &Detector,
     dirs: &[PathBuf],
@@ -267,7 +268,7 @@ pub fn evaluate_with(
                     &d.voxels,
                     a.objects.iter().find(|o| o.instance_id == u32::from(gt.id)),
                 ) {
-                    visit(gt.class, v, obj.voxels.clone());
+                    visit(d, obj.voxels.clone());
                     if let Some(iou) = voxel_iou(v, &obj.voxels) {
                         vox[gt.class.index()].push(iou);
                     }

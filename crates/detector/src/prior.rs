@@ -1,14 +1,19 @@
-//! Class-mean shape priors for the voxel head, and the calibration of the
-//! shipped voxel probabilities on a validation split.
+//! Shape priors for the voxel head, and the calibration of the shipped
+//! voxel probabilities on a validation split.
 //!
-//! A [`ShapePrior`] holds, per class, the mean 32³ NOCS occupancy of the
-//! training split's objects (each object once): a learned per-class,
-//! per-voxel bias, as in the mean-shape priors of category-level pose
-//! methods. At inference the detector blends it with the head's output,
-//! `p = (1 − w)·sigmoid(logit − shift) + w·prior[class]`, where the shift
-//! ([`crate::RoiConfig::voxel_logit_shift`]) and the weight
-//! ([`crate::RoiConfig::voxel_prior_weight`]) are chosen by [`calibrate`]
-//! on the validation split. `w = 0` is the head alone.
+//! A [`ShapePrior`] holds, per class, the 32³ NOCS occupancy grids of the
+//! training split's objects (each object once, bit-packed: the shape
+//! library) and their mean. At inference the detector blends a prior grid
+//! with the head's output,
+//! `p = (1 − w)·sigmoid(logit − shift) + w·prior`, where the prior is
+//! either the class mean (`k = 0`) or the mean of the `k` library shapes of
+//! the predicted class nearest to the head's own shape (by IoU of
+//! `p_head ≥ 0.5`): retrieval from the training shapes, as in
+//! retrieval-based shape completion. The shift
+//! ([`crate::RoiConfig::voxel_logit_shift`]), the weight
+//! ([`crate::RoiConfig::voxel_prior_weight`]) and `k`
+//! ([`crate::RoiConfig::voxel_prior_neighbours`]) are chosen together by
+//! [`calibrate`] on the validation split. `w = 0` is the head alone.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -26,38 +31,60 @@ pub const PRIOR_FILE: &str = "voxel_prior.safetensors";
 
 const CELLS: usize = 32 * 32 * 32;
 const CLASSES: usize = Class::ALL.len();
+/// `u64` words of one bit-packed grid (cell `i` is bit `i % 64` of word
+/// `i / 64`).
+const WORDS: usize = CELLS / 64;
 
-/// Per-class mean occupancy of 32³ voxel grids.
+/// Per-class training shapes (bit-packed) and their mean occupancy.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ShapePrior {
     /// `7 × 32768` means in [0, 1], [`Class::ALL`] order.
     mean: Vec<f32>,
     /// Objects averaged per class.
     counts: [u32; CLASSES],
+    /// Per class, `counts[c] × WORDS` words: every shape, in input order.
+    /// Empty for priors saved before the library existed (mean only).
+    library: Vec<Vec<u64>>,
+}
+
+/// Packs `p ≥ threshold` (or a grid's nonzero cells) into bits.
+fn pack(bits: &mut [u64], on: impl Iterator<Item = bool>) {
+    bits.fill(0);
+    for (i, v) in on.enumerate() {
+        bits[i / 64] |= u64::from(v) << (i % 64);
+    }
 }
 
 impl ShapePrior {
-    /// The mean grid of each class over `grids`.
+    /// The shapes of each class in `grids` (in order) and their means.
     pub fn from_grids<'a>(grids: impl IntoIterator<Item = (Class, &'a VoxelGrid)>) -> Self {
         let mut sums = vec![0u32; CLASSES * CELLS];
         let mut counts = [0u32; CLASSES];
+        let mut library = vec![Vec::new(); CLASSES];
+        let mut bits = [0u64; WORDS];
         for (class, grid) in grids {
             let c = class.index();
             counts[c] += 1;
             for (s, &v) in sums[c * CELLS..(c + 1) * CELLS].iter_mut().zip(&grid.data) {
                 *s += u32::from(v != 0);
             }
+            pack(&mut bits, grid.data.iter().map(|&v| v != 0));
+            library[c].extend_from_slice(&bits);
         }
         let mean = sums
             .chunks_exact(CELLS)
             .zip(counts)
             .flat_map(|(s, n)| s.iter().map(move |&v| v as f32 / n.max(1) as f32))
             .collect();
-        Self { mean, counts }
+        Self {
+            mean,
+            counts,
+            library,
+        }
     }
 
-    /// The mean grid of each class over every object of `scenes` (each
-    /// object once, in scene order).
+    /// The shapes of every object of `scenes` (each object once, in scene
+    /// order) and their class means.
     pub fn from_scenes(scenes: &[OpenScene]) -> Self {
         Self::from_grids(scenes.iter().flat_map(|s| {
             s.seq
@@ -79,11 +106,101 @@ impl ShapePrior {
         self.counts
     }
 
+    /// Whether the individual shapes are stored (needed for `k > 0`
+    /// neighbours); priors written before the library existed hold only
+    /// the means.
+    pub fn has_library(&self) -> bool {
+        self.library
+            .iter()
+            .zip(self.counts)
+            .all(|(l, n)| l.len() == n as usize * WORDS)
+    }
+
+    /// Library shapes of `class` ranked by IoU with the packed query, best
+    /// first; equal IoUs keep library order.
+    fn ranking(&self, class: Class, query: &[u64]) -> Vec<u32> {
+        let lib = &self.library[class.index()];
+        let scores: Vec<(u64, u64)> = lib
+            .chunks_exact(WORDS)
+            .map(|shape| {
+                let (mut inter, mut union) = (0u64, 0u64);
+                for (a, b) in shape.iter().zip(query) {
+                    inter += u64::from((a & b).count_ones());
+                    union += u64::from((a | b).count_ones());
+                }
+                (inter, union.max(1))
+            })
+            .collect();
+        let mut order: Vec<u32> = (0..scores.len() as u32).collect();
+        // inter_i / union_i > inter_j / union_j, compared exactly.
+        order.sort_by(|&i, &j| {
+            let ((ni, ui), (nj, uj)) = (scores[i as usize], scores[j as usize]);
+            (nj * ui).cmp(&(ni * uj)).then(i.cmp(&j))
+        });
+        order
+    }
+
+    /// Adds library shape `index` of `class` to per-cell counts.
+    fn accumulate(&self, class: Class, index: u32, counts: &mut [u32]) {
+        let lib = &self.library[class.index()];
+        let shape = &lib[index as usize * WORDS..(index as usize + 1) * WORDS];
+        for (w, &word) in shape.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                counts[w * 64 + bits.trailing_zeros() as usize] += 1;
+                bits &= bits - 1;
+            }
+        }
+    }
+
+    /// Writes into `out` the prior grid for a detection of `class` whose
+    /// head probabilities are `p`: the class mean for `k = 0` (or when the
+    /// class has at most `k` shapes), else the mean of the `k` library
+    /// shapes nearest to `p ≥ 0.5` by IoU. Returns `false`, leaving `out`
+    /// as it was, when the class has no shapes or `k > 0` and the library
+    /// is missing.
+    pub fn prior_for(&self, class: Class, p: &[f32], k: usize, out: &mut [f32]) -> bool {
+        let Some(mean) = self.mean(class) else {
+            return false;
+        };
+        if k == 0 || k >= self.counts[class.index()] as usize {
+            out.copy_from_slice(mean);
+            return true;
+        }
+        if !self.has_library() {
+            return false;
+        }
+        let mut query = vec![0u64; WORDS];
+        pack(&mut query, p.iter().map(|&v| v >= 0.5));
+        let mut counts = vec![0u32; CELLS];
+        for &i in self.ranking(class, &query).iter().take(k) {
+            self.accumulate(class, i, &mut counts);
+        }
+        for (o, &n) in out.iter_mut().zip(&counts) {
+            *o = n as f32 / k as f32;
+        }
+        true
+    }
+
+    /// Blends `p` in place with [`ShapePrior::prior_for`]:
+    /// `p ← (1 − w)·p + w·prior`. `w = 0` or no prior leaves `p` as it was.
+    pub fn blend(&self, class: Class, p: &mut [f32], weight: f32, k: usize) {
+        if weight <= 0.0 {
+            return;
+        }
+        let mut prior = vec![0f32; CELLS];
+        if self.prior_for(class, p, k, &mut prior) {
+            blend_prior(p, Some(&prior), weight);
+        }
+    }
+
     /// Writes the prior as safetensors (`mean` `(7, 32768)` f32, `counts`
-    /// `(7)` u32) through a temporary file and a rename.
+    /// `(7)` u32 and, when any object was seen, `library`
+    /// `(Σ counts, 4096)` u8: each shape's bits, class by class, little
+    /// endian) through a temporary file and a rename.
     pub fn save(&self, path: &Path) -> Result<()> {
         let dev = Device::Cpu;
-        let map = HashMap::from([
+        let mut map = HashMap::from([
             (
                 "mean".to_string(),
                 Tensor::from_vec(self.mean.clone(), (CLASSES, CELLS), &dev)?,
@@ -93,6 +210,19 @@ impl ShapePrior {
                 Tensor::from_vec(self.counts.to_vec(), CLASSES, &dev)?,
             ),
         ]);
+        let shapes: usize = self.library.iter().map(|l| l.len() / WORDS).sum();
+        if shapes > 0 {
+            let bytes: Vec<u8> = self
+                .library
+                .iter()
+                .flatten()
+                .flat_map(|w| w.to_le_bytes())
+                .collect();
+            map.insert(
+                "library".to_string(),
+                Tensor::from_vec(bytes, (shapes, WORDS * 8), &dev)?,
+            );
+        }
         let tmp = path.with_extension("safetensors.tmp");
         candle_core::safetensors::save(&map, &tmp)?;
         std::fs::rename(&tmp, path).map_err(|source| Error::Io {
@@ -102,8 +232,9 @@ impl ShapePrior {
     }
 
     /// Reads a prior written by [`ShapePrior::save`]; a missing tensor, a
-    /// wrong shape or a mean outside [0, 1] is an error naming the file and
-    /// the tensor.
+    /// wrong shape, a mean outside [0, 1] or a library whose rows do not
+    /// match `counts` is an error naming the file and the tensor. A file
+    /// without `library` loads with the means only.
     pub fn load(path: &Path) -> Result<Self> {
         let bad = |message: String| Error::Model {
             path: path.into(),
@@ -111,17 +242,21 @@ impl ShapePrior {
         };
         let map = candle_core::safetensors::load(path, &Device::Cpu)
             .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
-        let get = |name: &str, dims: &[usize], dtype: DType| -> Result<Tensor> {
-            let t = map
-                .get(name)
-                .ok_or_else(|| bad(format!("no tensor `{name}`")))?;
+        let check = |name: &str, t: &Tensor, dims: &[usize], dtype: DType| -> Result<()> {
             if t.dims() != dims || t.dtype() != dtype {
                 return Err(bad(format!(
-                    "tensor `{name}` is {:?} {:?}, want {dims:?} {dtype:?}",
+                    "tensor `{name}` is {:?} {:?}, want {dtype:?} {dims:?}",
                     t.dtype(),
                     t.dims()
                 )));
             }
+            Ok(())
+        };
+        let get = |name: &str, dims: &[usize], dtype: DType| -> Result<Tensor> {
+            let t = map
+                .get(name)
+                .ok_or_else(|| bad(format!("no tensor `{name}`")))?;
+            check(name, t, dims, dtype)?;
             Ok(t.clone())
         };
         let mean = get("mean", &[CLASSES, CELLS], DType::F32)?
@@ -136,7 +271,23 @@ impl ShapePrior {
         let c = get("counts", &[CLASSES], DType::U32)?.to_vec1::<u32>()?;
         let mut counts = [0u32; CLASSES];
         counts.copy_from_slice(&c);
-        Ok(Self { mean, counts })
+        let mut library = vec![Vec::new(); CLASSES];
+        if let Some(t) = map.get("library") {
+            let shapes: usize = counts.iter().map(|&n| n as usize).sum();
+            check("library", t, &[shapes, WORDS * 8], DType::U8)?;
+            let bytes = t.flatten_all()?.to_vec1::<u8>()?;
+            let mut words = bytes
+                .chunks_exact(8)
+                .map(|b| b.iter().rev().fold(0u64, |w, &x| (w << 8) | u64::from(x)));
+            for (lib, &n) in library.iter_mut().zip(&counts) {
+                lib.extend(words.by_ref().take(n as usize * WORDS));
+            }
+        }
+        Ok(Self {
+            mean,
+            counts,
+            library,
+        })
     }
 }
 
@@ -166,6 +317,8 @@ pub fn blend_prior(p: &mut [f32], prior: Option<&[f32]>, weight: f32) {
 pub struct CalibrationPoint {
     /// Logit shift.
     pub shift: f32,
+    /// Library neighbours `k` (0 = the class mean).
+    pub neighbours: usize,
     /// Prior weight.
     pub weight: f32,
     /// Mean voxel IoU (probability ≥ 0.5) of the true positives.
@@ -173,15 +326,18 @@ pub struct CalibrationPoint {
 }
 
 /// Voxel IoU of the true-positive detections on `dirs` for every
-/// `(shift, weight)` pair, from one detection pass (run with shift 0 and
-/// weight 0, then re-mapped with [`shift_probability`] and
-/// [`blend_prior`]). Also returns the number of true positives. The
-/// detector's own shift and weight are left as they were.
+/// `(shift, neighbours, weight)` triple, from one detection pass (run with
+/// shift 0 and weight 0, then re-mapped with [`shift_probability`],
+/// [`ShapePrior::prior_for`] and [`blend_prior`]), in that nesting order.
+/// The prior grid is the predicted class's, as at inference. Also returns
+/// the number of true positives. The detector's own settings are left as
+/// they were. Neighbours other than 0 need the prior's library.
 pub fn calibrate(
     detector: &mut Detector,
     dirs: &[PathBuf],
     cfg: &EvalConfig,
     shifts: &[f32],
+    neighbours: &[usize],
     weights: &[f32],
 ) -> Result<(Vec<CalibrationPoint>, usize)> {
     let saved = (
@@ -195,40 +351,82 @@ pub fn calibrate(
         ..cfg.clone()
     };
     let mut pairs: Vec<(Class, Vec<f32>, std::sync::Arc<VoxelGrid>)> = Vec::new();
-    let run = evaluate_with(detector, dirs, &cfg, &mut |class, probs, gt| {
-        pairs.push((class, probs.to_vec(), gt));
+    let run = evaluate_with(detector, dirs, &cfg, &mut |d, gt| {
+        if let Some(v) = &d.voxels {
+            pairs.push((d.class, v.clone(), gt));
+        }
     });
     detector.set_voxel_logit_shift(saved.0);
     detector.set_voxel_prior_weight(saved.1)?;
     run?;
     let prior = detector.voxel_prior();
-    let mut out = Vec::new();
+    if neighbours.iter().any(|&k| k > 0) && !prior.is_some_and(ShapePrior::has_library) {
+        return Err(Error::config(
+            "neighbours",
+            "calibrating k > 0 needs a shape prior with its library",
+        ));
+    }
+    let nw = weights.len();
+    // Per (shift, neighbours, weight): the IoU sum and count.
+    let mut acc = vec![(0f64, 0usize); shifts.len() * neighbours.len() * nw];
     let mut shifted = vec![0f32; CELLS];
+    let mut q = vec![0f32; CELLS];
     let mut p = vec![0f32; CELLS];
-    for &shift in shifts {
-        // Per weight: the IoU sum and count. The shift is applied once per
-        // pair, then each weight blends a copy.
-        let mut acc = vec![(0f64, 0usize); weights.len()];
-        for (class, probs, gt) in &pairs {
+    let mut counts = vec![0u32; CELLS];
+    let mut query = vec![0u64; WORDS];
+    for (class, probs, gt) in &pairs {
+        for (si, &shift) in shifts.iter().enumerate() {
+            // The shift is applied once per pair, the library ranked once
+            // per shift, and each weight blends a copy.
             for (d, &s) in shifted.iter_mut().zip(probs) {
                 *d = shift_probability(s, shift);
             }
-            let mean = prior.and_then(|pr| pr.mean(*class));
-            for (&weight, (sum, n)) in weights.iter().zip(acc.iter_mut()) {
-                p.copy_from_slice(&shifted);
-                blend_prior(&mut p, mean, weight);
-                if let Some(iou) = voxel_iou(&p, gt) {
-                    *sum += iou;
-                    *n += 1;
+            let ranking = match prior {
+                Some(pr) if pr.has_library() => {
+                    pack(&mut query, shifted.iter().map(|&v| v >= 0.5));
+                    pr.ranking(*class, &query)
+                }
+                _ => Vec::new(),
+            };
+            for (ki, &k) in neighbours.iter().enumerate() {
+                let has_prior = match prior {
+                    Some(pr) if k > 0 && k < ranking.len() => {
+                        counts.fill(0);
+                        for &i in &ranking[..k] {
+                            pr.accumulate(*class, i, &mut counts);
+                        }
+                        for (o, &n) in q.iter_mut().zip(&counts) {
+                            *o = n as f32 / k as f32;
+                        }
+                        true
+                    }
+                    Some(pr) => pr.prior_for(*class, &shifted, 0, &mut q),
+                    None => false,
+                };
+                for (wi, &weight) in weights.iter().enumerate() {
+                    p.copy_from_slice(&shifted);
+                    blend_prior(&mut p, has_prior.then_some(q.as_slice()), weight);
+                    if let Some(iou) = voxel_iou(&p, gt) {
+                        let a = &mut acc[(si * neighbours.len() + ki) * nw + wi];
+                        a.0 += iou;
+                        a.1 += 1;
+                    }
                 }
             }
         }
-        for (&weight, &(sum, n)) in weights.iter().zip(&acc) {
-            out.push(CalibrationPoint {
-                shift,
-                weight,
-                iou: if n > 0 { sum / n as f64 } else { f64::NAN },
-            });
+    }
+    let mut out = Vec::with_capacity(acc.len());
+    for (si, &shift) in shifts.iter().enumerate() {
+        for (ki, &k) in neighbours.iter().enumerate() {
+            for (wi, &weight) in weights.iter().enumerate() {
+                let (sum, n) = acc[(si * neighbours.len() + ki) * nw + wi];
+                out.push(CalibrationPoint {
+                    shift,
+                    neighbours: k,
+                    weight,
+                    iou: if n > 0 { sum / n as f64 } else { f64::NAN },
+                });
+            }
         }
     }
     Ok((out, pairs.len()))
@@ -275,6 +473,133 @@ mod tests {
         let path = dir.path().join(PRIOR_FILE);
         p.save(&path)?;
         assert_eq!(ShapePrior::load(&path)?, p);
+        Ok(())
+    }
+
+    #[test]
+    fn neighbours_are_the_nearest_shapes_by_iou() {
+        let a = grid(|i| i < 100);
+        let b = grid(|i| i < 50);
+        let c = grid(|i| i % 2 == 0);
+        let p =
+            ShapePrior::from_grids([(Class::Chair, &a), (Class::Chair, &b), (Class::Chair, &c)]);
+        assert!(p.has_library());
+        // The query is the first 90 cells: IoU 0.9 with a, 0.56 with b.
+        let mut query = vec![0f32; CELLS];
+        query[..90].fill(0.7);
+        let mut out = vec![0f32; CELLS];
+        assert!(p.prior_for(Class::Chair, &query, 1, &mut out));
+        assert_eq!(
+            out,
+            a.data.iter().map(|&v| f32::from(v)).collect::<Vec<_>>()
+        );
+        assert!(p.prior_for(Class::Chair, &query, 2, &mut out));
+        assert_eq!(
+            (out[10], out[70], out[200], out[1000]),
+            (1.0, 0.5, 0.0, 0.0)
+        );
+        // k = 0, or k at least the number of shapes, is the class mean.
+        for k in [0, 3, 7] {
+            assert!(p.prior_for(Class::Chair, &query, k, &mut out));
+            assert_eq!(out, p.mean(Class::Chair).expect("mean"));
+        }
+        // No shapes of the class: nothing written.
+        out.fill(0.25);
+        assert!(!p.prior_for(Class::Sofa, &query, 1, &mut out));
+        assert!(out.iter().all(|&v| v == 0.25));
+        // Blending with weight 1 and k = 1 gives the nearest shape.
+        let mut blended = query.clone();
+        p.blend(Class::Chair, &mut blended, 1.0, 1);
+        assert_eq!(
+            blended,
+            a.data.iter().map(|&v| f32::from(v)).collect::<Vec<_>>()
+        );
+        let mut unchanged = query.clone();
+        p.blend(Class::Chair, &mut unchanged, 0.0, 1);
+        assert_eq!(unchanged, query);
+    }
+
+    #[test]
+    fn equal_ious_keep_library_order() {
+        // Against the first 10 cells both shapes have IoU 5/25.
+        let c = grid(|i| (5..15).contains(&i) || (40..50).contains(&i));
+        let d = grid(|i| i < 5 || (40..55).contains(&i));
+        let mut query = vec![0f32; CELLS];
+        query[..10].fill(1.0);
+        let mut out = vec![0f32; CELLS];
+        let p = ShapePrior::from_grids([(Class::Table, &d), (Class::Table, &c)]);
+        assert!(p.prior_for(Class::Table, &query, 1, &mut out));
+        assert_eq!((out[0], out[5]), (1.0, 0.0), "d comes first");
+        let p = ShapePrior::from_grids([(Class::Table, &c), (Class::Table, &d)]);
+        assert!(p.prior_for(Class::Table, &query, 1, &mut out));
+        assert_eq!((out[0], out[5]), (0.0, 1.0), "c comes first");
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// k = 1 gives a shape of maximal IoU with the query, k = 2 the
+        /// mean of two shapes, and k ≥ the count the class mean.
+        #[test]
+        fn neighbour_priors_are_nearest_shapes(
+            shapes in proptest::collection::vec(proptest::collection::vec(proptest::bool::ANY, 256), 2..6),
+            query in proptest::collection::vec(0f32..1.0, 256),
+        ) {
+            let grids: Vec<VoxelGrid> = shapes
+                .iter()
+                .map(|s| grid(|i| i < 256 && s[i]))
+                .collect();
+            let p = ShapePrior::from_grids(grids.iter().map(|g| (Class::Sofa, g)));
+            let mut q = vec![0f32; CELLS];
+            q[..256].copy_from_slice(&query);
+            let mut out = vec![0f32; CELLS];
+            proptest::prop_assert!(p.prior_for(Class::Sofa, &q, 1, &mut out));
+            let iou = |g: &VoxelGrid| voxel_iou(&q, g).unwrap_or(0.0);
+            let best = grids.iter().map(iou).fold(0.0, f64::max);
+            let hit = grids.iter().find(|g| g.data.iter().zip(&out).all(|(&a, &b)| f32::from(a) == b));
+            proptest::prop_assert!(hit.is_some_and(|g| (iou(g) - best).abs() < 1e-12));
+            proptest::prop_assert!(p.prior_for(Class::Sofa, &q, 2, &mut out));
+            proptest::prop_assert!(out.iter().all(|&v| v == 0.0 || v == 0.5 || v == 1.0));
+            proptest::prop_assert!(p.prior_for(Class::Sofa, &q, grids.len(), &mut out));
+            proptest::prop_assert_eq!(Some(out.as_slice()), p.mean(Class::Sofa));
+        }
+    }
+
+    #[test]
+    fn mean_only_files_load_without_a_library() -> Result<()> {
+        let dir = tempfile::tempdir().map_err(|source| Error::Io {
+            path: "tempdir".into(),
+            source,
+        })?;
+        let path = dir.path().join(PRIOR_FILE);
+        let p = ShapePrior::from_grids([(Class::Bed, &grid(|i| i < 64))]);
+        let dev = Device::Cpu;
+        let mut map = HashMap::from([
+            (
+                "mean".to_string(),
+                Tensor::from_vec(p.mean.clone(), (CLASSES, CELLS), &dev)?,
+            ),
+            (
+                "counts".to_string(),
+                Tensor::from_vec(p.counts.to_vec(), CLASSES, &dev)?,
+            ),
+        ]);
+        candle_core::safetensors::save(&map, &path)?;
+        let old = ShapePrior::load(&path)?;
+        assert!(!old.has_library());
+        assert_eq!(old.mean(Class::Bed), p.mean(Class::Bed));
+        let mut out = vec![0f32; CELLS];
+        assert!(old.prior_for(Class::Bed, &out.clone(), 0, &mut out));
+        // k ≥ 1 below the count needs the library; with one shape k = 1
+        // is the mean already.
+        assert!(old.prior_for(Class::Bed, &out.clone(), 1, &mut out));
+        // A library whose rows do not match the counts is refused.
+        map.insert(
+            "library".to_string(),
+            Tensor::zeros((2, WORDS * 8), DType::U8, &dev)?,
+        );
+        candle_core::safetensors::save(&map, &path)?;
+        let e = ShapePrior::load(&path).expect_err("rows").to_string();
+        assert!(e.contains("`library`") && e.contains(PRIOR_FILE), "{e}");
         Ok(())
     }
 

@@ -3,19 +3,23 @@
 //! default threshold ν = 0.35.
 
 use candle_core::Device;
+use std::path::PathBuf;
+
 use detector::data::OpenScene;
-use detector::{Detector, Image};
+use detector::eval::{evaluate, EvalConfig};
+use detector::prior::calibrate;
+use detector::{Detector, Image, ShapePrior};
 use motfront::io::SceneDir;
+use motfront::{Class, VoxelGrid};
 use motfront_gen::assets::AssetLibrary;
 use motfront_gen::config::GenConfig;
 
 /// Share of well-visible objects the shipped weights must find.
 const MIN_HIT_SHARE: f64 = 0.5;
 
-#[test]
-fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
-    let det = Detector::load_default(&Device::Cpu)?;
-    assert_eq!(det.config().preset, "small");
+/// A freshly generated 3-frame scene (seed 424242, never used for
+/// training) in a temporary folder.
+fn fresh_scene() -> anyhow::Result<(tempfile::TempDir, PathBuf)> {
     let cfg = GenConfig {
         num_frames: 3,
         ..Default::default()
@@ -26,6 +30,14 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
     let sd = SceneDir::new(&dir);
     let (seq, _) = motfront_gen::dataset::render_and_write(&spec, &cfg.render, &sd, None)?;
     sd.write_sequence(&seq)?;
+    Ok((tmp, dir))
+}
+
+#[test]
+fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
+    let det = Detector::load_default(&Device::Cpu)?;
+    assert_eq!(det.config().preset, "small");
+    let (_tmp, dir) = fresh_scene()?;
     let scene = OpenScene::open(&dir)?;
     let (mut hits, mut visible, mut total_dets) = (0usize, 0usize, 0usize);
     for f in 0..scene.seq.num_frames {
@@ -82,6 +94,67 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
     let out = det.detect_batch(&inputs)?;
     assert_eq!(out.len(), frames.len());
     assert!(out.iter().all(|f| f.detections.len() == f.embeddings.len()));
+    Ok(())
+}
+
+/// The voxel calibration's grid predicts exactly what the detector gives
+/// once those settings are written into it.
+#[test]
+fn voxel_calibration_predicts_the_configured_detector() -> anyhow::Result<()> {
+    let mut det = Detector::load_default(&Device::Cpu)?;
+    let (_tmp, dir) = fresh_scene()?;
+    let dirs = [dir.clone()];
+    // The scene's own shapes plus three made-up ones for every class, so
+    // that k = 1 and 2 are true neighbour retrievals, not the class mean.
+    let scene = OpenScene::open(&dir)?;
+    let made_up: Vec<(Class, VoxelGrid)> = Class::ALL
+        .iter()
+        .flat_map(|&c| {
+            [0usize, 8, 16].map(|half| {
+                let mut g = VoxelGrid::default();
+                for (i, v) in g.data.iter_mut().enumerate() {
+                    *v = u8::from((i / 32) % 32 >= half);
+                }
+                (c, g)
+            })
+        })
+        .collect();
+    let own = scene
+        .seq
+        .objects
+        .iter()
+        .filter_map(|o| scene.voxels(o.instance_id).map(|g| (o.class, g.as_ref())));
+    det.set_voxel_prior(Some(ShapePrior::from_grids(
+        own.chain(made_up.iter().map(|(c, g)| (*c, g))),
+    )));
+    let cfg = EvalConfig {
+        max_frames: 3,
+        frame_stride: 1,
+        pose: false,
+        ..Default::default()
+    };
+    let (shifts, neighbours, weights) = ([0.0, 0.5], [0, 1, 2], [0.0, 0.5, 1.0]);
+    let (grid, tps) = calibrate(&mut det, &dirs, &cfg, &shifts, &neighbours, &weights)?;
+    assert!(tps > 0, "no true positive to calibrate on");
+    assert_eq!(grid.len(), shifts.len() * neighbours.len() * weights.len());
+    // Nesting order: shift, then neighbours, then weight.
+    assert_eq!(
+        (grid[4].shift, grid[4].neighbours, grid[4].weight),
+        (0.0, 1, 0.5)
+    );
+    for p in [grid[0], grid[4], grid[8], grid[11], grid[17]] {
+        det.set_voxel_logit_shift(p.shift);
+        det.set_voxel_prior_weight(p.weight)?;
+        det.set_voxel_prior_neighbours(p.neighbours)?;
+        let iou = evaluate(&det, &dirs, &cfg)?
+            .voxel_iou
+            .expect("true positives");
+        // The shift is applied to logits in the network and to
+        // probabilities in the calibration: a voxel on the 0.5 boundary
+        // may round either way.
+        let tol = if p.shift == 0.0 { 1e-9 } else { 2e-3 };
+        assert!((iou - p.iou).abs() <= tol, "{p:?}: detector gives {iou}");
+    }
     Ok(())
 }
 

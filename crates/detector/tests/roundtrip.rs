@@ -103,3 +103,62 @@ fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
+    use motfront::{Class, VoxelGrid};
+    let a = crate::common::synthetic_frame();
+    let mut det = tiny_keeping_all(5)?;
+    // Without a prior, neighbours cannot be asked for.
+    assert!(det.set_voxel_prior_neighbours(1).is_err());
+    // Two shapes per class, full and empty: with w = 1 and k = 1 every
+    // detection's voxels are one of them, whichever is nearer its head.
+    let full = VoxelGrid {
+        data: vec![1; 32 * 32 * 32],
+    };
+    let empty = VoxelGrid::default();
+    let prior = detector::ShapePrior::from_grids(
+        Class::ALL.iter().flat_map(|&c| [(c, &full), (c, &empty)]),
+    );
+    det.set_voxel_prior(Some(prior));
+    det.set_voxel_prior_weight(1.0)?;
+    det.set_voxel_prior_neighbours(1)?;
+    let out = outputs(&det, &a.images.rgb)?;
+    assert!(!out.is_empty());
+    for d in &out {
+        let v = d.voxels.as_ref().expect("voxels");
+        assert!(v.iter().all(|&p| p == v[0]) && (v[0] == 0.0 || v[0] == 1.0));
+    }
+    // Saved and loaded with the model.
+    let dir = tempfile::tempdir()?;
+    det.save(dir.path())?;
+    let mut back = Detector::load(dir.path(), &Device::Cpu)?;
+    back.options = det.options.clone();
+    assert_eq!(back.config().roi.voxel_prior_neighbours, 1);
+    assert_eq!(outputs(&back, &a.images.rgb)?, out);
+    // A prior file holding only the means (as written before the library
+    // existed) cannot serve k > 0: a clear error naming the file.
+    let dev = Device::Cpu;
+    let p = back.voxel_prior().expect("prior");
+    let means: Vec<f32> = Class::ALL
+        .iter()
+        .flat_map(|&c| p.mean(c).expect("mean").to_vec())
+        .collect();
+    let map = std::collections::HashMap::from([
+        (
+            "mean".to_string(),
+            candle_core::Tensor::from_vec(means, (7, 32 * 32 * 32), &dev)?,
+        ),
+        (
+            "counts".to_string(),
+            candle_core::Tensor::from_vec(p.counts().to_vec(), 7, &dev)?,
+        ),
+    ]);
+    candle_core::safetensors::save(&map, dir.path().join(detector::PRIOR_FILE))?;
+    let err = load_error(dir.path());
+    assert!(
+        err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_neighbours"),
+        "{err}"
+    );
+    Ok(())
+}
