@@ -82,7 +82,8 @@ impl Detector {
 
     /// Loads `config.json`, `model.safetensors` and, when present,
     /// `voxel_prior.safetensors` from a model folder (a config with
-    /// `roi.voxel_prior_weight > 0` requires the prior).
+    /// `roi.voxel_prior_weight > 0` requires the prior, one with
+    /// `roi.voxel_prior_neighbours > 0` the prior with its shape library).
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let cfg_path = dir.join(CONFIG_FILE);
         let text = std::fs::read_to_string(&cfg_path).map_err(|source| Error::Io {
@@ -110,10 +111,7 @@ impl Detector {
         let prior_path = dir.join(PRIOR_FILE);
         let prior = if prior_path.is_file() {
             let prior = ShapePrior::load(&prior_path)?;
-            if cfg.roi.voxel_prior_weight > 0.0
-                && cfg.roi.voxel_prior_neighbours > 0
-                && !prior.has_library()
-            {
+            if cfg.roi.voxel_prior_neighbours > 0 && !prior.has_library() {
                 return Err(Error::Model {
                     path: prior_path,
                     message: format!(
@@ -123,12 +121,13 @@ impl Detector {
                 });
             }
             Some(prior)
-        } else if cfg.roi.voxel_prior_weight > 0.0 {
+        } else if cfg.roi.voxel_prior_weight > 0.0 || cfg.roi.voxel_prior_neighbours > 0 {
             return Err(Error::Model {
                 path: prior_path,
                 message: format!(
-                    "missing, but {} sets roi.voxel_prior_weight = {}",
-                    CONFIG_FILE, cfg.roi.voxel_prior_weight
+                    "missing, but {} sets roi.voxel_prior_weight = {} and \
+                     roi.voxel_prior_neighbours = {}",
+                    CONFIG_FILE, cfg.roi.voxel_prior_weight, cfg.roi.voxel_prior_neighbours
                 ),
             });
         } else {
@@ -166,6 +165,15 @@ impl Detector {
             path: dir.join(CONFIG_FILE),
             source,
         })?;
+        // Checked before anything is written.
+        if self.cfg.roi.voxel_prior_neighbours > 0
+            && !self.prior.as_ref().is_some_and(ShapePrior::has_library)
+        {
+            return Err(Error::config(
+                "roi.voxel_prior_neighbours",
+                "is above 0 but the model has no shape prior with a library",
+            ));
+        }
         match &self.prior {
             Some(p) => p.save(&dir.join(PRIOR_FILE))?,
             None if self.cfg.roi.voxel_prior_weight > 0.0 => {
@@ -175,15 +183,6 @@ impl Detector {
                 ))
             }
             None => {}
-        }
-        if self.cfg.roi.voxel_prior_weight > 0.0
-            && self.cfg.roi.voxel_prior_neighbours > 0
-            && !self.prior.as_ref().is_some_and(ShapePrior::has_library)
-        {
-            return Err(Error::config(
-                "roi.voxel_prior_neighbours",
-                "is above 0 but the shape prior has no library",
-            ));
         }
         motfront::io::write_atomic(&dir.join(CONFIG_FILE), &json)?;
         save_varmap_atomic(&self.varmap, &dir.join(WEIGHTS_FILE))

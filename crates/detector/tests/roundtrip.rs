@@ -160,5 +160,13 @@ fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
         err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_neighbours"),
         "{err}"
     );
+    // Saving such a model is refused before anything is written.
+    let means_only = detector::ShapePrior::load(&dir.path().join(detector::PRIOR_FILE))?;
+    assert!(!means_only.has_library());
+    det.set_voxel_prior(Some(means_only));
+    let fresh = tempfile::tempdir()?;
+    let err = det.save(fresh.path()).expect_err("k > 0 without a library");
+    assert!(err.to_string().contains("voxel_prior_neighbours"), "{err}");
+    assert_eq!(std::fs::read_dir(fresh.path())?.count(), 0);
     Ok(())
 }
