@@ -447,6 +447,13 @@ pub fn voxel_iou(p: &[f32], gt: &VoxelGrid) -> Option<f64> {
 mod tests {
     use super::*;
 
+    fn tempdir() -> Result<tempfile::TempDir> {
+        tempfile::tempdir().map_err(|source| Error::Io {
+            path: "tempdir".into(),
+            source,
+        })
+    }
+
     fn grid(f: impl Fn(usize) -> bool) -> VoxelGrid {
         VoxelGrid {
             data: (0..CELLS).map(|i| u8::from(f(i))).collect(),
@@ -466,10 +473,7 @@ mod tests {
         assert_eq!(p.mean(Class::Bed).expect("bed prior")[4], 1.0);
         assert!(p.mean(Class::Sofa).is_none());
         assert_eq!(p.counts()[Class::Chair.index()], 2);
-        let dir = tempfile::tempdir().map_err(|source| Error::Io {
-            path: "tempdir".into(),
-            source,
-        })?;
+        let dir = tempdir()?;
         let path = dir.path().join(PRIOR_FILE);
         p.save(&path)?;
         assert_eq!(ShapePrior::load(&path)?, p);
@@ -566,24 +570,15 @@ mod tests {
 
     #[test]
     fn mean_only_files_load_without_a_library() -> Result<()> {
-        let dir = tempfile::tempdir().map_err(|source| Error::Io {
-            path: "tempdir".into(),
-            source,
-        })?;
+        let dir = tempdir()?;
         let path = dir.path().join(PRIOR_FILE);
         let p = ShapePrior::from_grids([(Class::Bed, &grid(|i| i < 64))]);
-        let dev = Device::Cpu;
-        let mut map = HashMap::from([
-            (
-                "mean".to_string(),
-                Tensor::from_vec(p.mean.clone(), (CLASSES, CELLS), &dev)?,
-            ),
-            (
-                "counts".to_string(),
-                Tensor::from_vec(p.counts.to_vec(), CLASSES, &dev)?,
-            ),
-        ]);
-        candle_core::safetensors::save(&map, &path)?;
+        // What files written before the library existed hold.
+        let means_only = ShapePrior {
+            library: vec![Vec::new(); CLASSES],
+            ..p.clone()
+        };
+        means_only.save(&path)?;
         let old = ShapePrior::load(&path)?;
         assert!(!old.has_library());
         assert_eq!(old.mean(Class::Bed), p.mean(Class::Bed));
@@ -593,9 +588,10 @@ mod tests {
         // is the mean already.
         assert!(old.prior_for(Class::Bed, &out.clone(), 1, &mut out));
         // A library whose rows do not match the counts is refused.
+        let mut map = candle_core::safetensors::load(&path, &Device::Cpu)?;
         map.insert(
             "library".to_string(),
-            Tensor::zeros((2, WORDS * 8), DType::U8, &dev)?,
+            Tensor::zeros((2, WORDS * 8), DType::U8, &Device::Cpu)?,
         );
         candle_core::safetensors::save(&map, &path)?;
         let e = ShapePrior::load(&path).expect_err("rows").to_string();
@@ -605,10 +601,7 @@ mod tests {
 
     #[test]
     fn bad_files_name_the_file_and_tensor() -> Result<()> {
-        let dir = tempfile::tempdir().map_err(|source| Error::Io {
-            path: "tempdir".into(),
-            source,
-        })?;
+        let dir = tempdir()?;
         let path = dir.path().join(PRIOR_FILE);
         std::fs::write(&path, b"not safetensors").map_err(|source| Error::Io {
             path: path.clone(),

@@ -138,30 +138,17 @@ fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
     assert_eq!(outputs(&back, &a.images.rgb)?, out);
     // A prior file holding only the means (as written before the library
     // existed) cannot serve k > 0: a clear error naming the file.
-    let dev = Device::Cpu;
-    let p = back.voxel_prior().expect("prior");
-    let means: Vec<f32> = Class::ALL
-        .iter()
-        .flat_map(|&c| p.mean(c).expect("mean").to_vec())
-        .collect();
-    let map = std::collections::HashMap::from([
-        (
-            "mean".to_string(),
-            candle_core::Tensor::from_vec(means, (7, 32 * 32 * 32), &dev)?,
-        ),
-        (
-            "counts".to_string(),
-            candle_core::Tensor::from_vec(p.counts().to_vec(), 7, &dev)?,
-        ),
-    ]);
-    candle_core::safetensors::save(&map, dir.path().join(detector::PRIOR_FILE))?;
+    let prior_file = dir.path().join(detector::PRIOR_FILE);
+    let mut map = candle_core::safetensors::load(&prior_file, &Device::Cpu)?;
+    assert!(map.remove("library").is_some());
+    candle_core::safetensors::save(&map, &prior_file)?;
     let err = load_error(dir.path());
     assert!(
         err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_neighbours"),
         "{err}"
     );
     // Saving such a model is refused before anything is written.
-    let means_only = detector::ShapePrior::load(&dir.path().join(detector::PRIOR_FILE))?;
+    let means_only = detector::ShapePrior::load(&prior_file)?;
     assert!(!means_only.has_library());
     det.set_voxel_prior(Some(means_only));
     let fresh = tempfile::tempdir()?;
