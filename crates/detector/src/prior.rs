@@ -140,16 +140,24 @@ impl ShapePrior {
         order
     }
 
-    /// Adds library shape `index` of `class` to per-cell counts.
-    fn accumulate(&self, class: Class, index: u32, counts: &mut [u32]) {
+    /// Writes into `out` the mean of library shapes `indices` of `class`,
+    /// counting occupied cells in `counts` (overwritten).
+    fn mean_of(&self, class: Class, indices: &[u32], counts: &mut [u32], out: &mut [f32]) {
         let lib = &self.library[class.index()];
-        let shape = &lib[index as usize * WORDS..(index as usize + 1) * WORDS];
-        for (w, &word) in shape.iter().enumerate() {
-            let mut bits = word;
-            while bits != 0 {
-                counts[w * 64 + bits.trailing_zeros() as usize] += 1;
-                bits &= bits - 1;
+        counts.fill(0);
+        for &i in indices {
+            let shape = &lib[i as usize * WORDS..(i as usize + 1) * WORDS];
+            for (w, &word) in shape.iter().enumerate() {
+                let mut bits = word;
+                while bits != 0 {
+                    counts[w * 64 + bits.trailing_zeros() as usize] += 1;
+                    bits &= bits - 1;
+                }
             }
+        }
+        let n = indices.len().max(1) as f32;
+        for (o, &c) in out.iter_mut().zip(counts.iter()) {
+            *o = c as f32 / n;
         }
     }
 
@@ -172,13 +180,8 @@ impl ShapePrior {
         }
         let mut query = vec![0u64; WORDS];
         pack(&mut query, p.iter().map(|&v| v >= 0.5));
-        let mut counts = vec![0u32; CELLS];
-        for &i in self.ranking(class, &query).iter().take(k) {
-            self.accumulate(class, i, &mut counts);
-        }
-        for (o, &n) in out.iter_mut().zip(&counts) {
-            *o = n as f32 / k as f32;
-        }
+        let ranking = self.ranking(class, &query);
+        self.mean_of(class, &ranking[..k], &mut vec![0u32; CELLS], out);
         true
     }
 
@@ -391,13 +394,7 @@ pub fn calibrate(
             for (ki, &k) in neighbours.iter().enumerate() {
                 let has_prior = match prior {
                     Some(pr) if k > 0 && k < ranking.len() => {
-                        counts.fill(0);
-                        for &i in &ranking[..k] {
-                            pr.accumulate(*class, i, &mut counts);
-                        }
-                        for (o, &n) in q.iter_mut().zip(&counts) {
-                            *o = n as f32 / k as f32;
-                        }
+                        pr.mean_of(*class, &ranking[..k], &mut counts, &mut q);
                         true
                     }
                     Some(pr) => pr.prior_for(*class, &shifted, 0, &mut q),
