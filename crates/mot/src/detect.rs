@@ -153,7 +153,8 @@ pub fn detect_scene(
 }
 
 /// Runs the detector over every scene and returns the detections as a
-/// [`DetectionSource::Precomputed`].
+/// [`DetectionSource::Precomputed`], without their mask and NOCS patches
+/// (used for the poses, not by the trackers).
 pub fn model_source(
     det: &Detector,
     dirs: &[PathBuf],
@@ -165,8 +166,16 @@ pub fn model_source(
     let mut total = DetectStats::default();
     let t0 = std::time::Instant::now();
     for (dir, scene) in dirs.iter().zip(scenes) {
-        let (frames, _, st) = detect_scene(det, dir, scene, &pose_cfg)?;
+        let (mut frames, _, st) = detect_scene(det, dir, scene, &pose_cfg)?;
         total += st;
+        // Trackers read class, score, pose and voxels (oracle detections
+        // have neither mask nor NOCS patch); the patches, larger than the
+        // voxels for a big box, are dropped once the pose is fitted so that
+        // every scene's detections can stay in memory.
+        for d in frames.iter_mut().flatten() {
+            d.mask = None;
+            d.nocs = None;
+        }
         map.insert(scene.seq.name.clone(), frames);
     }
     if !quiet {
