@@ -47,7 +47,8 @@ pub struct ShapePrior {
     library: Vec<Vec<u64>>,
 }
 
-/// Packs `p ≥ threshold` (or a grid's nonzero cells) into bits.
+/// Packs a cell-by-cell occupancy (`p ≥ 0.5`, a grid's nonzero cells)
+/// into bits.
 fn pack(bits: &mut [u64], on: impl Iterator<Item = bool>) {
     bits.fill(0);
     for (i, v) in on.enumerate() {
@@ -168,20 +169,39 @@ impl ShapePrior {
     /// as it was, when the class has no shapes or `k > 0` and the library
     /// is missing.
     pub fn prior_for(&self, class: Class, p: &[f32], k: usize, out: &mut [f32]) -> bool {
+        let ranked = k > 0 && k < self.counts[class.index()] as usize;
+        if ranked && !self.has_library() {
+            return false;
+        }
+        let ranking = if ranked {
+            let mut query = vec![0u64; WORDS];
+            pack(&mut query, p.iter().map(|&v| v >= 0.5));
+            self.ranking(class, &query)
+        } else {
+            Vec::new()
+        };
+        self.prior_from_ranking(class, &ranking, k, &mut vec![0u32; CELLS], out)
+    }
+
+    /// [`ShapePrior::prior_for`] given the class's library ranking (any,
+    /// even empty, when `k = 0` or `k` is at least the class's count);
+    /// `counts` is scratch.
+    fn prior_from_ranking(
+        &self,
+        class: Class,
+        ranking: &[u32],
+        k: usize,
+        counts: &mut [u32],
+        out: &mut [f32],
+    ) -> bool {
         let Some(mean) = self.mean(class) else {
             return false;
         };
         if k == 0 || k >= self.counts[class.index()] as usize {
             out.copy_from_slice(mean);
-            return true;
+        } else {
+            self.mean_of(class, &ranking[..k], counts, out);
         }
-        if !self.has_library() {
-            return false;
-        }
-        let mut query = vec![0u64; WORDS];
-        pack(&mut query, p.iter().map(|&v| v >= 0.5));
-        let ranking = self.ranking(class, &query);
-        self.mean_of(class, &ranking[..k], &mut vec![0u32; CELLS], out);
         true
     }
 
@@ -343,6 +363,14 @@ pub fn calibrate(
     neighbours: &[usize],
     weights: &[f32],
 ) -> Result<(Vec<CalibrationPoint>, usize)> {
+    // Checked before the detection pass.
+    let ranked = neighbours.iter().any(|&k| k > 0);
+    if ranked && !detector.voxel_prior().is_some_and(ShapePrior::has_library) {
+        return Err(Error::config(
+            "neighbours",
+            "calibrating k > 0 needs a shape prior with its library",
+        ));
+    }
     let saved = (
         detector.config().roi.voxel_logit_shift,
         detector.config().roi.voxel_prior_weight,
@@ -363,12 +391,6 @@ pub fn calibrate(
     detector.set_voxel_prior_weight(saved.1)?;
     run?;
     let prior = detector.voxel_prior();
-    if neighbours.iter().any(|&k| k > 0) && !prior.is_some_and(ShapePrior::has_library) {
-        return Err(Error::config(
-            "neighbours",
-            "calibrating k > 0 needs a shape prior with its library",
-        ));
-    }
     let nw = weights.len();
     // Per (shift, neighbours, weight): the IoU sum and count.
     let mut acc = vec![(0f64, 0usize); shifts.len() * neighbours.len() * nw];
@@ -384,22 +406,18 @@ pub fn calibrate(
             for (d, &s) in shifted.iter_mut().zip(probs) {
                 *d = shift_probability(s, shift);
             }
+            // Only k > 0 needs the ranking (the library is there then).
             let ranking = match prior {
-                Some(pr) if pr.has_library() => {
+                Some(pr) if ranked => {
                     pack(&mut query, shifted.iter().map(|&v| v >= 0.5));
                     pr.ranking(*class, &query)
                 }
                 _ => Vec::new(),
             };
             for (ki, &k) in neighbours.iter().enumerate() {
-                let has_prior = match prior {
-                    Some(pr) if k > 0 && k < ranking.len() => {
-                        pr.mean_of(*class, &ranking[..k], &mut counts, &mut q);
-                        true
-                    }
-                    Some(pr) => pr.prior_for(*class, &shifted, 0, &mut q),
-                    None => false,
-                };
+                let has_prior = prior.is_some_and(|pr| {
+                    pr.prior_from_ranking(*class, &ranking, k, &mut counts, &mut q)
+                });
                 for (wi, &weight) in weights.iter().enumerate() {
                     p.copy_from_slice(&shifted);
                     blend_prior(&mut p, has_prior.then_some(q.as_slice()), weight);
