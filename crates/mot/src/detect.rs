@@ -55,8 +55,9 @@ const BATCH: usize = 4;
 /// crate's benchmark.
 const MAX_POINTS: usize = 2000;
 
-/// The detector's detections, with world poses, for every frame of a
-/// scene, and the views (cameras and depth maps) they were computed from.
+/// The detector's detections, with world poses (and without the mask and
+/// NOCS patches the poses were fitted from), for every frame of a scene,
+/// and the views (cameras and depth maps) they were computed from.
 pub fn detect_scene(
     det: &Detector,
     dir: &Path,
@@ -134,6 +135,13 @@ pub fn detect_scene(
                             Err(_) => return None,
                         };
                     d.pose = Some(cam_pose.transformed_by(&camera.cam_to_world));
+                    // Trackers read class, score, pose and voxels (oracle
+                    // detections have neither mask nor NOCS patch): the
+                    // patches, larger than the voxels for a big box, go
+                    // once the pose is fitted, so that many scenes'
+                    // detections fit in memory.
+                    d.mask = None;
+                    d.nocs = None;
                     Some((d, fallback))
                 })
                 .collect();
@@ -153,8 +161,7 @@ pub fn detect_scene(
 }
 
 /// Runs the detector over every scene and returns the detections as a
-/// [`DetectionSource::Precomputed`], without their mask and NOCS patches
-/// (used for the poses, not by the trackers).
+/// [`DetectionSource::Precomputed`].
 pub fn model_source(
     det: &Detector,
     dirs: &[PathBuf],
@@ -166,16 +173,8 @@ pub fn model_source(
     let mut total = DetectStats::default();
     let t0 = std::time::Instant::now();
     for (dir, scene) in dirs.iter().zip(scenes) {
-        let (mut frames, _, st) = detect_scene(det, dir, scene, &pose_cfg)?;
+        let (frames, _, st) = detect_scene(det, dir, scene, &pose_cfg)?;
         total += st;
-        // Trackers read class, score, pose and voxels (oracle detections
-        // have neither mask nor NOCS patch); the patches, larger than the
-        // voxels for a big box, are dropped once the pose is fitted so that
-        // every scene's detections can stay in memory.
-        for d in frames.iter_mut().flatten() {
-            d.mask = None;
-            d.nocs = None;
-        }
         map.insert(scene.seq.name.clone(), frames);
     }
     if !quiet {
