@@ -98,8 +98,17 @@ pub struct RoiConfig {
     /// 3×3 convs of the mask and NOCS heads (each) on 14×14 RoI features.
     pub mask_convs: usize,
     /// Channels of the 1×1 reduction before the voxel reshape; a multiple
-    /// of 16, so that `reduce·14·14 = C·4³`.
+    /// of 16, so that `reduce·14·14 = C·4³`. With `voxel_fc > 0` it is the
+    /// channel count `C` of the `C×4³` volume itself.
     pub voxel_reduce: usize,
+    /// Width of the voxel head's global path; 0 = none (the paper's design,
+    /// the default). With `w > 0` the 14×14 features go through two
+    /// stride-2 3×3 convs to 4×4, then fully connected layers of width `w`
+    /// and `voxel_reduce·4³`, and are reshaped to `voxel_reduce×4³`: every
+    /// voxel then sees the whole RoI, where the reshape ties each 4³ cell
+    /// to a fixed set of feature positions.
+    #[serde(default)]
+    pub voxel_fc: usize,
     /// Output channels of the two hidden transposed 3D convs (4³→8³→16³);
     /// the last one goes to one channel at 32³.
     pub voxel_channels: [usize; 2],
@@ -225,6 +234,7 @@ impl Config {
                 batch_per_image: 128,
                 positive_fraction: 0.25,
                 max_mask_rois: 8,
+                voxel_fc: 0,
                 voxel_logit_shift: 0.0,
                 voxel_prior_weight: 0.0,
                 voxel_prior_neighbours: 0,
@@ -304,7 +314,11 @@ impl Config {
 
     /// The voxel head's channels after the reshape to `C×4³`.
     pub fn voxel_embed_channels(&self) -> usize {
-        self.roi.voxel_reduce * 14 * 14 / 64
+        if self.roi.voxel_fc > 0 {
+            self.roi.voxel_reduce
+        } else {
+            self.roi.voxel_reduce * 14 * 14 / 64
+        }
     }
 
     /// Checks ranges and consistency.
@@ -323,10 +337,14 @@ impl Config {
         }
         pos("fpn_channels", self.fpn_channels)?;
         pos("roi.box_hidden", self.roi.box_hidden)?;
-        if self.roi.voxel_reduce == 0 || self.roi.voxel_reduce % 16 != 0 {
+        pos("roi.voxel_reduce", self.roi.voxel_reduce)?;
+        if self.roi.voxel_fc == 0 && self.roi.voxel_reduce % 16 != 0 {
             return Err(Error::config(
                 "roi.voxel_reduce",
-                format!("{} is not a positive multiple of 16", self.roi.voxel_reduce),
+                format!(
+                    "{} is not a multiple of 16 (needed for the reshape when roi.voxel_fc is 0)",
+                    self.roi.voxel_reduce
+                ),
             ));
         }
         if !self.roi.voxel_logit_shift.is_finite() {
@@ -397,6 +415,12 @@ mod tests {
         assert!(Config::preset("huge").is_err());
         let mut bad = Config::small();
         bad.roi.voxel_reduce = 10;
+        assert!(bad.validate().is_err());
+        // The global path has no reshape constraint, only a positive width.
+        bad.roi.voxel_fc = 64;
+        assert!(bad.validate().is_ok());
+        assert_eq!(bad.voxel_embed_channels(), 10);
+        bad.roi.voxel_reduce = 0;
         assert!(bad.validate().is_err());
         Ok(())
     }

@@ -163,10 +163,11 @@ pub struct Targets {
     pub voxels: Tensor,
 }
 
-/// The targets of a frame: objects with at least `min_pixels` visible pixels.
-pub fn targets(a: &Annotated, min_pixels: usize, dev: &Device) -> Result<Targets> {
+/// The objects of a frame with at least `min_pixels` visible pixels, as
+/// (index into `a.objects`, box tight around the visible pixels), in
+/// `a.objects` order.
+pub fn visible_objects(a: &Annotated, min_pixels: usize) -> Vec<(usize, Box4)> {
     let (w, h) = (a.images.width as usize, a.images.height as usize);
-    let n = w * h;
     let mut stats: HashMap<u16, (usize, usize, usize, usize, usize)> = HashMap::new();
     for y in 0..h {
         for x in 0..w {
@@ -182,22 +183,32 @@ pub fn targets(a: &Annotated, min_pixels: usize, dev: &Device) -> Result<Targets
             e.4 = e.4.max(y);
         }
     }
+    a.objects
+        .iter()
+        .enumerate()
+        .filter_map(|(j, o)| {
+            let id = u16::try_from(o.instance_id).ok()?;
+            let &(count, x0, y0, x1, y1) = stats.get(&id)?;
+            (count >= min_pixels.max(1))
+                .then(|| (j, [x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32]))
+        })
+        .collect()
+}
+
+/// The targets of a frame: objects with at least `min_pixels` visible pixels.
+pub fn targets(a: &Annotated, min_pixels: usize, dev: &Device) -> Result<Targets> {
+    let (w, h) = (a.images.width as usize, a.images.height as usize);
+    let n = w * h;
     let mut boxes = Vec::new();
     let mut classes = Vec::new();
     let mut symmetric = Vec::new();
     let mut stack = Vec::new();
     let mut vox = Vec::new();
-    for o in &a.objects {
-        let Ok(id) = u16::try_from(o.instance_id) else {
-            continue;
-        };
-        let Some(&(count, x0, y0, x1, y1)) = stats.get(&id) else {
-            continue;
-        };
-        if count < min_pixels.max(1) {
-            continue;
-        }
-        boxes.push([x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32]);
+    for (j, b) in visible_objects(a, min_pixels) {
+        let o = &a.objects[j];
+        // visible_objects only returns ids that fit in u16.
+        let id = o.instance_id as u16;
+        boxes.push(b);
         classes.push(o.class.index());
         symmetric.push(o.class.default_symmetric());
         let base = stack.len();

@@ -143,6 +143,48 @@ impl Detector {
         })
     }
 
+    /// This detector with its voxel head replaced by a freshly initialised
+    /// one (deterministic in `seed`) of the widths in `voxel`
+    /// (`voxel_reduce`, `voxel_fc`, `voxel_channels`; the other fields of
+    /// `voxel` are ignored). Every other weight is copied, the shape prior
+    /// is kept, and the calibration (logit shift, prior weight and
+    /// neighbours) is reset to the head alone, since it belonged to the old
+    /// head.
+    pub fn with_new_voxel_head(&self, voxel: &crate::RoiConfig, seed: u64) -> Result<Self> {
+        let mut cfg = self.cfg.clone();
+        cfg.roi.voxel_reduce = voxel.voxel_reduce;
+        cfg.roi.voxel_fc = voxel.voxel_fc;
+        cfg.roi.voxel_channels = voxel.voxel_channels;
+        cfg.roi.voxel_logit_shift = 0.0;
+        cfg.roi.voxel_prior_weight = 0.0;
+        cfg.roi.voxel_prior_neighbours = 0;
+        let mut out = Self::new(cfg, seed, &self.device)?;
+        {
+            let src = self
+                .varmap
+                .data()
+                .lock()
+                .map_err(|_| Error::config("varmap", "lock poisoned"))?;
+            let dst = out
+                .varmap
+                .data()
+                .lock()
+                .map_err(|_| Error::config("varmap", "lock poisoned"))?;
+            for (name, var) in dst.iter() {
+                if name.starts_with(VOXEL_HEAD_PREFIX) {
+                    continue;
+                }
+                let from = src.get(name).ok_or_else(|| {
+                    Error::config("varmap", format!("{name} missing from the source model"))
+                })?;
+                var.set(from.as_tensor())?;
+            }
+        }
+        out.prior = self.prior.clone();
+        out.options = self.options.clone();
+        Ok(out)
+    }
+
     /// The shipped default model (`models/default/detector`), looked up at
     /// `$MOT_DETECTOR_MODEL`, then next to the executable's workspace, then in
     /// the source tree this crate was built from. No network access.
@@ -337,6 +379,9 @@ pub fn default_model_dir() -> Option<PathBuf> {
         .join(&rel);
     ok(&src).then_some(src)
 }
+
+/// Name prefix of the voxel head's variables.
+pub const VOXEL_HEAD_PREFIX: &str = "voxel_head.";
 
 /// Saves a VarMap to `path` through a temporary file and a rename.
 pub fn save_varmap_atomic(varmap: &VarMap, path: &Path) -> Result<()> {

@@ -82,7 +82,7 @@ fn idx_tensor(i: &[usize], dev: &Device) -> Result<Tensor> {
     )?)
 }
 
-fn rois_tensor(rows: &[(usize, Box4)], dev: &Device) -> Result<Tensor> {
+pub(crate) fn rois_tensor(rows: &[(usize, Box4)], dev: &Device) -> Result<Tensor> {
     let v: Vec<f32> = rows
         .iter()
         .flat_map(|(b, x)| [*b as f32, x[0], x[1], x[2], x[3]])

@@ -27,13 +27,14 @@ pub mod model;
 pub mod prior;
 pub mod rpn;
 pub mod train;
+pub mod voxel_stage;
 
 pub use config::{
     BackboneConfig, BlockKind, Config, InputKind, LossWeights, RoiConfig, RpnConfig, NUM_CLASSES,
 };
 pub use detector::{
     default_model_dir, evaluation_only_gt_iou_filter, save_varmap_atomic, seeded_init, Detector,
-    FrameDetections, FrameInput, Image, CONFIG_FILE, WEIGHTS_FILE,
+    FrameDetections, FrameInput, Image, CONFIG_FILE, VOXEL_HEAD_PREFIX, WEIGHTS_FILE,
 };
 pub use error::{Error, Result};
 pub use forward::{DetectOptions, LossValues};

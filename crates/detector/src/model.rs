@@ -315,16 +315,30 @@ impl MaskLikeHead {
     }
 }
 
-/// Voxel head: 14×14 RoI features → 1×1 reduction → reshape to `C×4³` →
-/// transposed 3D convs with BatchNorm3d → 32³ occupancy logits.
+/// Voxel head: 14×14 RoI features → `C×4³` → transposed 3D convs with
+/// BatchNorm3d → 32³ occupancy logits. The paper's path to `C×4³` is a 1×1
+/// reduction and a reshape; with `roi.voxel_fc > 0` it is a global path
+/// (stride-2 convs to 4×4, two fully connected layers, a reshape).
 ///
 /// # Shapes
 /// `(K, F, 14, 14)` → `(K, 32·32·32)` in [`motfront::VoxelGrid`] order.
 pub struct VoxelHead {
-    reduce: Conv2d,
+    embedding: VoxelEmbedding,
     up: [ConvTranspose3d; 3],
     bn: [BatchNorm3d; 2],
     embed: usize,
+}
+
+/// How the 14×14 features become the `C×4³` volume.
+enum VoxelEmbedding {
+    /// 1×1 reduction, then a reshape (the paper).
+    Reshape { reduce: Conv2d },
+    /// Two stride-2 3×3 convs (14→7→4), then two fully connected layers.
+    Global {
+        down: [Conv2d; 2],
+        fc1: Linear,
+        fc2: Linear,
+    },
 }
 
 impl VoxelHead {
@@ -339,8 +353,21 @@ impl VoxelHead {
             ..Default::default()
         };
         let bn = BatchNormConfig::default();
+        let embedding = match cfg.roi.voxel_fc {
+            0 => VoxelEmbedding::Reshape {
+                reduce: conv(f, cfg.roi.voxel_reduce, 1, 1, true, vb.pp("reduce"))?,
+            },
+            w => VoxelEmbedding::Global {
+                down: [
+                    conv(f, f, 3, 2, true, vb.pp("down0"))?,
+                    conv(f, f, 3, 2, true, vb.pp("down1"))?,
+                ],
+                fc1: candle_nn::linear(f * 16, w, vb.pp("fc1"))?,
+                fc2: candle_nn::linear(w, embed * 64, vb.pp("fc2"))?,
+            },
+        };
         Ok(Self {
-            reduce: conv(f, cfg.roi.voxel_reduce, 1, 1, true, vb.pp("reduce"))?,
+            embedding,
             up: [
                 ConvTranspose3d::new(embed, c1, 4, t, vb.pp("up0"))?,
                 ConvTranspose3d::new(c1, c2, 4, t, vb.pp("up1"))?,
@@ -360,11 +387,7 @@ impl VoxelHead {
     /// rounding, in one pass instead of five).
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let k = x.dim(0)?;
-        let mut y = self
-            .reduce
-            .forward(x)?
-            .relu()?
-            .reshape((k, self.embed, 4, 4, 4))?;
+        let mut y = self.volume(x)?;
         for (up, bn) in self.up.iter().zip(&self.bn) {
             y = if train {
                 bn.forward_train(&up.forward(&y)?)?
@@ -374,6 +397,23 @@ impl VoxelHead {
             .relu()?;
         }
         self.up[2].forward(&y)?.reshape((k, 32 * 32 * 32))
+    }
+
+    /// The `(K, C, 4, 4, 4)` volume the transposed convs start from.
+    fn volume(&self, x: &Tensor) -> Result<Tensor> {
+        let k = x.dim(0)?;
+        let y = match &self.embedding {
+            VoxelEmbedding::Reshape { reduce } => reduce.forward(x)?.relu()?,
+            VoxelEmbedding::Global { down, fc1, fc2 } => {
+                let mut y = x.clone();
+                for d in down {
+                    y = d.forward(&y)?.relu()?;
+                }
+                let y = fc1.forward(&y.flatten_from(1)?)?.relu()?;
+                fc2.forward(&y)?.relu()?
+            }
+        };
+        y.reshape((k, self.embed, 4, 4, 4))
     }
 }
 
@@ -475,36 +515,37 @@ mod tests {
     /// equals the unfolded composition `relu(bn(up(x)))`.
     #[test]
     fn folded_voxel_head_equals_unfolded() -> Result<()> {
-        let dev = Device::Cpu;
-        let cfg = Config::tiny();
-        let varmap = VarMap::new();
-        let head = VoxelHead::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
-        crate::seeded_init(&varmap, 3).map_err(candle_core::Error::wrap)?;
-        // Running statistics and affine parameters away from their defaults.
-        for (name, var) in varmap.data().lock().expect("varmap lock").iter() {
-            let n = var.elem_count();
-            let v: Vec<f32> = (0..n)
-                .map(|i| 0.5 + ((i * 37) % 11) as f32 / 10.0)
-                .collect();
-            if name.contains("bn") {
-                var.set(&Tensor::from_vec(v, var.shape(), &dev)?)?;
+        let mut global = Config::tiny();
+        global.roi.voxel_fc = 24;
+        for cfg in [Config::tiny(), global] {
+            let dev = Device::Cpu;
+            let varmap = VarMap::new();
+            let head = VoxelHead::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+            crate::seeded_init(&varmap, 3).map_err(candle_core::Error::wrap)?;
+            // Running statistics and affine parameters away from their defaults.
+            for (name, var) in varmap.data().lock().expect("varmap lock").iter() {
+                let n = var.elem_count();
+                let v: Vec<f32> = (0..n)
+                    .map(|i| 0.5 + ((i * 37) % 11) as f32 / 10.0)
+                    .collect();
+                if name.contains("bn") {
+                    var.set(&Tensor::from_vec(v, var.shape(), &dev)?)?;
+                }
             }
+            let f = cfg.fpn_channels;
+            let x = Tensor::randn(0f32, 1.0, (2, f, 14, 14), &dev)?;
+            let got = head.forward(&x, false)?;
+            assert_eq!(got.dims(), &[2, 32 * 32 * 32]);
+            let mut y = head.volume(&x)?;
+            assert_eq!(y.dims(), &[2, cfg.voxel_embed_channels(), 4, 4, 4]);
+            for (up, bn) in head.up.iter().zip(&head.bn) {
+                y = bn.forward_eval(&up.forward(&y)?)?.relu()?;
+            }
+            let want = head.up[2].forward(&y)?.reshape((2, 32 * 32 * 32))?;
+            let err = (got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            let scale = want.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(err <= 1e-5 * scale.max(1.0), "err {err}, scale {scale}");
         }
-        let f = cfg.fpn_channels;
-        let x = Tensor::randn(0f32, 1.0, (2, f, 14, 14), &dev)?;
-        let got = head.forward(&x, false)?;
-        let mut y = head
-            .reduce
-            .forward(&x)?
-            .relu()?
-            .reshape((2, head.embed, 4, 4, 4))?;
-        for (up, bn) in head.up.iter().zip(&head.bn) {
-            y = bn.forward_eval(&up.forward(&y)?)?.relu()?;
-        }
-        let want = head.up[2].forward(&y)?.reshape((2, 32 * 32 * 32))?;
-        let err = (got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
-        let scale = want.abs()?.max_all()?.to_scalar::<f32>()?;
-        assert!(err <= 1e-5 * scale.max(1.0), "err {err}, scale {scale}");
         Ok(())
     }
 }

@@ -151,6 +151,12 @@ impl AdamW {
     /// An optimizer over every variable of `detector` that gets gradients
     /// (BatchNorm running statistics never do).
     pub fn new(detector: &Detector, weight_decay: f64) -> Result<Self> {
+        Self::with_prefix(detector, weight_decay, "")
+    }
+
+    /// An optimizer over the variables whose names start with `prefix`
+    /// (e.g. `voxel_head.`); the others stay as they are.
+    pub fn with_prefix(detector: &Detector, weight_decay: f64, prefix: &str) -> Result<Self> {
         let data = detector
             .varmap()
             .data()
@@ -158,7 +164,9 @@ impl AdamW {
             .map_err(|_| Error::config("varmap", "lock poisoned"))?;
         let mut vars: Vec<(String, Var)> = data
             .iter()
-            .filter(|(k, _)| !k.ends_with("running_mean") && !k.ends_with("running_var"))
+            .filter(|(k, _)| {
+                k.starts_with(prefix) && !k.ends_with("running_mean") && !k.ends_with("running_var")
+            })
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
@@ -283,7 +291,7 @@ pub fn learning_rate(cfg: &TrainConfig, step: u64, total: u64) -> f64 {
     cfg.lr * (lo + (1.0 - lo) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
 }
 
-fn mix(seed: u64, a: u64, b: u64) -> u64 {
+pub(crate) fn mix(seed: u64, a: u64, b: u64) -> u64 {
     // SplitMix64 over the three words.
     let mut z =
         seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xBF58_476D_1CE4_E5B9);

@@ -1,5 +1,5 @@
 //! Public behaviour of the detector: head shapes, overfitting one image,
-//! checkpoint round trips, exact resume, and the default weights.
+//! checkpoint round trips, exact resume, the voxel stage, and the default weights.
 
 mod common;
 mod default_model;
@@ -7,3 +7,4 @@ mod heads;
 mod overfit;
 mod resume;
 mod roundtrip;
+mod voxel_stage;

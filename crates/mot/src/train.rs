@@ -26,6 +26,8 @@ pub enum What {
     Tracker(TrackerArgs),
     /// Train the detector (Mask R-CNN with NOCS and voxel heads) on a dataset's train split.
     Detector(crate::train_detector::DetectorArgs),
+    /// Retrain a trained detector's voxel head alone, on frozen RoI features of a dataset's train split.
+    VoxelHead(crate::train_voxel::VoxelHeadArgs),
 }
 
 /// Arguments of `mot train tracker`.
@@ -71,6 +73,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     match &a.what {
         What::Tracker(t) => run_tracker(t),
         What::Detector(d) => crate::train_detector::run(d),
+        What::VoxelHead(v) => crate::train_voxel::run(v),
     }
 }
 

@@ -1,0 +1,136 @@
+//! The voxel stage on motfront's tiny fixture dataset: only the voxel head
+//! changes, its loss falls on the cached RoIs, and an interrupted run
+//! resumed from its checkpoint ends with exactly the weights of an
+//! uninterrupted one.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use candle_core::{Device, Tensor};
+use detector::voxel_stage::{VoxelStage, VoxelStageConfig};
+use detector::{Config, Detector, VOXEL_HEAD_PREFIX};
+
+fn tensors(dir: &Path) -> anyhow::Result<HashMap<String, Tensor>> {
+    Ok(candle_core::safetensors::load(
+        dir.join(detector::WEIGHTS_FILE),
+        &Device::Cpu,
+    )?)
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> anyhow::Result<f32> {
+    Ok((a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?)
+}
+
+#[test]
+fn voxel_stage_trains_only_the_head_and_resumes_exactly() -> anyhow::Result<()> {
+    let dev = Device::Cpu;
+    let data = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(data.path(), 2, 3)?;
+    let init = tempfile::tempdir()?;
+    Detector::new(Config::tiny(), 1, &dev)?.save(init.path())?;
+    let mut cfg = VoxelStageConfig {
+        voxel_reduce: 8,
+        voxel_fc: 16,
+        voxel_channels: [8, 4],
+        ..Default::default()
+    };
+    cfg.train.epochs = 12;
+    cfg.train.batch_size = 3;
+    cfg.train.lr = 1e-2;
+    cfg.train.warmup_steps = 2;
+    cfg.train.frame_stride = 1;
+    cfg.train.min_gt_pixels = 10;
+    cfg.train.checkpoint_every = 0;
+    cfg.train.eval.max_frames = 0;
+    let never = AtomicBool::new(false);
+
+    let full = tempfile::tempdir()?;
+    let mut cached = 0;
+    let mut s = VoxelStage::new(
+        data.path(),
+        init.path(),
+        cfg.clone(),
+        full.path(),
+        false,
+        &dev,
+        &mut |done, total| {
+            assert!(done <= total);
+            cached = total;
+        },
+    )?;
+    assert_eq!(cached, 3, "one scene of 3 frames in the train split");
+    let spe = s.steps_per_epoch();
+    assert!(
+        s.rois() >= 9 && spe == s.rois().div_ceil(3),
+        "{} RoIs",
+        s.rois()
+    );
+    let state = s.run(&never, &mut |_| {}, &mut |_| {})?;
+    assert!(state.finished && state.global_step == 12 * spe as u64);
+    let first = state.history[0].losses.voxel;
+    let last = state.history[11].losses.voxel;
+    assert!(last < 0.5 * first, "voxel loss {first} -> {last}");
+
+    // Every weight outside the voxel head is the initial model's; the head
+    // has the new widths and a calibration reset to the head alone.
+    let (a, b) = (tensors(init.path())?, tensors(full.path())?);
+    for (name, t) in &b {
+        if name.starts_with(VOXEL_HEAD_PREFIX) {
+            continue;
+        }
+        assert_eq!(max_abs_diff(t, &a[name])?, 0.0, "{name} changed");
+    }
+    assert!(b.contains_key("voxel_head.fc1.weight"));
+    assert!(!a.contains_key("voxel_head.fc1.weight"));
+    let det = Detector::load(full.path(), &dev)?;
+    assert_eq!(det.config().roi.voxel_fc, 16);
+    assert_eq!(det.config().roi.voxel_prior_weight, 0.0);
+
+    // Stop inside the second epoch, then resume.
+    let part = tempfile::tempdir()?;
+    let stop_at = spe as u64 + 1;
+    let stop = AtomicBool::new(false);
+    let mut s = VoxelStage::new(
+        data.path(),
+        init.path(),
+        cfg.clone(),
+        part.path(),
+        false,
+        &dev,
+        &mut |_, _| {},
+    )?;
+    let r = s.run(
+        &stop,
+        &mut |r| {
+            if r.global_step == stop_at {
+                stop.store(true, Ordering::SeqCst);
+            }
+        },
+        &mut |_| {},
+    );
+    assert!(
+        matches!(r, Err(detector::Error::Interrupted { step }) if step == stop_at),
+        "{r:?}"
+    );
+    drop(s);
+    let mut s = VoxelStage::new(
+        data.path(),
+        init.path(),
+        cfg,
+        part.path(),
+        true,
+        &dev,
+        &mut |_, _| {},
+    )?;
+    assert_eq!((s.state.epoch, s.state.step_in_epoch), (1, 1));
+    let state2 = s.run(&never, &mut |_| {}, &mut |_| {})?;
+    assert_eq!(state2.global_step, state.global_step);
+    assert_eq!(
+        std::fs::read(full.path().join(detector::WEIGHTS_FILE))?,
+        std::fs::read(part.path().join(detector::WEIGHTS_FILE))?,
+        "resumed weights differ"
+    );
+    assert_eq!(state.history, state2.history);
+    Ok(())
+}

@@ -1,0 +1,246 @@
+//! `mot train voxel-head`: retrains a trained detector's voxel head alone,
+//! on frozen RoI features of the dataset's train split, validating the whole
+//! detector on its val split after every epoch.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
+use detector::voxel_stage::{VoxelStage, VoxelStageConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Arguments of `mot train voxel-head`.
+#[derive(Debug, clap::Args)]
+pub struct VoxelHeadArgs {
+    /// Dataset root (with `dataset.json`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The trained detector whose voxel head is replaced [default: the
+    /// shipped model].
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Output model folder (a complete detector, plus the stage's checkpoint).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue from the checkpoint in `--out` exactly where it stopped.
+    #[arg(long)]
+    pub resume: bool,
+    /// Epochs over the cached RoIs.
+    #[arg(long, default_value_t = 8)]
+    pub epochs: usize,
+    /// RoIs per step.
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Peak learning rate (AdamW, linear warmup, cosine decay).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Warmup steps.
+    #[arg(long, default_value_t = 100)]
+    pub warmup: u64,
+    /// Use every N-th frame of each training scene.
+    #[arg(long, default_value_t = 2)]
+    pub frame_stride: usize,
+    /// Use at most this many training scenes.
+    #[arg(long)]
+    pub max_scenes: Option<usize>,
+    /// Jittered copies of each object's box besides the box itself.
+    #[arg(long, default_value_t = 2)]
+    pub jitter_boxes: usize,
+    /// Width of the head's global path (`roi.voxel_fc`; 0: the paper's reshape).
+    #[arg(long, default_value_t = 256)]
+    pub fc: usize,
+    /// Channels of the head's 4³ volume with `--fc` > 0, else of its 1×1
+    /// reduction (`roi.voxel_reduce`).
+    #[arg(long, default_value_t = 32)]
+    pub reduce: usize,
+    /// Channels of the two hidden transposed 3D convs (`roi.voxel_channels`).
+    #[arg(long, value_delimiter = ',', default_values_t = [32, 16])]
+    pub channels: Vec<usize>,
+    /// Validation frames per epoch (0: none).
+    #[arg(long, default_value_t = 100)]
+    pub val_frames: usize,
+    /// Checkpoint every N steps.
+    #[arg(long, default_value_t = 500)]
+    pub checkpoint_every: u64,
+    /// Seed of the new head, the augmentation, the box jitter and the order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Runs `mot train voxel-head`.
+pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
+    let init = match &a.init {
+        Some(p) => p.clone(),
+        None => detector::default_model_dir()
+            .context("no --init given and the shipped detector model was not found")?,
+    };
+    let [c1, c2] = a.channels[..] else {
+        anyhow::bail!("--channels takes two values, e.g. 32,16");
+    };
+    let mut cfg = VoxelStageConfig {
+        jitter_boxes: a.jitter_boxes,
+        voxel_reduce: a.reduce,
+        voxel_fc: a.fc,
+        voxel_channels: [c1, c2],
+        ..Default::default()
+    };
+    let t = &mut cfg.train;
+    t.epochs = a.epochs;
+    t.batch_size = a.batch;
+    t.lr = a.lr;
+    t.warmup_steps = a.warmup;
+    t.frame_stride = a.frame_stride;
+    t.max_scenes = a.max_scenes;
+    t.checkpoint_every = a.checkpoint_every;
+    t.seed = a.seed;
+    t.eval.max_frames = a.val_frames;
+    let style = ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
+        .context("progress template")?;
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    bar.set_style(style);
+    bar.set_message("caching RoI features");
+    let dev = candle_core::Device::Cpu;
+    let mut stage = VoxelStage::new(
+        &a.data,
+        &init,
+        cfg,
+        &a.out,
+        a.resume,
+        &dev,
+        &mut |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    )
+    .with_context(|| {
+        format!(
+            "setting up the voxel stage from {} on {} into {}",
+            init.display(),
+            a.data.display(),
+            a.out.display()
+        )
+    })?;
+    // Ctrl-C sets a flag; the stage saves a checkpoint at the next step.
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)) {
+            eprintln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
+        }
+    }
+    let spe = stage.steps_per_epoch() as u64;
+    let epochs = stage.state.config.train.epochs;
+    bar.set_length(spe * epochs as u64);
+    bar.set_position(stage.state.global_step);
+    eprintln!(
+        "training the voxel head on {} cached RoIs ({spe} steps per epoch, {epochs} epochs) into {}",
+        stage.rois(),
+        a.out.display()
+    );
+    let res = stage.run(
+        &stop,
+        &mut |r| {
+            bar.set_position(r.global_step);
+            let msg = format!(
+                "ep {} vox {:.4} lr {:.2e} {:.0} RoI/s",
+                r.epoch, r.losses.voxel, r.lr, r.images_per_s
+            );
+            if bar.is_hidden() && r.global_step % 100 == 0 {
+                eprintln!("step {} {msg}", r.global_step);
+            }
+            bar.set_message(msg);
+        },
+        &mut |e| {
+            let v = e
+                .val
+                .as_ref()
+                .map(|v| serde_json::to_string(v).unwrap_or_default())
+                .unwrap_or_default();
+            bar.println(format!(
+                "epoch {} mean voxel loss {:.4} val {v}",
+                e.epoch, e.losses.voxel
+            ));
+        },
+    );
+    bar.finish_and_clear();
+    match res {
+        Ok(state) => {
+            eprintln!(
+                "done: {} steps in {:.0} s -> {}",
+                state.global_step,
+                state.elapsed_s,
+                a.out.display()
+            );
+            if let Some(v) = state.history.last().and_then(|h| h.val.as_ref()) {
+                println!("{}", serde_json::to_string_pretty(v)?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(detector::Error::Interrupted { step }) => {
+            eprintln!(
+                "interrupted at step {step}; checkpoint saved in {} (continue with --resume)",
+                a.out.display()
+            );
+            Ok(ExitCode::from(130))
+        }
+        Err(e) => Err(e).context("training the voxel head"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[test]
+    fn retrains_the_voxel_head_of_a_tiny_detector() -> anyhow::Result<()> {
+        let data = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(data.path(), 2, 2)?;
+        let init = tempfile::tempdir()?;
+        detector::Detector::new(detector::Config::tiny(), 0, &candle_core::Device::Cpu)?
+            .save(init.path())?;
+        let out = tempfile::tempdir()?;
+        let path = |p: &tempfile::TempDir| p.path().to_str().unwrap_or_default().to_string();
+        let args = [
+            "mot",
+            "train",
+            "voxel-head",
+            "--data",
+            &path(&data),
+            "--init",
+            &path(&init),
+            "--out",
+            &path(&out),
+            "--epochs",
+            "1",
+            "--fc",
+            "16",
+            "--reduce",
+            "8",
+            "--channels",
+            "8,4",
+            "--val-frames",
+            "0",
+            "--quiet",
+        ];
+        let code = crate::run(crate::Cli::try_parse_from(args)?)?;
+        assert_eq!(code, std::process::ExitCode::SUCCESS);
+        let det = detector::Detector::load(out.path(), &candle_core::Device::Cpu)?;
+        assert_eq!(det.config().roi.voxel_fc, 16);
+        assert_eq!(det.config().roi.voxel_channels, [8, 4]);
+        assert!(out.path().join("voxel_stage_state.json").is_file());
+        let mut bad = args.to_vec();
+        bad[16] = "8";
+        let err = crate::run(crate::Cli::try_parse_from(bad)?).expect_err("one channel value");
+        assert!(err.to_string().contains("--channels"), "{err}");
+        Ok(())
+    }
+}
