@@ -144,7 +144,13 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         },
         &mut |e| {
             let v = e.val.as_ref().map(|v| serde_json::to_string(v).unwrap_or_default()).unwrap_or_default();
-            bar.println(format!("epoch {} mean loss {:.4} val {v}", e.epoch, e.losses.total));
+            let line = format!("epoch {} mean loss {:.4} val {v}", e.epoch, e.losses.total);
+            // A hidden bar drops println: --quiet still logs each epoch.
+            if bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
         },
     );
     bar.finish_and_clear();

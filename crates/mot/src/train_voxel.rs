@@ -165,10 +165,16 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
                 .as_ref()
                 .map(|v| serde_json::to_string(v).unwrap_or_default())
                 .unwrap_or_default();
-            bar.println(format!(
+            let line = format!(
                 "epoch {} mean voxel loss {:.4} val {v}",
                 e.epoch, e.losses.voxel
-            ));
+            );
+            // A hidden bar drops println: --quiet still logs each epoch.
+            if bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
         },
     );
     bar.finish_and_clear();
