@@ -324,19 +324,19 @@ pub struct Sampled {
 }
 
 /// The random stream of room attempt `attempt` of scene `index`.
+///
+/// Each input passes through the SplitMix64 finalizer before the next one
+/// is mixed in. (An earlier version added the inputs before hashing, so
+/// scene `k` of seed `s` was scene `k + d` of seed `s − d`: datasets
+/// generated with nearby seeds shared most of their scenes.)
 pub fn scene_rng(seed: u64, index: u64, attempt: u32) -> ChaCha8Rng {
-    // SplitMix64 over the three values: stable across platforms and versions.
-    let mut z = seed;
-    let mut mix = |v: u64| {
-        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15).wrapping_add(v);
-        let mut x = z;
+    let h = |v: u64| {
+        let mut x = v.wrapping_add(0x9E37_79B9_7F4A_7C15);
         x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         x ^ (x >> 31)
     };
-    mix(index);
-    let s = mix(u64::from(attempt));
-    ChaCha8Rng::seed_from_u64(s)
+    ChaCha8Rng::seed_from_u64(h(h(h(seed) ^ index) ^ u64::from(attempt)))
 }
 
 /// Samples scene `index` of the set with seed `seed`. Its randomness
@@ -1122,5 +1122,16 @@ mod tests {
         assert_ne!(a, scene_rng(1, 3, 0).random::<u64>());
         assert_ne!(a, scene_rng(2, 2, 0).random::<u64>());
         assert_ne!(a, scene_rng(1, 2, 1).random::<u64>());
+        // Seeds and indices with equal sums give unrelated streams: no two
+        // of these 20,000 (seed, index) pairs share a first draw.
+        let mut seen = std::collections::HashSet::new();
+        for seed in 0..100u64 {
+            for index in 0..200u64 {
+                assert!(
+                    seen.insert(scene_rng(seed, index, 0).random::<u64>()),
+                    "seed {seed}, index {index} repeats a stream"
+                );
+            }
+        }
     }
 }

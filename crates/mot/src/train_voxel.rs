@@ -36,6 +36,9 @@ pub struct VoxelHeadArgs {
     /// Peak learning rate (AdamW, linear warmup, cosine decay).
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// Decoupled weight decay (AdamW) on the head's weights of rank ≥ 2.
+    #[arg(long, default_value_t = 1e-4)]
+    pub weight_decay: f64,
     /// Warmup steps.
     #[arg(long, default_value_t = 100)]
     pub warmup: u64,
@@ -93,6 +96,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
     t.epochs = a.epochs;
     t.batch_size = a.batch;
     t.lr = a.lr;
+    t.weight_decay = a.weight_decay;
     t.warmup_steps = a.warmup;
     t.frame_stride = a.frame_stride;
     t.max_scenes = a.max_scenes;

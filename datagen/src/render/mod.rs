@@ -1170,7 +1170,7 @@ impl<'a> Renderer<'a> {
     }
 
     /// Adds sensor noise to `depth` (from `clean`), deterministically per
-    /// scene seed, frame and pixel.
+    /// dataset seed, scene name, frame and pixel.
     #[allow(clippy::too_many_arguments)]
     fn depth_noise(
         &self,
@@ -1183,7 +1183,17 @@ impl<'a> Renderer<'a> {
         frame: usize,
     ) {
         let cfg = &self.cfg.depth_noise;
-        let key = mix64(self.spec.sequence.seed ^ 0x6e6f_6973_655f_6470)
+        // Keyed by the seed and the scene's name: scenes of one dataset get
+        // independent noise.
+        let name = self
+            .spec
+            .sequence
+            .name
+            .bytes()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+            });
+        let key = mix64(mix64(self.spec.sequence.seed ^ 0x6e6f_6973_655f_6470) ^ name)
             ^ (frame as u64).wrapping_mul(0x9e37_79b9);
         for j in 0..h {
             for i in 0..w {
