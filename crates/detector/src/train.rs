@@ -61,6 +61,10 @@ pub struct TrainConfig {
     pub eval: EvalConfig,
     /// Seed of the weights, data order, augmentation and sampling. Default 0.
     pub seed: u64,
+    /// Start from this trained model folder (its config and weights; a
+    /// fresh optimizer and schedule) instead of random weights: fine-tuning,
+    /// e.g. on new data. `None` (default): random initialisation.
+    pub init: Option<PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -80,6 +84,7 @@ impl Default for TrainConfig {
             checkpoint_every: 200,
             eval: EvalConfig::default(),
             seed: 0,
+            init: None,
         }
     }
 }
@@ -320,7 +325,9 @@ pub struct Trainer {
 
 impl Trainer {
     /// A new run (or, with `resume` and a checkpoint in `out`, the saved one:
-    /// its model config and training config win over the arguments).
+    /// its model config and training config win over the arguments). With
+    /// `cfg.init` the run starts from that model, whose config replaces
+    /// `model_cfg`.
     pub fn new(
         data: &Path,
         model_cfg: Config,
@@ -358,7 +365,11 @@ impl Trainer {
                 history: Vec::new(),
                 finished: false,
             };
-            (Detector::new(model_cfg, cfg.seed, device)?, state, cfg)
+            let detector = match &cfg.init {
+                Some(init) => Detector::load(init, device)?,
+                None => Detector::new(model_cfg, cfg.seed, device)?,
+            };
+            (detector, state, cfg)
         };
         let mut opt = AdamW::new(&detector, cfg.weight_decay)?;
         if resume && state.global_step > 0 {

@@ -104,3 +104,51 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[test]
+fn init_starts_from_the_given_model() -> anyhow::Result<()> {
+    let dev = Device::Cpu;
+    let data = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(data.path(), 2, 2)?;
+    // A model whose config differs from the one passed to the trainer.
+    let init = tempfile::tempdir()?;
+    let mut cfg = Config::tiny();
+    cfg.roi.box_hidden = 24;
+    let base = Detector::new(cfg.clone(), 7, &dev)?;
+    base.save(init.path())?;
+    let tc = TrainConfig {
+        epochs: 1,
+        checkpoint_every: 0,
+        min_gt_pixels: 10,
+        init: Some(init.path().to_path_buf()),
+        ..Default::default()
+    };
+    let out = tempfile::tempdir()?;
+    let t = Trainer::new(data.path(), Config::tiny(), tc, out.path(), false, &dev)?;
+    assert_eq!(
+        t.detector.config().roi.box_hidden,
+        24,
+        "the init model's config wins"
+    );
+    let a = base.varmap().data().lock().expect("lock").clone();
+    let b = t.detector.varmap().data().lock().expect("lock").clone();
+    assert_eq!(a.len(), b.len());
+    for (name, v) in &a {
+        let d = (v.as_tensor() - b[name].as_tensor())?
+            .abs()?
+            .flatten_all()?
+            .max(0)?
+            .to_scalar::<f32>()?;
+        assert_eq!(d, 0.0, "{name} differs from the init model");
+    }
+    // A missing init folder is an error naming it.
+    let tc = TrainConfig {
+        init: Some(data.path().join("nope")),
+        ..Default::default()
+    };
+    let err = Trainer::new(data.path(), Config::tiny(), tc, out.path(), false, &dev)
+        .err()
+        .expect("missing init model");
+    assert!(err.to_string().contains("nope"), "{err}");
+    Ok(())
+}

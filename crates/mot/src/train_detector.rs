@@ -26,6 +26,10 @@ pub struct DetectorArgs {
     /// Dataset root (with `dataset.json`).
     #[arg(long)]
     pub data: PathBuf,
+    /// Start from this trained model folder (fine-tuning: its config and
+    /// weights, a fresh optimizer and schedule) instead of random weights.
+    #[arg(long, conflicts_with_all = ["preset", "input", "resume"])]
+    pub init: Option<PathBuf>,
     /// Model preset: `small` (CPU) or `paper` (R50-FPN, GPU).
     #[arg(long, default_value = "small")]
     pub preset: String,
@@ -86,6 +90,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         max_scenes: a.max_scenes,
         checkpoint_every: a.checkpoint_every,
         seed: a.seed,
+        init: a.init.clone(),
         ..Default::default()
     };
     tc.eval.max_frames = a.val_frames;
@@ -223,6 +228,13 @@ mod tests {
         assert!(
             crate::Cli::try_parse_from(["mot", "train", "detector", "--data", "x"]).is_err(),
             "--out is required"
+        );
+        assert!(
+            crate::Cli::try_parse_from([
+                "mot", "train", "detector", "--data", "x", "--out", "y", "--init", "z", "--resume",
+            ])
+            .is_err(),
+            "--init starts a new run, --resume continues one"
         );
         Ok(())
     }
