@@ -1,12 +1,13 @@
 //! `mot train detector`: trains the Mask R-CNN with NOCS and voxel heads on
 //! a generated dataset's train split, validating on its val split.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::Context;
+use detector::eval::ValMetrics;
 use detector::train::{TrainConfig, Trainer};
 use detector::{Config, InputKind};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -103,16 +104,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
                 a.out.display()
             )
         })?;
-    // Ctrl-C sets a flag; the trainer saves a checkpoint at the next step
-    // boundary and stops (the `ctrlc` crate: a portable SIGINT / console
-    // handler without unsafe code of ours).
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)) {
-            eprintln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
-        }
-    }
+    let stop = stop_on_ctrl_c();
     let spe = trainer.steps_per_epoch() as u64;
     let total = spe * trainer.state.config.epochs as u64;
     let bar = if a.quiet {
@@ -149,37 +141,66 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         },
         &mut |e| {
             let v = e.val.as_ref().map(|v| serde_json::to_string(v).unwrap_or_default()).unwrap_or_default();
-            let line = format!("epoch {} mean loss {:.4} val {v}", e.epoch, e.losses.total);
-            // A hidden bar drops println: --quiet still logs each epoch.
-            if bar.is_hidden() {
-                eprintln!("{line}");
-            } else {
-                bar.println(line);
-            }
+            log_line(&bar, format!("epoch {} mean loss {:.4} val {v}", e.epoch, e.losses.total));
         },
     );
     bar.finish_and_clear();
+    let res = res.map(|st| {
+        (
+            st.global_step,
+            st.elapsed_s,
+            st.history.last().and_then(|h| h.val.clone()),
+        )
+    });
+    report_outcome(res, &a.out, "training the detector")
+}
+
+/// A flag that Ctrl-C sets: the trainers save a checkpoint at the next step
+/// boundary and stop (the `ctrlc` crate: a portable SIGINT / console handler
+/// without unsafe code of ours).
+pub(crate) fn stop_on_ctrl_c() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)) {
+        eprintln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
+    }
+    stop
+}
+
+/// Prints `line` above the bar, or to stderr when the bar is hidden
+/// (`--quiet`), where indicatif drops it.
+pub(crate) fn log_line(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
+/// The exit of a training run: its summary and last validation on
+/// success (given as steps, seconds, metrics), exit code 130 with a hint
+/// after Ctrl-C, else the error with `what` as context.
+pub(crate) fn report_outcome(
+    res: detector::Result<(u64, f64, Option<ValMetrics>)>,
+    out: &Path,
+    what: &'static str,
+) -> anyhow::Result<ExitCode> {
     match res {
-        Ok(state) => {
-            eprintln!(
-                "done: {} steps in {:.0} s -> {}",
-                state.global_step,
-                state.elapsed_s,
-                a.out.display()
-            );
-            if let Some(v) = state.history.last().and_then(|h| h.val.as_ref()) {
-                println!("{}", serde_json::to_string_pretty(v)?);
+        Ok((steps, secs, val)) => {
+            eprintln!("done: {steps} steps in {secs:.0} s -> {}", out.display());
+            if let Some(v) = val {
+                println!("{}", serde_json::to_string_pretty(&v)?);
             }
             Ok(ExitCode::SUCCESS)
         }
         Err(detector::Error::Interrupted { step }) => {
             eprintln!(
                 "interrupted at step {step}; checkpoint saved in {} (continue with --resume)",
-                a.out.display()
+                out.display()
             );
             Ok(ExitCode::from(130))
         }
-        Err(e) => Err(e).context("training the detector"),
+        Err(e) => Err(e).context(what),
     }
 }
 

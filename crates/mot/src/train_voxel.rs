@@ -4,12 +4,12 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 use anyhow::Context;
 use detector::voxel_stage::{VoxelStage, VoxelStageConfig};
 use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::train_detector::{log_line, report_outcome, stop_on_ctrl_c};
 
 /// Arguments of `mot train voxel-head`.
 #[derive(Debug, clap::Args)]
@@ -133,14 +133,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
             a.out.display()
         )
     })?;
-    // Ctrl-C sets a flag; the stage saves a checkpoint at the next step.
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)) {
-            eprintln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
-        }
-    }
+    let stop = stop_on_ctrl_c();
     let spe = stage.steps_per_epoch() as u64;
     let epochs = stage.state.config.train.epochs;
     bar.set_length(spe * epochs as u64);
@@ -169,41 +162,24 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
                 .as_ref()
                 .map(|v| serde_json::to_string(v).unwrap_or_default())
                 .unwrap_or_default();
-            let line = format!(
-                "epoch {} mean voxel loss {:.4} val {v}",
-                e.epoch, e.losses.voxel
+            log_line(
+                &bar,
+                format!(
+                    "epoch {} mean voxel loss {:.4} val {v}",
+                    e.epoch, e.losses.voxel
+                ),
             );
-            // A hidden bar drops println: --quiet still logs each epoch.
-            if bar.is_hidden() {
-                eprintln!("{line}");
-            } else {
-                bar.println(line);
-            }
         },
     );
     bar.finish_and_clear();
-    match res {
-        Ok(state) => {
-            eprintln!(
-                "done: {} steps in {:.0} s -> {}",
-                state.global_step,
-                state.elapsed_s,
-                a.out.display()
-            );
-            if let Some(v) = state.history.last().and_then(|h| h.val.as_ref()) {
-                println!("{}", serde_json::to_string_pretty(v)?);
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Err(detector::Error::Interrupted { step }) => {
-            eprintln!(
-                "interrupted at step {step}; checkpoint saved in {} (continue with --resume)",
-                a.out.display()
-            );
-            Ok(ExitCode::from(130))
-        }
-        Err(e) => Err(e).context("training the voxel head"),
-    }
+    let res = res.map(|st| {
+        (
+            st.global_step,
+            st.elapsed_s,
+            st.history.last().and_then(|h| h.val.clone()),
+        )
+    });
+    report_outcome(res, &a.out, "training the voxel head")
 }
 
 #[cfg(test)]
