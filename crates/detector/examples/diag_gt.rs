@@ -8,7 +8,7 @@
 use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
-use detector::data::{input_tensor, targets, OpenScene};
+use detector::data::{targets, OpenScene};
 use detector::Detector;
 
 fn main() -> anyhow::Result<()> {
@@ -30,15 +30,7 @@ fn main() -> anyhow::Result<()> {
         if t.boxes.is_empty() {
             continue;
         }
-        let x = input_tensor(
-            a.images.width,
-            a.images.height,
-            &a.images.rgb,
-            Some(&a.images.depth),
-            det.config().input,
-            &dev,
-        )?
-        .unsqueeze(0)?;
+        let x = a.input(det.config().input, &dev)?.unsqueeze(0)?;
         let feats = net.backbone.forward(&x)?;
         let rows: Vec<f32> = t
             .boxes

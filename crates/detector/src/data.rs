@@ -56,6 +56,15 @@ impl Default for AugmentConfig {
     }
 }
 
+impl Annotated {
+    /// The frame's network input `(C, H, W)` ([`input_tensor`] of its RGB
+    /// and depth).
+    pub fn input(&self, kind: InputKind, dev: &Device) -> Result<Tensor> {
+        let im = &self.images;
+        input_tensor(im.width, im.height, &im.rgb, Some(&im.depth), kind, dev)
+    }
+}
+
 /// Scales and colour-jitters a frame (labels move with the pixels).
 pub fn augment<R: Rng>(a: &Annotated, cfg: &AugmentConfig, rng: &mut R) -> Annotated {
     let src = &a.images;

@@ -144,17 +144,22 @@ impl Detector {
     }
 
     /// This detector with its voxel head replaced by a freshly initialised
-    /// one (deterministic in `seed`) of the widths in `voxel`
-    /// (`voxel_reduce`, `voxel_fc`, `voxel_channels`; the other fields of
-    /// `voxel` are ignored). Every other weight is copied, the shape prior
-    /// is kept, and the calibration (logit shift, prior weight and
-    /// neighbours) is reset to the head alone, since it belonged to the old
-    /// head.
-    pub fn with_new_voxel_head(&self, voxel: &crate::RoiConfig, seed: u64) -> Result<Self> {
+    /// one (deterministic in `seed`) of the given widths
+    /// ([`crate::RoiConfig`]'s `voxel_reduce`, `voxel_fc` and
+    /// `voxel_channels`). Every other weight is copied, the shape prior is
+    /// kept, and the calibration (logit shift, prior weight and neighbours)
+    /// is reset to the head alone, since it belonged to the old head.
+    pub fn with_new_voxel_head(
+        &self,
+        voxel_reduce: usize,
+        voxel_fc: usize,
+        voxel_channels: [usize; 2],
+        seed: u64,
+    ) -> Result<Self> {
         let mut cfg = self.cfg.clone();
-        cfg.roi.voxel_reduce = voxel.voxel_reduce;
-        cfg.roi.voxel_fc = voxel.voxel_fc;
-        cfg.roi.voxel_channels = voxel.voxel_channels;
+        cfg.roi.voxel_reduce = voxel_reduce;
+        cfg.roi.voxel_fc = voxel_fc;
+        cfg.roi.voxel_channels = voxel_channels;
         cfg.roi.voxel_logit_shift = 0.0;
         cfg.roi.voxel_prior_weight = 0.0;
         cfg.roi.voxel_prior_neighbours = 0;

@@ -18,7 +18,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{augment, input_tensor, split_dirs, targets, AugmentConfig, OpenScene};
+use crate::data::{augment, split_dirs, targets, AugmentConfig, OpenScene};
 use crate::eval::{evaluate, EvalConfig, ValMetrics};
 use crate::forward::{training_losses, LossValues};
 use crate::prior::ShapePrior;
@@ -450,14 +450,7 @@ impl Trainer {
         let mut tgts = Vec::new();
         for &(s, f) in batch {
             let a = augment(&self.scenes[s].frame(f)?, &self.cfg.augment, &mut rng);
-            images.push(input_tensor(
-                a.images.width,
-                a.images.height,
-                &a.images.rgb,
-                Some(&a.images.depth),
-                self.detector.config().input,
-                &dev,
-            )?);
+            images.push(a.input(self.detector.config().input, &dev)?);
             tgts.push(targets(&a, self.cfg.min_gt_pixels, &dev)?);
         }
         let x = Tensor::stack(&images, 0)?;

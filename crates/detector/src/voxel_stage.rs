@@ -25,7 +25,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::data::{augment, input_tensor, split_dirs, visible_objects, OpenScene};
+use crate::data::{augment, split_dirs, visible_objects, OpenScene};
 use crate::detector::VOXEL_HEAD_PREFIX;
 use crate::eval::evaluate;
 use crate::forward::{rois_tensor, LossValues};
@@ -148,12 +148,12 @@ impl VoxelStage {
             }
             (Detector::load(out, device)?, state)
         } else {
-            let base = Detector::load(init, device)?;
-            let mut roi = base.config().roi.clone();
-            roi.voxel_reduce = cfg.voxel_reduce;
-            roi.voxel_fc = cfg.voxel_fc;
-            roi.voxel_channels = cfg.voxel_channels;
-            let detector = base.with_new_voxel_head(&roi, cfg.train.seed)?;
+            let detector = Detector::load(init, device)?.with_new_voxel_head(
+                cfg.voxel_reduce,
+                cfg.voxel_fc,
+                cfg.voxel_channels,
+                cfg.train.seed,
+            )?;
             let state = VoxelStageState {
                 config: cfg,
                 epoch: 0,
@@ -409,15 +409,7 @@ fn build_cache(
                 targets.push(g);
             }
         }
-        let x = input_tensor(
-            a.images.width,
-            a.images.height,
-            &a.images.rgb,
-            Some(&a.images.depth),
-            det.config().input,
-            &dev,
-        )?
-        .unsqueeze(0)?;
+        let x = a.input(det.config().input, &dev)?.unsqueeze(0)?;
         let feats: Vec<Tensor> = det
             .net()
             .backbone
