@@ -97,6 +97,7 @@ fn input<'a>(i: usize, (rgb, depth): &'a (Vec<u8>, Vec<f32>)) -> FrameInput<'a> 
             rgb,
         },
         depth: Some(depth),
+        intrinsics: None,
     }
 }
 
@@ -166,6 +167,7 @@ fn inference(c: &mut Criterion) {
                     rgb: f,
                 },
                 depth: Some(&depth),
+                intrinsics: None,
             })
             .collect();
         g.bench_with_input(BenchmarkId::new("frames", n), &inputs, |b, inp| {
@@ -189,6 +191,7 @@ fn inference(c: &mut Criterion) {
             rgb: &frames[0],
         },
         depth: Some(&depth),
+        intrinsics: None,
     }];
     g.bench_function("frames/1", |b| {
         b.iter(|| match det.detect_batch(black_box(&one)) {

@@ -52,6 +52,7 @@ fn main() -> anyhow::Result<()> {
             rgb: &rgb,
         },
         depth: Some(&depth),
+        intrinsics: None,
     }];
     if let Some(n) = repeat {
         det.options.score_threshold = 0.0;

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use motfront::{Class, Detection, Mask};
+use motfront::{Class, Detection, Intrinsics, Mask};
 use rand::{Rng, SeedableRng};
 
 use crate::config::Config;
@@ -13,6 +13,8 @@ use crate::data::input_tensor;
 use crate::forward::{infer, DetectOptions, RawDetection};
 use crate::model::DetectorNet;
 use crate::prior::{ShapePrior, PRIOR_FILE};
+use crate::rescore::{roi_features, ClassRescorer, FEATURES, RESCORER_FILE};
+use crate::rpn::Box4;
 use crate::{Error, Result};
 
 /// Weights file name in a model folder.
@@ -40,6 +42,9 @@ pub struct FrameInput<'a> {
     pub image: Image<'a>,
     /// Depth (m), `w·h`; required by RGB-D models, ignored by RGB ones.
     pub depth: Option<&'a [f32]>,
+    /// The camera. Only the class rescorer reads it; without it the
+    /// rescorer assumes the camera of its training scenes.
+    pub intrinsics: Option<Intrinsics>,
 }
 
 /// Detections of one frame with their RoI embeddings (same order), the
@@ -59,6 +64,7 @@ pub struct Detector {
     varmap: VarMap,
     device: Device,
     prior: Option<ShapePrior>,
+    rescorer: Option<ClassRescorer>,
     /// Inference thresholds (ν = 0.35 by default).
     pub options: DetectOptions,
 }
@@ -76,12 +82,14 @@ impl Detector {
             varmap,
             device: device.clone(),
             prior: None,
+            rescorer: None,
             options: DetectOptions::default(),
         })
     }
 
     /// Loads `config.json`, `model.safetensors` and, when present,
-    /// `voxel_prior.safetensors` from a model folder (a config with
+    /// `voxel_prior.safetensors` and `class_rescorer.json` from a model
+    /// folder (a config with
     /// `roi.voxel_prior_weight > 0` requires the prior, one with
     /// `roi.voxel_prior_neighbours > 0` the prior with its shape library).
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
@@ -133,12 +141,19 @@ impl Detector {
         } else {
             None
         };
+        let r = dir.join(RESCORER_FILE);
+        let rescorer = if r.is_file() {
+            Some(ClassRescorer::load(&r)?)
+        } else {
+            None
+        };
         Ok(Self {
             cfg,
             net,
             varmap,
             device: device.clone(),
             prior,
+            rescorer,
             options: DetectOptions::default(),
         })
     }
@@ -186,6 +201,7 @@ impl Detector {
             }
         }
         out.prior = self.prior.clone();
+        out.rescorer = self.rescorer.clone();
         out.options = self.options.clone();
         Ok(out)
     }
@@ -201,8 +217,9 @@ impl Detector {
         Self::load(&dir, device)
     }
 
-    /// Writes `config.json`, `model.safetensors` and the shape prior (if
-    /// any) atomically into `dir`.
+    /// Writes `config.json`, `model.safetensors`, the shape prior and the
+    /// class rescorer (if any) atomically into `dir`; a rescorer file
+    /// already there is removed when the model has none.
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|source| Error::Io {
             path: dir.into(),
@@ -231,6 +248,14 @@ impl Detector {
             }
             None => {}
         }
+        let r = dir.join(RESCORER_FILE);
+        match &self.rescorer {
+            Some(x) => x.save(&r)?,
+            None if r.is_file() => {
+                std::fs::remove_file(&r).map_err(|source| Error::Io { path: r, source })?
+            }
+            None => {}
+        }
         motfront::io::write_atomic(&dir.join(CONFIG_FILE), &json)?;
         save_varmap_atomic(&self.varmap, &dir.join(WEIGHTS_FILE))
     }
@@ -249,6 +274,16 @@ impl Detector {
     /// Sets the shape prior (saved with the model).
     pub fn set_voxel_prior(&mut self, prior: Option<ShapePrior>) {
         self.prior = prior;
+    }
+
+    /// Sets the class rescorer (saved with the model); `None` removes it.
+    pub fn set_rescorer(&mut self, rescorer: Option<ClassRescorer>) {
+        self.rescorer = rescorer;
+    }
+
+    /// The class rescorer, if the model has one.
+    pub fn rescorer(&self) -> Option<&ClassRescorer> {
+        self.rescorer.as_ref()
     }
 
     /// The shape prior, if the model has one.
@@ -302,6 +337,7 @@ impl Detector {
             frame: 0,
             image: *rgb,
             depth,
+            intrinsics: None,
         }])?;
         Ok(out.pop().map(|f| f.detections).unwrap_or_default())
     }
@@ -332,7 +368,39 @@ impl Detector {
                 &self.device,
             )?);
         }
-        let raw = infer(&self.net, &self.cfg, &Tensor::stack(&ts, 0)?, &self.options)?;
+        let mut feat = [0f32; FEATURES];
+        let mut rescore = |i: usize, b: &Box4, probs: &mut [f32], emb: &[f32]| -> Result<()> {
+            let Some(r) = &self.rescorer else {
+                return Ok(());
+            };
+            let f = &frames[i];
+            let depth = f.depth.ok_or_else(|| {
+                Error::input(
+                    format!("frames[{i}].depth"),
+                    "the class rescorer needs depth",
+                )
+            })?;
+            let intr = f.intrinsics.unwrap_or(r.intrinsics);
+            if f.intrinsics.is_none() && (intr.width, intr.height) != (w, h) {
+                return Err(Error::input(
+                    format!("frames[{i}].intrinsics"),
+                    format!(
+                        "missing, and the rescorer's training camera is {}×{}, not {w}×{h}",
+                        intr.width, intr.height
+                    ),
+                ));
+            }
+            roi_features(b, depth, w, h, &intr, probs, &mut feat);
+            r.apply(&feat, emb, probs);
+            Ok(())
+        };
+        let raw = infer(
+            &self.net,
+            &self.cfg,
+            &Tensor::stack(&ts, 0)?,
+            &self.options,
+            &mut rescore,
+        )?;
         raw.into_iter()
             .zip(frames)
             .map(|(dets, f)| {
@@ -359,6 +427,55 @@ impl Detector {
             })
             .collect()
     }
+}
+
+impl Detector {
+    /// The RPN's RoIs of one frame after the box head: each decoded,
+    /// clipped box with its class probabilities (background first) and its
+    /// embedding, before the rescorer, the score threshold and the NMS.
+    /// What [`crate::rescore::collect`] trains the rescorer on.
+    pub fn roi_class_scores(&self, frame: &FrameInput<'_>) -> Result<Vec<RoiScores>> {
+        let t = input_tensor(
+            frame.image.width,
+            frame.image.height,
+            frame.image.rgb,
+            frame.depth,
+            self.cfg.input,
+            &self.device,
+        )?;
+        let mut out = Vec::new();
+        let opts = DetectOptions {
+            // Nothing passes: the mask heads are skipped.
+            score_threshold: f32::INFINITY,
+            ..self.options.clone()
+        };
+        infer(
+            &self.net,
+            &self.cfg,
+            &t.unsqueeze(0)?,
+            &opts,
+            &mut |_, b, p, e| {
+                out.push(RoiScores {
+                    bbox: *b,
+                    probs: p.to_vec(),
+                    embedding: e.to_vec(),
+                });
+                Ok(())
+            },
+        )?;
+        Ok(out)
+    }
+}
+
+/// One RoI of [`Detector::roi_class_scores`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoiScores {
+    /// Decoded, clipped box (pixels).
+    pub bbox: Box4,
+    /// Class probabilities, background first.
+    pub probs: Vec<f32>,
+    /// Box-head embedding.
+    pub embedding: Vec<f32>,
 }
 
 /// Where the default model is, if anywhere.

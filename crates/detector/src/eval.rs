@@ -60,6 +60,12 @@ pub struct ValMetrics {
     pub recall50_visible: f64,
     /// The same, ignoring the class.
     pub recall50_visible_any_class: f64,
+    /// Where the recall's objects went, one row per ground-truth class
+    /// ([`Class::ALL`] order): column `c < 7` counts objects whose best
+    /// detection at IoU ≥ 0.5 has class `c` (the true class when any
+    /// detection has it, else the highest-scoring one), column 7 the
+    /// objects no detection covers.
+    pub recall_confusion: Vec<[usize; 8]>,
     /// Mean voxel IoU (probability ≥ 0.5) over true-positive detections.
     pub voxel_iou: Option<f64>,
     /// Mean voxel IoU per class ([`Class::ALL`] order).
@@ -179,6 +185,7 @@ pub fn evaluate_with(
 ) -> Result<ValMetrics> {
     let mut m = ValMetrics {
         voxel_iou_per_class: vec![None; 7],
+        recall_confusion: vec![[0; 8]; 7],
         ..Default::default()
     };
     let mut box_dets: Vec<Vec<(f32, bool)>> = vec![Vec::new(); 7];
@@ -225,6 +232,7 @@ pub fn evaluate_with(
                     rgb: &a.images.rgb,
                 },
                 depth: Some(&a.images.depth),
+                intrinsics: Some(scene.seq.intrinsics),
             };
             let dets = detector
                 .detect_batch(&[input])?
@@ -237,16 +245,23 @@ pub fn evaluate_with(
                 n_gt[g.class.index()] += 1;
                 if g.visible_fraction >= cfg.min_visible_fraction {
                     rec_n += 1;
-                    let ious = dets
-                        .iter()
-                        .map(|d| (d.class == g.class, nn_ops::boxes::iou(&d.bbox_2d, &g.bbox)));
                     let (mut same, mut any) = (false, false);
-                    for (c, v) in ious {
-                        if v >= 0.5 {
+                    let mut best: Option<&Detection> = None;
+                    for d in &dets {
+                        if nn_ops::boxes::iou(&d.bbox_2d, &g.bbox) >= 0.5 {
                             any = true;
-                            same |= c;
+                            same |= d.class == g.class;
+                            if best.is_none_or(|b| d.score > b.score) {
+                                best = Some(d);
+                            }
                         }
                     }
+                    let col = if same {
+                        g.class.index()
+                    } else {
+                        best.map_or(7, |d| d.class.index())
+                    };
+                    m.recall_confusion[g.class.index()][col] += 1;
                     rec_hit += usize::from(same);
                     rec_any += usize::from(any);
                 }

@@ -391,13 +391,22 @@ pub struct RawDetection {
     pub embedding: Vec<f32>,
 }
 
+/// What [`infer`] calls on every RoI: `(image, box, probs, embedding)`.
+pub type RoiHook<'a> = dyn FnMut(usize, &Box4, &mut [f32], &[f32]) -> Result<()> + 'a;
+
 /// Inference on a batch `(N, C, H, W)`: per image, the detections by
 /// descending score.
+///
+/// `rescore(image, box, probs, embedding)` sees every RoI's decoded,
+/// clipped box, its class probabilities ([`NUM_CLASSES`] + 1, background
+/// first) and its box-head embedding before the score threshold, and may
+/// change the probabilities.
 pub fn infer(
     net: &DetectorNet,
     cfg: &Config,
     images: &Tensor,
     opts: &DetectOptions,
+    rescore: &mut RoiHook<'_>,
 ) -> Result<Vec<Vec<RawDetection>>> {
     let dev = images.device().clone();
     let (n, _, h, w) = images.dims4()?;
@@ -426,9 +435,10 @@ pub fn infer(
     }
     let rois = rois_tensor(&rows, &dev)?;
     let (logits, deltas, emb) = net.box_head.forward(&net.pool(&feats, &rois, 7)?)?;
-    let probs = softmax_last(&logits)?
+    let mut probs = softmax_last(&logits)?
         .to_dtype(DType::F32)?
         .to_vec2::<f32>()?;
+    let embs = emb.to_dtype(DType::F32)?.to_vec2::<f32>()?;
     let props: Vec<Box4> = rows.iter().map(|r| r.1).collect();
     let boxes = nn_ops::boxes::boxes_from_tensor(&nn_ops::decode_boxes(
         &deltas,
@@ -450,6 +460,7 @@ pub fn infer(
             if b[2] - b[0] < 1.0 || b[3] - b[1] < 1.0 {
                 continue;
             }
+            rescore(i, &b, &mut probs[r], &embs[r])?;
             for c in 0..NUM_CLASSES {
                 let s = probs[r][c + 1];
                 if s > opts.score_threshold {
@@ -476,11 +487,6 @@ pub fn infer(
     let nocs = heads.nocs.flatten_from(1)?.to_vec2::<f32>()?;
     let shift = f64::from(cfg.roi.voxel_logit_shift);
     let vox = candle_nn::ops::sigmoid(&(&heads.voxel_logits - shift)?)?.to_vec2::<f32>()?;
-    let fidx = idx_tensor(&finals.iter().map(|f| f.0).collect::<Vec<_>>(), &dev)?;
-    let embs = emb
-        .index_select(&fidx, 0)?
-        .to_dtype(DType::F32)?
-        .to_vec2::<f32>()?;
     for (j, f) in finals.iter().enumerate() {
         out[rows[f.0].0].push(RawDetection {
             class: f.1,
@@ -489,7 +495,7 @@ pub fn infer(
             mask28: masks[j].clone(),
             nocs28: nocs[j].clone(),
             voxels: vox[j].clone(),
-            embedding: embs[j].clone(),
+            embedding: embs[f.0].clone(),
         });
     }
     Ok(out)

@@ -25,6 +25,7 @@ pub mod forward;
 pub mod losses;
 pub mod model;
 pub mod prior;
+pub mod rescore;
 pub mod rpn;
 pub mod train;
 pub mod voxel_stage;
@@ -34,8 +35,9 @@ pub use config::{
 };
 pub use detector::{
     default_model_dir, evaluation_only_gt_iou_filter, save_varmap_atomic, seeded_init, Detector,
-    FrameDetections, FrameInput, Image, CONFIG_FILE, VOXEL_HEAD_PREFIX, WEIGHTS_FILE,
+    FrameDetections, FrameInput, Image, RoiScores, CONFIG_FILE, VOXEL_HEAD_PREFIX, WEIGHTS_FILE,
 };
 pub use error::{Error, Result};
 pub use forward::{DetectOptions, LossValues};
 pub use prior::{ShapePrior, PRIOR_FILE};
+pub use rescore::{ClassRescorer, RESCORER_FILE};

@@ -327,7 +327,8 @@ impl Trainer {
     /// A new run (or, with `resume` and a checkpoint in `out`, the saved one:
     /// its model config and training config win over the arguments). With
     /// `cfg.init` the run starts from that model, whose config replaces
-    /// `model_cfg`.
+    /// `model_cfg`, less its class rescorer (fitted on the box head that
+    /// training changes).
     pub fn new(
         data: &Path,
         model_cfg: Config,
@@ -366,7 +367,13 @@ impl Trainer {
                 finished: false,
             };
             let detector = match &cfg.init {
-                Some(init) => Detector::load(init, device)?,
+                Some(init) => {
+                    // The class rescorer corrects the box head it was
+                    // fitted on; training changes that head.
+                    let mut d = Detector::load(init, device)?;
+                    d.set_rescorer(None);
+                    d
+                }
                 None => Detector::new(model_cfg, cfg.seed, device)?,
             };
             (detector, state, cfg)

@@ -89,6 +89,7 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
                 rgb: &a.images.rgb,
             },
             depth: Some(&a.images.depth),
+            intrinsics: None,
         })
         .collect();
     let out = det.detect_batch(&inputs)?;

@@ -157,3 +157,88 @@ fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
     assert_eq!(std::fs::read_dir(fresh.path())?.count(), 0);
     Ok(())
 }
+
+#[test]
+fn class_rescorer_is_applied_saved_and_needs_depth() -> anyhow::Result<()> {
+    use detector::rescore::{ClassRescorer, FEATURES, OUTPUTS};
+    use detector::FrameInput;
+    let dev = Device::Cpu;
+    let a = crate::common::synthetic_frame();
+    let intrinsics = motfront::Intrinsics {
+        fx: 60.0,
+        fy: 60.0,
+        cx: 32.0,
+        cy: 24.0,
+        width: 64,
+        height: 48,
+    };
+    let mut det = Detector::new(Config::tiny(), 5, &dev)?;
+    let run = |det: &Detector,
+               depth: bool,
+               intrinsics: Option<motfront::Intrinsics>|
+     -> detector::Result<Vec<motfront::Detection>> {
+        let input = FrameInput {
+            frame: 0,
+            image: Image {
+                width: 64,
+                height: 48,
+                rgb: &a.images.rgb,
+            },
+            depth: depth.then_some(&a.images.depth[..]),
+            intrinsics,
+        };
+        Ok(det
+            .detect_batch(&[input])?
+            .pop()
+            .map(|f| f.detections)
+            .unwrap_or_default())
+    };
+    // The untrained box head is close to uniform: nothing passes ν = 0.35.
+    assert!(run(&det, true, None)?.is_empty());
+    // A rescorer whose last bias favours the sofa turns RoIs into sofas.
+    let hidden = 4;
+    let mut b2 = vec![0.0; OUTPUTS];
+    b2[1 + motfront::Class::Sofa.index()] = 20.0;
+    let r = ClassRescorer {
+        intrinsics,
+        hidden,
+        embedding: 0,
+        mean: vec![0.0; FEATURES],
+        std: vec![1.0; FEATURES],
+        w1: vec![0.01; hidden * FEATURES],
+        b1: vec![0.0; hidden],
+        w2: vec![0.0; OUTPUTS * hidden],
+        b2,
+    };
+    det.set_rescorer(Some(r.clone()));
+    let sofas = run(&det, true, None)?;
+    assert!(!sofas.is_empty());
+    assert!(sofas
+        .iter()
+        .all(|d| d.class == motfront::Class::Sofa && d.score > 0.99));
+    assert_eq!(run(&det, true, Some(intrinsics))?, sofas);
+    // Saved and loaded with the model, giving the same detections.
+    let dir = tempfile::tempdir()?;
+    det.save(dir.path())?;
+    let back = Detector::load(dir.path(), &dev)?;
+    assert_eq!(back.rescorer(), Some(&r));
+    assert_eq!(run(&back, true, None)?, sofas);
+    // Depth is required; a camera of another size must be given.
+    let err = run(&det, false, None).unwrap_err().to_string();
+    assert!(err.contains("frames[0].depth"), "{err}");
+    let mut other = r.clone();
+    other.intrinsics.width = 320;
+    det.set_rescorer(Some(other));
+    let err = run(&det, true, None).unwrap_err().to_string();
+    assert!(err.contains("intrinsics"), "{err}");
+    assert!(run(&det, true, Some(intrinsics)).is_ok());
+    // Saving a model without a rescorer removes the old file.
+    det.set_rescorer(None);
+    det.save(dir.path())?;
+    assert!(!dir.path().join(detector::RESCORER_FILE).exists());
+    // A corrupt rescorer file is an error naming it.
+    std::fs::write(dir.path().join(detector::RESCORER_FILE), b"{")?;
+    let err = load_error(dir.path());
+    assert!(err.contains(detector::RESCORER_FILE), "{err}");
+    Ok(())
+}

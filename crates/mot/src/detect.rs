@@ -100,6 +100,7 @@ pub fn detect_scene(
                     rgb,
                 },
                 depth: Some(depth),
+                intrinsics: Some(seq.intrinsics),
             })
             .collect();
         let results = det

@@ -13,6 +13,7 @@ mod inspect;
 mod track;
 mod train;
 mod train_detector;
+mod train_rescorer;
 mod train_voxel;
 
 /// 3D multi-object tracking of indoor RGB-D sequences.

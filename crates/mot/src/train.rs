@@ -28,6 +28,8 @@ pub enum What {
     Detector(crate::train_detector::DetectorArgs),
     /// Retrain a trained detector's voxel head alone, on frozen RoI features of a dataset's train split.
     VoxelHead(crate::train_voxel::VoxelHeadArgs),
+    /// Fit a trained detector's class rescorer (depth geometry) on scenes it never trained on.
+    Rescorer(crate::train_rescorer::RescorerArgs),
 }
 
 /// Arguments of `mot train tracker`.
@@ -74,6 +76,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         What::Tracker(t) => run_tracker(t),
         What::Detector(d) => crate::train_detector::run(d),
         What::VoxelHead(v) => crate::train_voxel::run(v),
+        What::Rescorer(r) => crate::train_rescorer::run(r),
     }
 }
 

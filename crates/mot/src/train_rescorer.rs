@@ -1,0 +1,227 @@
+//! `mot train rescorer`: fits a trained detector's class rescorer (the
+//! depth-geometry correction of its box head's class scores) on RoIs of
+//! scenes the detector never trained on.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use detector::data::split_dirs;
+use detector::rescore::{collect, train, RescoreTrainConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::train_detector::log_line;
+
+/// Report file written next to the model.
+pub const REPORT_FILE: &str = "class_rescorer_report.json";
+
+/// Arguments of `mot train rescorer`.
+#[derive(Debug, clap::Args)]
+pub struct RescorerArgs {
+    /// Dataset roots (with `dataset.json`) of scenes the detector never
+    /// trained on: freshly generated seeds. Repeat or separate by commas.
+    #[arg(long, required = true, value_delimiter = ',')]
+    pub data: Vec<PathBuf>,
+    /// The trained detector [default: the shipped model].
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Output model folder: the detector with its new rescorer, and a report.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Dataset splits to collect RoIs from.
+    #[arg(long, value_delimiter = ',', default_values_t = ["train".to_string(), "val".to_string(), "test".to_string()])]
+    pub splits: Vec<String>,
+    /// Use every N-th frame of each scene.
+    #[arg(long, default_value_t = 2)]
+    pub frame_stride: usize,
+    /// Use at most this many scenes.
+    #[arg(long)]
+    pub max_scenes: Option<usize>,
+    /// Also feed the box head's RoI embedding to the rescorer (a second
+    /// classifier on the detector's features, fitted on fresh scenes).
+    #[arg(long)]
+    pub embedding: bool,
+    /// Hidden width of the rescorer's MLP.
+    #[arg(long, default_value_t = 64)]
+    pub hidden: usize,
+    /// Epochs over the collected RoIs.
+    #[arg(long, default_value_t = 30)]
+    pub epochs: usize,
+    /// RoIs per step.
+    #[arg(long, default_value_t = 512)]
+    pub batch: usize,
+    /// AdamW learning rate.
+    #[arg(long, default_value_t = 2e-3)]
+    pub lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 1e-3)]
+    pub weight_decay: f64,
+    /// Every 1/F-th scene validates and picks the epoch.
+    #[arg(long, default_value_t = 0.2)]
+    pub val_fraction: f64,
+    /// Seed of the weights and the batch order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Runs `mot train rescorer`.
+pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
+    let init = match &a.init {
+        Some(p) => p.clone(),
+        None => detector::default_model_dir()
+            .context("no --init given and the shipped detector model was not found")?,
+    };
+    let dev = candle_core::Device::Cpu;
+    let mut det = detector::Detector::load(&init, &dev)
+        .with_context(|| format!("loading the detector {}", init.display()))?;
+    let mut dirs = Vec::new();
+    for root in &a.data {
+        for s in &a.splits {
+            dirs.extend(
+                split_dirs(root, s).with_context(|| format!("{}: split {s:?}", root.display()))?,
+            );
+        }
+    }
+    if let Some(n) = a.max_scenes {
+        dirs.truncate(n);
+    }
+    if dirs.is_empty() {
+        anyhow::bail!("{:?}: the splits {:?} hold no scenes", a.data, a.splits);
+    }
+    let cfg = RescoreTrainConfig {
+        hidden: a.hidden,
+        epochs: a.epochs,
+        batch_size: a.batch,
+        lr: a.lr,
+        weight_decay: a.weight_decay,
+        val_fraction: a.val_fraction,
+        seed: a.seed,
+    };
+    let style = ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
+        .context("progress template")?;
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    bar.set_style(style);
+    let stride = a.frame_stride.max(1);
+    let mut total = 0usize;
+    for d in &dirs {
+        let seq = motfront::io::SceneDir::new(d)
+            .read_sequence()
+            .with_context(|| format!("{}", d.display()))?;
+        total += seq.num_frames.div_ceil(stride);
+    }
+    bar.set_length(total as u64);
+    bar.set_message("collecting RoIs");
+    let t0 = Instant::now();
+    let samples = collect(&det, &dirs, stride, 30, a.embedding, &mut |n| {
+        bar.set_position(n as u64)
+    })
+    .with_context(|| format!("collecting RoIs from {:?}", a.data))?;
+    let collect_s = t0.elapsed().as_secs_f64();
+    log_line(
+        &bar,
+        format!(
+            "{} RoIs ({} foreground) from {} frames of {} scenes in {collect_s:.0} s",
+            samples.len(),
+            samples.y.iter().filter(|&&y| y > 0).count(),
+            total,
+            dirs.len()
+        ),
+    );
+    bar.set_length(a.epochs as u64);
+    bar.set_position(0);
+    bar.set_message("training");
+    let t1 = Instant::now();
+    let (r, report) = train(&samples, &cfg, &mut |e, s| {
+        bar.set_position(e as u64);
+        log_line(
+            &bar,
+            format!(
+                "epoch {e} val loss {:.4} foreground accuracy {:.4} accuracy {:.4}",
+                s.loss, s.fg_accuracy, s.accuracy
+            ),
+        );
+    })
+    .context("training the rescorer")?;
+    bar.finish_and_clear();
+    let train_s = t1.elapsed().as_secs_f64();
+    det.set_rescorer(Some(r));
+    det.save(&a.out)
+        .with_context(|| format!("saving the model into {}", a.out.display()))?;
+    let json = serde_json::json!({
+        "init": init,
+        "data": a.data,
+        "scenes": dirs.len(),
+        "config": cfg,
+        "collect_s": collect_s,
+        "train_s": train_s,
+        "report": report,
+    });
+    motfront::io::write_atomic(&a.out.join(REPORT_FILE), &serde_json::to_vec_pretty(&json)?)?;
+    let best = report.epochs[report.best_epoch - 1];
+    eprintln!(
+        "box head alone: val loss {:.4}, foreground accuracy {:.4}; rescored (epoch {}): {:.4}, {:.4} -> {}",
+        report.before.loss,
+        report.before.fg_accuracy,
+        report.best_epoch,
+        best.loss,
+        best.fg_accuracy,
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[test]
+    fn fits_a_rescorer_for_a_tiny_detector() -> anyhow::Result<()> {
+        let data = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(data.path(), 5, 2)?;
+        let init = tempfile::tempdir()?;
+        detector::Detector::new(detector::Config::tiny(), 0, &candle_core::Device::Cpu)?
+            .save(init.path())?;
+        let out = tempfile::tempdir()?;
+        let path = |p: &tempfile::TempDir| p.path().to_str().unwrap_or_default().to_string();
+        let args = [
+            "mot",
+            "train",
+            "rescorer",
+            "--data",
+            &path(&data),
+            "--init",
+            &path(&init),
+            "--out",
+            &path(&out),
+            "--epochs",
+            "2",
+            "--frame-stride",
+            "1",
+            "--val-fraction",
+            "0.5",
+            "--hidden",
+            "8",
+            "--embedding",
+            "--quiet",
+        ];
+        let code = crate::run(crate::Cli::try_parse_from(args)?)?;
+        assert_eq!(code, std::process::ExitCode::SUCCESS);
+        let det = detector::Detector::load(out.path(), &candle_core::Device::Cpu)?;
+        let r = det.rescorer().expect("a rescorer");
+        assert_eq!((r.hidden, r.embedding), (8, det.config().roi.box_hidden));
+        assert!(out.path().join(super::REPORT_FILE).is_file());
+        let mut bad = args.to_vec();
+        bad[6] = "/nonexistent/model";
+        let err = crate::run(crate::Cli::try_parse_from(bad)?).expect_err("missing model");
+        assert!(format!("{err:#}").contains("/nonexistent/model"), "{err:#}");
+        Ok(())
+    }
+}
