@@ -330,6 +330,130 @@ impl Samples {
     pub fn is_empty(&self) -> bool {
         self.y.is_empty()
     }
+
+    /// Writes the samples and `key` (what they were collected from, see
+    /// [`collection_key`]) as safetensors, through a temporary file and a
+    /// rename.
+    pub fn save(&self, path: &Path, key: &str) -> Result<()> {
+        let dev = Device::Cpu;
+        let intr = self
+            .intrinsics
+            .ok_or_else(|| Error::input("samples", "nothing collected"))?;
+        let i = [intr.fx, intr.fy, intr.cx, intr.cy];
+        let map = std::collections::HashMap::from([
+            (
+                "x".to_string(),
+                Tensor::from_slice(&self.x, (self.len(), self.width()), &dev)?,
+            ),
+            (
+                "y".to_string(),
+                Tensor::from_slice(&self.y, self.len(), &dev)?,
+            ),
+            (
+                "scene".to_string(),
+                Tensor::from_slice(&self.scene, self.len(), &dev)?,
+            ),
+            ("intrinsics".to_string(), Tensor::from_slice(&i, 4, &dev)?),
+            (
+                "size".to_string(),
+                Tensor::from_slice(&[intr.width, intr.height], 2, &dev)?,
+            ),
+            (
+                "key".to_string(),
+                Tensor::from_slice(key.as_bytes(), key.len(), &dev)?,
+            ),
+        ]);
+        let tmp = path.with_extension("tmp");
+        candle_core::safetensors::save(&map, &tmp)?;
+        std::fs::rename(&tmp, path).map_err(|source| Error::Io {
+            path: path.into(),
+            source,
+        })
+    }
+
+    /// Reads samples written by [`Samples::save`] and their key.
+    pub fn load(path: &Path) -> Result<(Self, String)> {
+        let bad = |message: String| Error::Model {
+            path: path.into(),
+            message,
+        };
+        let map = candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let get = |name: &str| {
+            map.get(name)
+                .ok_or_else(|| bad(format!("no tensor `{name}`")))
+        };
+        let x = get("x")?;
+        let (n, width) = x.dims2().map_err(|e| bad(format!("x: {e}")))?;
+        if width < FEATURES || width - FEATURES > MAX_EMBEDDING {
+            return Err(bad(format!("x has {width} columns")));
+        }
+        let vec1 = |name: &str| -> Result<Vec<u32>> {
+            get(name)?
+                .to_vec1::<u32>()
+                .map_err(|e| bad(format!("{name}: {e}")))
+        };
+        let (y, scene, size) = (vec1("y")?, vec1("scene")?, vec1("size")?);
+        let i = get("intrinsics")?
+            .to_vec1::<f64>()
+            .map_err(|e| bad(format!("intrinsics: {e}")))?;
+        if y.len() != n || scene.len() != n || i.len() != 4 || size.len() != 2 {
+            return Err(bad("tensor lengths disagree".into()));
+        }
+        if let Some(&l) = y.iter().find(|&&l| l as usize >= OUTPUTS) {
+            return Err(bad(format!("label {l} out of range")));
+        }
+        let key = get("key")?
+            .to_vec1::<u8>()
+            .map_err(|e| bad(format!("key: {e}")))?;
+        let s = Self {
+            embedding: width - FEATURES,
+            x: x.flatten_all()?.to_vec1()?,
+            y,
+            scene,
+            intrinsics: Some(Intrinsics {
+                fx: i[0],
+                fy: i[1],
+                cx: i[2],
+                cy: i[3],
+                width: size[0],
+                height: size[1],
+            }),
+        };
+        Ok((s, String::from_utf8_lossy(&key).into_owned()))
+    }
+}
+
+/// What a collection depends on, as one line: the detector's weights and
+/// config (FNV-1a hashes of the files in `model_dir`), the scene folders
+/// and the settings.
+pub fn collection_key(
+    model_dir: &Path,
+    dirs: &[PathBuf],
+    frame_stride: usize,
+    min_gt_pixels: usize,
+    embedding: bool,
+) -> Result<String> {
+    let hash = |name: &str| -> Result<u64> {
+        let p = model_dir.join(name);
+        let bytes = std::fs::read(&p).map_err(|source| Error::Io { path: p, source })?;
+        Ok(bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        }))
+    };
+    let mut scenes = 0xcbf2_9ce4_8422_2325u64;
+    for d in dirs {
+        for b in d.to_string_lossy().bytes().chain([0]) {
+            scenes = (scenes ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    Ok(format!(
+        "weights {:016x} config {:016x} scenes {} ({scenes:016x}) stride {frame_stride} \
+         min_gt_pixels {min_gt_pixels} embedding {embedding}",
+        hash(crate::WEIGHTS_FILE)?,
+        hash(crate::CONFIG_FILE)?,
+        dirs.len()
+    ))
 }
 
 /// Runs `detector`'s RPN and box head (not its rescorer, nor the mask
@@ -849,6 +973,21 @@ mod tests {
         // apply() agrees with the validation scores computed in training.
         let va: Vec<usize> = (0..s.len()).filter(|&i| s.scene[i] % 5 == 4).collect();
         assert_eq!(score(&r, &s, &va, false), best);
+    }
+
+    #[test]
+    fn samples_round_trip_through_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rois.safetensors");
+        let mut s = synthetic(30);
+        s.embedding = 2;
+        s.x = (0..30 * s.width()).map(|i| i as f32 * 0.5).collect();
+        s.save(&path, "key 1").unwrap();
+        let (back, key) = Samples::load(&path).unwrap();
+        assert_eq!((back, key.as_str()), (s, "key 1"));
+        std::fs::write(&path, b"junk").unwrap();
+        let e = Samples::load(&path).unwrap_err().to_string();
+        assert!(e.contains("rois.safetensors"), "{e}");
     }
 
     #[test]

@@ -8,10 +8,14 @@ use std::time::Instant;
 
 use anyhow::Context;
 use detector::data::split_dirs;
-use detector::rescore::{collect, train, RescoreTrainConfig};
+use detector::rescore::{collect, collection_key, train, RescoreTrainConfig, Samples};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::train_detector::log_line;
+
+/// Ground truth needs this many visible pixels to label a RoI (as in
+/// validation).
+const MIN_GT_PIXELS: usize = 30;
 
 /// Report file written next to the model.
 pub const REPORT_FILE: &str = "class_rescorer_report.json";
@@ -42,6 +46,12 @@ pub struct RescorerArgs {
     /// classifier on the detector's features, fitted on fresh scenes).
     #[arg(long)]
     pub embedding: bool,
+    /// Keep the collected RoIs in this file (safetensors, about 1 kB per
+    /// RoI with `--embedding`) and reuse them on the next run with the
+    /// same detector, scenes and collection flags; another detector or
+    /// other scenes is an error.
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
     /// Hidden width of the rescorer's MLP.
     #[arg(long, default_value_t = 64)]
     pub hidden: usize,
@@ -120,10 +130,35 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
     bar.set_length(total as u64);
     bar.set_message("collecting RoIs");
     let t0 = Instant::now();
-    let samples = collect(&det, &dirs, stride, 30, a.embedding, &mut |n| {
-        bar.set_position(n as u64)
-    })
-    .with_context(|| format!("collecting RoIs from {:?}", a.data))?;
+    let key = collection_key(&init, &dirs, stride, MIN_GT_PIXELS, a.embedding)?;
+    let cached = match &a.cache {
+        Some(p) if p.is_file() => {
+            let (s, k) = Samples::load(p)?;
+            if k != key {
+                anyhow::bail!(
+                    "{}: collected from {k}, not {key}; delete it or pass another --cache",
+                    p.display()
+                );
+            }
+            log_line(&bar, format!("RoIs read from {}", p.display()));
+            Some(s)
+        }
+        _ => None,
+    };
+    let samples = match cached {
+        Some(s) => s,
+        None => {
+            let s = collect(&det, &dirs, stride, MIN_GT_PIXELS, a.embedding, &mut |n| {
+                bar.set_position(n as u64)
+            })
+            .with_context(|| format!("collecting RoIs from {:?}", a.data))?;
+            if let Some(p) = &a.cache {
+                s.save(p, &key)
+                    .with_context(|| format!("writing the RoI cache {}", p.display()))?;
+            }
+            s
+        }
+    };
     let collect_s = t0.elapsed().as_secs_f64();
     log_line(
         &bar,
@@ -191,6 +226,7 @@ mod tests {
             .save(init.path())?;
         let out = tempfile::tempdir()?;
         let path = |p: &tempfile::TempDir| p.path().to_str().unwrap_or_default().to_string();
+        let cache = format!("{}/rois.safetensors", path(&out));
         let args = [
             "mot",
             "train",
@@ -210,6 +246,8 @@ mod tests {
             "--hidden",
             "8",
             "--embedding",
+            "--cache",
+            &cache,
             "--quiet",
         ];
         let code = crate::run(crate::Cli::try_parse_from(args)?)?;
@@ -218,6 +256,16 @@ mod tests {
         let r = det.rescorer().expect("a rescorer");
         assert_eq!((r.hidden, r.embedding), (8, det.config().roi.box_hidden));
         assert!(out.path().join(super::REPORT_FILE).is_file());
+        // A second run reads the cache and gives the same rescorer.
+        assert!(std::path::Path::new(&cache).is_file());
+        crate::run(crate::Cli::try_parse_from(args)?)?;
+        let again = detector::Detector::load(out.path(), &candle_core::Device::Cpu)?;
+        assert_eq!(again.rescorer(), det.rescorer());
+        // Another detector does not match the cache.
+        detector::Detector::new(detector::Config::tiny(), 1, &candle_core::Device::Cpu)?
+            .save(init.path())?;
+        let err = crate::run(crate::Cli::try_parse_from(args)?).expect_err("stale cache");
+        assert!(format!("{err:#}").contains("--cache"), "{err:#}");
         let mut bad = args.to_vec();
         bad[6] = "/nonexistent/model";
         let err = crate::run(crate::Cli::try_parse_from(bad)?).expect_err("missing model");
