@@ -1,7 +1,7 @@
 //! Evaluates a model folder on every scene of a dataset (e.g. one generated
 //! with a seed never used for training) and prints the metrics as JSON.
 //!
-//! `cargo run --release -p detector --example evaluate -- MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SCORE_THRESHOLD]`
+//! `cargo run --release -p detector --example evaluate -- MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SCORE_THRESHOLD] [CROSS_CLASS_NMS_IOU]`
 //!
 //! The score threshold defaults to the detector's ν = 0.35; a lower one is a
 //! diagnostic of an under-trained model, not the shipped behaviour.
@@ -16,7 +16,8 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let (Some(model), Some(data)) = (args.get(1), args.get(2)) else {
         anyhow::bail!(
-            "usage: evaluate MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SCORE_THRESHOLD]"
+            "usage: evaluate MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SCORE_THRESHOLD] \
+             [CROSS_CLASS_NMS_IOU]"
         );
     };
     let max_frames = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(200);
@@ -25,7 +26,13 @@ fn main() -> anyhow::Result<()> {
     if let Some(t) = args.get(5) {
         det.options.score_threshold = t.parse()?;
     }
-    eprintln!("score threshold {}", det.options.score_threshold);
+    if let Some(t) = args.get(6) {
+        det.options.cross_class_nms_iou = t.parse()?;
+    }
+    eprintln!(
+        "score threshold {}, cross-class NMS IoU {}",
+        det.options.score_threshold, det.options.cross_class_nms_iou
+    );
     let idx = motfront::io::read_dataset_index(&PathBuf::from(data))?;
     let dirs: Vec<PathBuf> = idx
         .scenes

@@ -355,6 +355,11 @@ pub struct DetectOptions {
     pub score_threshold: f32,
     /// Per-class NMS IoU. Default 0.5.
     pub nms_iou: f32,
+    /// After the per-class NMS, a detection overlapping a higher-scoring
+    /// one of another class above this IoU is dropped too (one class per
+    /// object, e.g. for tracking); 1 (default) keeps Mask R-CNN's per-class
+    /// behaviour.
+    pub cross_class_nms_iou: f32,
     /// At most this many detections per frame. Default 20.
     pub max_detections: usize,
     /// Mask probability threshold. Default 0.5.
@@ -366,6 +371,7 @@ impl Default for DetectOptions {
         Self {
             score_threshold: 0.35,
             nms_iou: 0.5,
+            cross_class_nms_iou: 1.0,
             max_detections: 20,
             mask_threshold: 0.5,
         }
@@ -471,7 +477,15 @@ pub fn infer(
                 }
             }
         }
-        let keep = nn_ops::batched_nms(&cb, &cs, &cc, opts.nms_iou)?;
+        let mut keep = nn_ops::batched_nms(&cb, &cs, &cc, opts.nms_iou)?;
+        if opts.cross_class_nms_iou < 1.0 {
+            let kb: Vec<Box4> = keep.iter().map(|&k| cb[k]).collect();
+            let ks: Vec<f32> = keep.iter().map(|&k| cs[k]).collect();
+            keep = nn_ops::nms(&kb, &ks, opts.cross_class_nms_iou)?
+                .into_iter()
+                .map(|j| keep[j])
+                .collect();
+        }
         for k in keep.into_iter().take(opts.max_detections) {
             finals.push((cr[k], cc[k], cs[k], cb[k]));
         }

@@ -137,6 +137,25 @@ pub fn roi_features(
     }
 }
 
+/// `Σ a·b` over eight independent partial sums (which the compiler turns
+/// into SIMD lanes; a single running sum cannot be reordered).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// The `q`-quantile of sorted, non-empty `v` (nearest rank); 0 when empty.
 fn pct(v: &[f32], q: f32) -> f32 {
     if v.is_empty() {
@@ -245,8 +264,7 @@ impl ClassRescorer {
         let mut hid = [0f32; MAX_HIDDEN];
         for (j, hj) in hid[..self.hidden].iter_mut().enumerate() {
             let row = &self.w1[j * n..(j + 1) * n];
-            let s: f32 = self.b1[j] + row.iter().zip(z).map(|(a, b)| a * b).sum::<f32>();
-            *hj = s.max(0.0);
+            *hj = (self.b1[j] + dot(row, z)).max(0.0);
         }
         let mut logits = [0f32; OUTPUTS];
         for (c, l) in logits.iter_mut().enumerate() {

@@ -232,6 +232,29 @@ fn class_rescorer_is_applied_saved_and_needs_depth() -> anyhow::Result<()> {
     let err = run(&det, true, None).unwrap_err().to_string();
     assert!(err.contains("intrinsics"), "{err}");
     assert!(run(&det, true, Some(intrinsics)).is_ok());
+    // Sofa and bed about equally likely: most kept boxes come twice, once
+    // per class, unless the cross-class NMS drops the lower-scoring one.
+    let mut two = r.clone();
+    two.b2[1 + motfront::Class::Bed.index()] = 20.0;
+    det.set_rescorer(Some(two));
+    det.options.max_detections = 1000;
+    let twins = |v: &[motfront::Detection]| {
+        let mut n = 0;
+        for (i, d) in v.iter().enumerate() {
+            for e in &v[i + 1..] {
+                n += usize::from(nn_ops::boxes::iou(&d.bbox_2d, &e.bbox_2d) > 0.9);
+            }
+        }
+        n
+    };
+    let both = run(&det, true, Some(intrinsics))?;
+    assert!(twins(&both) > 0);
+    det.options.cross_class_nms_iou = 0.9;
+    let one = run(&det, true, Some(intrinsics))?;
+    assert_eq!(twins(&one), 0);
+    assert!(!one.is_empty() && one.len() < both.len());
+    assert!(one.iter().all(|d| both.contains(d)));
+    det.options.cross_class_nms_iou = 1.0;
     // Saving a model without a rescorer removes the old file.
     det.set_rescorer(None);
     det.save(dir.path())?;

@@ -71,6 +71,17 @@ pub struct SourceSettings {
     /// model's, 0.35].
     #[arg(long)]
     pub detector_threshold: Option<f32>,
+    /// With `--detections model`, also suppress detections of different
+    /// classes that overlap a higher-scoring one above this box IoU
+    /// (1: per-class NMS only, as Mask R-CNN).
+    #[arg(long, default_value_t = 1.0)]
+    pub detector_cross_class_nms: f32,
+    /// With `--detections model`, keep the detector's class rescorer. Off
+    /// by default for tracking: it raises 2D recall, but its extra
+    /// detections are false positives to the class-agnostic 3D matching
+    /// (docs/results.md).
+    #[arg(long)]
+    pub detector_rescorer: bool,
 }
 
 /// Detections for tracking: ready-made per scene, or the detector run
@@ -91,6 +102,14 @@ impl DetectionArgs {
                 bail!("--detector-threshold {t}: expected a score in [0, 1]");
             }
             det.options.score_threshold = t;
+        }
+        let c = self.settings.detector_cross_class_nms;
+        if !(c > 0.0 && c <= 1.0) {
+            bail!("--detector-cross-class-nms {c}: expected a box IoU in (0, 1]");
+        }
+        det.options.cross_class_nms_iou = c;
+        if !self.settings.detector_rescorer {
+            det.set_rescorer(None);
         }
         Ok(det)
     }
@@ -376,4 +395,51 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         a.out.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        det: DetectionArgs,
+    }
+
+    #[test]
+    fn the_rescorer_is_dropped_for_tracking_unless_asked_for() -> anyhow::Result<()> {
+        use detector::rescore::{ClassRescorer, FEATURES, OUTPUTS};
+        let dir = tempfile::tempdir()?;
+        let mut det =
+            detector::Detector::new(detector::Config::tiny(), 0, &candle_core::Device::Cpu)?;
+        det.set_rescorer(Some(ClassRescorer {
+            intrinsics: motfront::Intrinsics::default(),
+            hidden: 1,
+            embedding: 0,
+            mean: vec![0.0; FEATURES],
+            std: vec![1.0; FEATURES],
+            w1: vec![0.0; FEATURES],
+            b1: vec![0.0],
+            w2: vec![0.0; OUTPUTS],
+            b2: vec![0.0; OUTPUTS],
+        }));
+        det.save(dir.path())?;
+        let path = dir.path().to_str().unwrap_or_default();
+        let base = ["x", "--detections", "model", "--detector-model", path];
+        let plain = Wrap::try_parse_from(base)?.det.detector()?;
+        assert!(plain.rescorer().is_none());
+        let kept = Wrap::try_parse_from(base.iter().chain(&["--detector-rescorer"]))?
+            .det
+            .detector()?;
+        assert!(kept.rescorer().is_some());
+        let cc = Wrap::try_parse_from(base.iter().chain(&["--detector-cross-class-nms", "0.7"]))?
+            .det
+            .detector()?;
+        assert_eq!(cc.options.cross_class_nms_iou, 0.7);
+        let bad = Wrap::try_parse_from(base.iter().chain(&["--detector-cross-class-nms", "0"]))?;
+        assert!(bad.det.detector().is_err());
+        Ok(())
+    }
 }
