@@ -368,30 +368,38 @@ impl Detector {
                 &self.device,
             )?);
         }
+        // What the rescorer reads of each frame, checked before the network runs.
+        let mut views: Vec<(&[f32], Intrinsics)> = Vec::new();
+        if let Some(r) = &self.rescorer {
+            for (i, f) in frames.iter().enumerate() {
+                let depth = f.depth.ok_or_else(|| {
+                    Error::input(
+                        format!("frames[{i}].depth"),
+                        "the class rescorer needs depth",
+                    )
+                })?;
+                let intr = match f.intrinsics {
+                    Some(k) => k,
+                    None if (r.intrinsics.width, r.intrinsics.height) == (w, h) => r.intrinsics,
+                    None => {
+                        return Err(Error::input(
+                            format!("frames[{i}].intrinsics"),
+                            format!(
+                                "missing, and the rescorer's training camera is {}×{}, not {w}×{h}",
+                                r.intrinsics.width, r.intrinsics.height
+                            ),
+                        ))
+                    }
+                };
+                views.push((depth, intr));
+            }
+        }
         let mut feat = [0f32; FEATURES];
         let mut rescore = |i: usize, b: &Box4, probs: &mut [f32], emb: &[f32]| -> Result<()> {
-            let Some(r) = &self.rescorer else {
-                return Ok(());
-            };
-            let f = &frames[i];
-            let depth = f.depth.ok_or_else(|| {
-                Error::input(
-                    format!("frames[{i}].depth"),
-                    "the class rescorer needs depth",
-                )
-            })?;
-            let intr = f.intrinsics.unwrap_or(r.intrinsics);
-            if f.intrinsics.is_none() && (intr.width, intr.height) != (w, h) {
-                return Err(Error::input(
-                    format!("frames[{i}].intrinsics"),
-                    format!(
-                        "missing, and the rescorer's training camera is {}×{}, not {w}×{h}",
-                        intr.width, intr.height
-                    ),
-                ));
+            if let (Some(r), Some((depth, intr))) = (&self.rescorer, views.get(i)) {
+                roi_features(b, depth, w, h, intr, probs, &mut feat);
+                r.apply(&feat, emb, probs);
             }
-            roi_features(b, depth, w, h, &intr, probs, &mut feat);
-            r.apply(&feat, emb, probs);
             Ok(())
         };
         let raw = infer(

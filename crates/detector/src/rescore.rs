@@ -27,12 +27,12 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::ops::log_softmax;
+use motfront::io::SceneDir;
 use motfront::Intrinsics;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::data::OpenScene;
 use crate::detector::{Detector, FrameInput, Image};
 use crate::rpn::{iou, Box4};
 use crate::{Error, Result, NUM_CLASSES};
@@ -505,8 +505,11 @@ pub fn collect(
     let mut feat = [0f32; FEATURES];
     let mut frames = 0usize;
     for (si, dir) in dirs.iter().enumerate() {
-        let scene = OpenScene::open(dir)?;
-        let intr = scene.seq.intrinsics;
+        // Only the annotations, RGB and depth: no voxel grids, instance or
+        // NOCS images.
+        let sd = SceneDir::new(dir);
+        let seq = sd.read_sequence()?;
+        let intr = seq.intrinsics;
         match s.intrinsics {
             None => s.intrinsics = Some(intr),
             Some(i) if i == intr => {}
@@ -517,9 +520,10 @@ pub fn collect(
                 ))
             }
         }
-        for f in (0..scene.seq.num_frames).step_by(frame_stride.max(1)) {
-            let images = scene.dir.read_frame(&scene.seq, f)?;
-            let gts: Vec<(Box4, usize)> = scene.seq.frames[f]
+        for f in (0..seq.num_frames).step_by(frame_stride.max(1)) {
+            let (rgb, depth) = sd.read_rgbd(&seq, f)?;
+            let (width, height) = (intr.width, intr.height);
+            let gts: Vec<(Box4, usize)> = seq.frames[f]
                 .objects
                 .iter()
                 .filter(|o| o.visible && o.visible_pixels as usize >= min_gt_pixels)
@@ -534,24 +538,16 @@ pub fn collect(
             let input = FrameInput {
                 frame: f,
                 image: Image {
-                    width: images.width,
-                    height: images.height,
-                    rgb: &images.rgb,
+                    width,
+                    height,
+                    rgb: &rgb,
                 },
-                depth: Some(&images.depth),
+                depth: Some(&depth),
                 intrinsics: Some(intr),
             };
             for roi in detector.roi_class_scores(&input)? {
                 let b = roi.bbox;
-                roi_features(
-                    &b,
-                    &images.depth,
-                    images.width,
-                    images.height,
-                    &intr,
-                    &roi.probs,
-                    &mut feat,
-                );
+                roi_features(&b, &depth, width, height, &intr, &roi.probs, &mut feat);
                 let best = gts
                     .iter()
                     .map(|(g, c)| (iou(&b, g), *c))

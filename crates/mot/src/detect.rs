@@ -20,7 +20,7 @@ use anyhow::Context;
 use detector::{Detector, FrameInput, Image};
 use graph_tracker::post::SceneViews;
 use graph_tracker::source::{DetectionSource, PrecomputedDetections, SceneData};
-use motfront::io::{read_depth_exr, read_rgb8, SceneDir};
+use motfront::io::SceneDir;
 use motfront::Detection;
 use pose::{PoseConfig, PoseInput};
 use rayon::prelude::*;
@@ -78,15 +78,8 @@ pub fn detect_scene(
         let images = chunk
             .par_iter()
             .map(|&t| -> anyhow::Result<_> {
-                let (w, h, rgb) = read_rgb8(&sd.rgb(t))?;
-                let (dw, dh, depth) = read_depth_exr(&sd.depth(t))?;
-                if (dw, dh) != (w, h) {
-                    anyhow::bail!(
-                        "{}: depth is {dw}×{dh} but the RGB image is {w}×{h}",
-                        sd.depth(t).display()
-                    );
-                }
-                Ok((w, h, rgb, depth))
+                let (rgb, depth) = sd.read_rgbd(seq, t)?;
+                Ok((seq.intrinsics.width, seq.intrinsics.height, rgb, depth))
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
         let inputs: Vec<FrameInput> = chunk

@@ -120,15 +120,6 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
     };
     bar.set_style(style);
     let stride = a.frame_stride.max(1);
-    let mut total = 0usize;
-    for d in &dirs {
-        let seq = motfront::io::SceneDir::new(d)
-            .read_sequence()
-            .with_context(|| format!("{}", d.display()))?;
-        total += seq.num_frames.div_ceil(stride);
-    }
-    bar.set_length(total as u64);
-    bar.set_message("collecting RoIs");
     let t0 = Instant::now();
     let key = collection_key(&init, &dirs, stride, MIN_GT_PIXELS, a.embedding)?;
     let cached = match &a.cache {
@@ -145,9 +136,20 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
         }
         _ => None,
     };
+    let mut source = String::from("from the cache");
     let samples = match cached {
         Some(s) => s,
         None => {
+            let mut total = 0usize;
+            for d in &dirs {
+                let seq = motfront::io::SceneDir::new(d)
+                    .read_sequence()
+                    .with_context(|| format!("{}", d.display()))?;
+                total += seq.num_frames.div_ceil(stride);
+            }
+            bar.set_length(total as u64);
+            bar.set_message("collecting RoIs");
+            source = format!("from {total} frames of {} scenes", dirs.len());
             let s = collect(&det, &dirs, stride, MIN_GT_PIXELS, a.embedding, &mut |n| {
                 bar.set_position(n as u64)
             })
@@ -163,11 +165,9 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
     log_line(
         &bar,
         format!(
-            "{} RoIs ({} foreground) from {} frames of {} scenes in {collect_s:.0} s",
+            "{} RoIs ({} foreground) {source} in {collect_s:.0} s",
             samples.len(),
             samples.y.iter().filter(|&&y| y > 0).count(),
-            total,
-            dirs.len()
         ),
     );
     bar.set_length(a.epochs as u64);

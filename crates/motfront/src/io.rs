@@ -401,23 +401,35 @@ impl SceneDir {
 
     /// Reads frame `index`, checking sizes and depth values (finite, ≥ 0).
     pub fn read_frame(&self, seq: &Sequence, index: usize) -> Result<FrameImages> {
+        let (rgb, depth) = self.read_rgbd(seq, index)?;
         let (w, h) = (seq.intrinsics.width, seq.intrinsics.height);
-        let size = |path: &Path, got: (u32, u32)| -> Result<()> {
-            if got != (w, h) {
-                return Err(Error::invalid(
-                    path,
-                    "size",
-                    format!("{}x{}, but scene.json intrinsics say {w}x{h}", got.0, got.1),
-                ));
-            }
-            Ok(())
-        };
+        let p = self.instance(index);
+        let (iw, ih, instance) = read_gray16(&p)?;
+        check_size(&p, (iw, ih), (w, h))?;
+        let p = self.nocs(index);
+        let (nw, nh, nocs) = read_rgb16(&p)?;
+        check_size(&p, (nw, nh), (w, h))?;
+        Ok(FrameImages {
+            width: w,
+            height: h,
+            rgb,
+            depth,
+            instance,
+            nocs,
+        })
+    }
+
+    /// Reads frame `index`'s RGB and depth only (what a detector needs),
+    /// with [`SceneDir::read_frame`]'s checks: the sizes match the
+    /// intrinsics and every depth is a finite, non-negative distance.
+    pub fn read_rgbd(&self, seq: &Sequence, index: usize) -> Result<(Vec<u8>, Vec<f32>)> {
+        let (w, h) = (seq.intrinsics.width, seq.intrinsics.height);
         let p = self.rgb(index);
         let (rw, rh, rgb) = read_rgb8(&p)?;
-        size(&p, (rw, rh))?;
+        check_size(&p, (rw, rh), (w, h))?;
         let p = self.depth(index);
         let (dw, dh, depth) = read_depth_exr(&p)?;
-        size(&p, (dw, dh))?;
+        check_size(&p, (dw, dh), (w, h))?;
         if let Some(i) = depth.iter().position(|d| !d.is_finite() || *d < 0.0) {
             return Err(Error::invalid(
                 &p,
@@ -429,20 +441,7 @@ impl SceneDir {
                 format!("depth {} is not a finite, non-negative distance", depth[i]),
             ));
         }
-        let p = self.instance(index);
-        let (iw, ih, instance) = read_gray16(&p)?;
-        size(&p, (iw, ih))?;
-        let p = self.nocs(index);
-        let (nw, nh, nocs) = read_rgb16(&p)?;
-        size(&p, (nw, nh))?;
-        Ok(FrameImages {
-            width: w,
-            height: h,
-            rgb,
-            depth,
-            instance,
-            nocs,
-        })
+        Ok((rgb, depth))
     }
 
     /// Writes the voxel grid of an object atomically.
@@ -454,6 +453,21 @@ impl SceneDir {
     pub fn read_voxels(&self, instance_id: u32) -> Result<VoxelGrid> {
         read_voxels_npy(&self.voxels(instance_id))
     }
+}
+
+/// An image at `path` of size `got` must have the scene's size `want`.
+fn check_size(path: &Path, got: (u32, u32), want: (u32, u32)) -> Result<()> {
+    if got != want {
+        return Err(Error::invalid(
+            path,
+            "size",
+            format!(
+                "{}x{}, but scene.json intrinsics say {}x{}",
+                got.0, got.1, want.0, want.1
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The dataset index, `dataset.json` at the dataset root.
