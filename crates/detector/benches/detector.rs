@@ -223,7 +223,7 @@ fn shape_prior(c: &mut Criterion) {
             g
         })
         .collect();
-    let prior = detector::ShapePrior::from_grids(shapes.iter().map(|g| (Class::Chair, g)));
+    let mut prior = detector::ShapePrior::from_grids(shapes.iter().map(|g| (Class::Chair, g)));
     let query: Vec<f32> = (0..32 * 32 * 32)
         .map(|_| next(1000) as f32 / 1000.0)
         .collect();
@@ -234,6 +234,26 @@ fn shape_prior(c: &mut Criterion) {
             b.iter(|| prior.prior_for(Class::Chair, black_box(&query), k, &mut out))
         });
     }
+    // Extent-guided: the regressor's features of the unshifted head, its
+    // prediction, the guided ranking and the blend (weight 1, k = 20,
+    // shift 1), as the detector runs it per detection.
+    let w: Vec<f32> = (0..7 * (detector::extents::EXTENT_FEATURES + 1) * 3)
+        .map(|_| next(1000) as f32 / 1e4)
+        .collect();
+    prior.set_extent_regressor(detector::extents::ExtentRegressor::from_parts(w, [true; 7]));
+    let mut p = query.clone();
+    g.bench_function("guided_blend_k20", |b| {
+        b.iter(|| {
+            p.copy_from_slice(&query);
+            prior.guided_blend(Class::Chair, black_box(&mut p), 1.0, 20, 0.04, 1.0)
+        })
+    });
+    g.bench_function("blend_k20", |b| {
+        b.iter(|| {
+            p.copy_from_slice(&query);
+            prior.blend(Class::Chair, black_box(&mut p), 1.0, 20)
+        })
+    });
     g.finish();
 }
 

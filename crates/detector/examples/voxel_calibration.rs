@@ -1,7 +1,8 @@
 //! Calibrates the shipped voxel probabilities on a validation split: the
 //! logit shift, the number of nearest training shapes that make up the
-//! prior grid (0 = the class mean) and the prior's weight
-//! (`detector::prior`). One detection pass, then the voxel IoU of the true
+//! prior grid (0 = the class mean), the extent weight of their ranking
+//! (when the prior has an extent regressor, `examples/voxel_extents.rs`)
+//! and the prior's weight (`detector::prior`). One detection pass, then the voxel IoU of the true
 //! positives for every triple of the grid; with `--write`, the best triple
 //! (and the prior, computed from DATA_ROOT's train split if the model has
 //! none or one without its shape library) is saved into the model folder.
@@ -53,23 +54,35 @@ fn main() -> anyhow::Result<()> {
     let shifts = [0.0f32, 0.5, 1.0, 1.5, 2.0, 2.5];
     let neighbours = [0usize, 10, 20, 40, 80, 160];
     let weights = [0.0f32, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0];
+    let alphas: &[f32] = if det
+        .voxel_prior()
+        .is_some_and(|p| p.extent_regressor().is_some())
+    {
+        &[0.0, 0.02, 0.04, 0.06]
+    } else {
+        &[0.0]
+    };
     let (grid, tps) = calibrate(
         &mut det,
         &split_dirs(&root, split)?,
         &cfg,
         &shifts,
         &neighbours,
+        alphas,
         &weights,
     )?;
     println!("voxel IoU of the {tps} true positives on {split} ({max_frames} frames):");
-    print!("shift neighbours \\ prior weight");
+    print!("shift neighbours extent \\ prior weight");
     for w in weights {
         print!(" {w:>6.1}");
     }
     println!();
     let mut best = grid[0];
     for row in grid.chunks(weights.len()) {
-        print!("{:>5.1} {:>27}", row[0].shift, row[0].neighbours);
+        print!(
+            "{:>5.1} {:>10} {:>6.2}               ",
+            row[0].shift, row[0].neighbours, row[0].extent_weight
+        );
         for p in row {
             print!(" {:>6.4}", p.iou);
             if p.iou > best.iou {
@@ -79,13 +92,15 @@ fn main() -> anyhow::Result<()> {
         println!();
     }
     println!(
-        "best: shift {:.1}, neighbours {}, prior weight {:.1} (voxel IoU {:.4} on {split})",
-        best.shift, best.neighbours, best.weight, best.iou
+        "best: shift {:.1}, neighbours {}, extent weight {:.2}, prior weight {:.1} \
+         (voxel IoU {:.4} on {split})",
+        best.shift, best.neighbours, best.extent_weight, best.weight, best.iou
     );
     if write {
         det.set_voxel_logit_shift(best.shift);
         det.set_voxel_prior_weight(best.weight)?;
         det.set_voxel_prior_neighbours(best.neighbours)?;
+        det.set_voxel_prior_extent_weight(best.extent_weight)?;
         det.save(&PathBuf::from(model))?;
         println!("saved into {model}");
     }

@@ -141,6 +141,13 @@ pub struct RoiConfig {
     /// the prior's shape library.
     #[serde(default)]
     pub voxel_prior_neighbours: usize,
+    /// Extent weight `α` of the neighbours' ranking: the score is
+    /// `IoU − α·|extents(shape) − predicted extents|₁`, the extents (in
+    /// voxels) predicted from the head's grid by the prior's extent
+    /// regressor ([`crate::extents`]). 0 = by IoU alone (default); above 0
+    /// needs the regressor. Chosen on the validation split with the rest.
+    #[serde(default)]
+    pub voxel_prior_extent_weight: f32,
 }
 
 /// Loss weights.
@@ -238,6 +245,7 @@ impl Config {
                 voxel_logit_shift: 0.0,
                 voxel_prior_weight: 0.0,
                 voxel_prior_neighbours: 0,
+                voxel_prior_extent_weight: 0.0,
             },
             loss: LossWeights::default(),
         }
@@ -351,6 +359,13 @@ impl Config {
             return Err(Error::config("roi.voxel_logit_shift", "must be finite"));
         }
         check_prior_weight(self.roi.voxel_prior_weight)?;
+        let a = self.roi.voxel_prior_extent_weight;
+        if !(a.is_finite() && a >= 0.0) {
+            return Err(Error::config(
+                "roi.voxel_prior_extent_weight",
+                format!("{a} is not a finite weight ≥ 0"),
+            ));
+        }
         if self.rpn.aspect_ratios.is_empty()
             || self
                 .rpn

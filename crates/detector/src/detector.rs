@@ -128,14 +128,30 @@ impl Detector {
                     ),
                 });
             }
+            if cfg.roi.voxel_prior_extent_weight > 0.0 && prior.extent_regressor().is_none() {
+                return Err(Error::Model {
+                    path: prior_path,
+                    message: format!(
+                        "holds no extent regressor, but {} sets \
+                         roi.voxel_prior_extent_weight = {}",
+                        CONFIG_FILE, cfg.roi.voxel_prior_extent_weight
+                    ),
+                });
+            }
             Some(prior)
-        } else if cfg.roi.voxel_prior_weight > 0.0 || cfg.roi.voxel_prior_neighbours > 0 {
+        } else if cfg.roi.voxel_prior_weight > 0.0
+            || cfg.roi.voxel_prior_neighbours > 0
+            || cfg.roi.voxel_prior_extent_weight > 0.0
+        {
             return Err(Error::Model {
                 path: prior_path,
                 message: format!(
-                    "missing, but {} sets roi.voxel_prior_weight = {} and \
-                     roi.voxel_prior_neighbours = {}",
-                    CONFIG_FILE, cfg.roi.voxel_prior_weight, cfg.roi.voxel_prior_neighbours
+                    "missing, but {} sets roi.voxel_prior_weight = {}, \
+                     roi.voxel_prior_neighbours = {} and roi.voxel_prior_extent_weight = {}",
+                    CONFIG_FILE,
+                    cfg.roi.voxel_prior_weight,
+                    cfg.roi.voxel_prior_neighbours,
+                    cfg.roi.voxel_prior_extent_weight
                 ),
             });
         } else {
@@ -178,6 +194,7 @@ impl Detector {
         cfg.roi.voxel_logit_shift = 0.0;
         cfg.roi.voxel_prior_weight = 0.0;
         cfg.roi.voxel_prior_neighbours = 0;
+        cfg.roi.voxel_prior_extent_weight = 0.0;
         let mut out = Self::new(cfg, seed, &self.device)?;
         {
             let src = self
@@ -236,6 +253,17 @@ impl Detector {
             return Err(Error::config(
                 "roi.voxel_prior_neighbours",
                 "is above 0 but the model has no shape prior with a library",
+            ));
+        }
+        if self.cfg.roi.voxel_prior_extent_weight > 0.0
+            && self
+                .prior
+                .as_ref()
+                .is_none_or(|p| p.extent_regressor().is_none())
+        {
+            return Err(Error::config(
+                "roi.voxel_prior_extent_weight",
+                "is above 0 but the model has no shape prior with an extent regressor",
             ));
         }
         match &self.prior {
@@ -312,6 +340,32 @@ impl Detector {
             ));
         }
         self.cfg.roi.voxel_prior_neighbours = k;
+        Ok(())
+    }
+
+    /// Sets the extent weight of the neighbours' ranking
+    /// ([`crate::config::RoiConfig::voxel_prior_extent_weight`]); saved
+    /// with the model. Above 0 needs a prior with its extent regressor;
+    /// negative or not finite is an error.
+    pub fn set_voxel_prior_extent_weight(&mut self, alpha: f32) -> Result<()> {
+        if !(alpha.is_finite() && alpha >= 0.0) {
+            return Err(Error::config(
+                "roi.voxel_prior_extent_weight",
+                format!("{alpha} is not a finite weight ≥ 0"),
+            ));
+        }
+        if alpha > 0.0
+            && self
+                .prior
+                .as_ref()
+                .is_none_or(|p| p.extent_regressor().is_none())
+        {
+            return Err(Error::config(
+                "roi.voxel_prior_extent_weight",
+                format!("{alpha} needs a shape prior with its extent regressor"),
+            ));
+        }
+        self.cfg.roi.voxel_prior_extent_weight = alpha;
         Ok(())
     }
 
@@ -421,11 +475,13 @@ impl Detector {
                     let mut det = to_detection(d, f.frame, w, h, self.options.mask_threshold)?;
                     if let (Some(v), Some(p)) = (det.voxels.as_mut(), &self.prior) {
                         let roi = &self.cfg.roi;
-                        p.blend(
+                        p.guided_blend(
                             det.class,
                             v,
                             roi.voxel_prior_weight,
                             roi.voxel_prior_neighbours,
+                            roi.voxel_prior_extent_weight,
+                            roi.voxel_logit_shift,
                         );
                     }
                     out.detections.push(det);

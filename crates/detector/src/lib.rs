@@ -21,6 +21,7 @@ mod error;
 
 pub mod data;
 pub mod eval;
+pub mod extents;
 pub mod forward;
 pub mod losses;
 pub mod model;

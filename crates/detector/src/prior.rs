@@ -24,6 +24,7 @@ use motfront::{Class, VoxelGrid};
 use crate::data::OpenScene;
 use crate::detector::Detector;
 use crate::eval::{evaluate_with, EvalConfig};
+use crate::extents::{extent_features, grid_extents, ExtentRegressor, EXTENT_FEATURES};
 use crate::{Error, Result};
 
 /// Prior file name in a model folder.
@@ -45,6 +46,23 @@ pub struct ShapePrior {
     /// Per class, `counts[c] × WORDS` words: every shape, in input order.
     /// Empty for priors saved before the library existed (mean only).
     library: Vec<Vec<u64>>,
+    /// Per class, the extents of each library shape (derived from
+    /// `library`, not stored).
+    extents: Vec<Vec<[u8; 3]>>,
+    /// The extent regressor of extent-guided retrieval, once fitted.
+    regressor: Option<ExtentRegressor>,
+}
+
+/// The extents of every shape of a library (per class, in order).
+fn library_extents(library: &[Vec<u64>]) -> Vec<Vec<[u8; 3]>> {
+    library
+        .iter()
+        .map(|lib| {
+            lib.chunks_exact(WORDS)
+                .map(|shape| grid_extents(|i| shape[i / 64] >> (i % 64) & 1 == 1))
+                .collect()
+        })
+        .collect()
 }
 
 /// Packs a cell-by-cell occupancy (`p ≥ 0.5`, a grid's nonzero cells)
@@ -80,7 +98,9 @@ impl ShapePrior {
         Self {
             mean,
             counts,
+            extents: library_extents(&library),
             library,
+            regressor: None,
         }
     }
 
@@ -118,9 +138,32 @@ impl ShapePrior {
     }
 
     /// Library shapes of `class` ranked by IoU with the packed query, best
-    /// first; equal IoUs keep library order.
-    fn ranking(&self, class: Class, query: &[u64]) -> Vec<u32> {
+    /// first; equal IoUs keep library order. With `guide = (extents, α)`
+    /// and `α > 0` the score is `IoU − α·|shape extents − extents|₁`.
+    fn ranking(&self, class: Class, query: &[u64], guide: Option<([f32; 3], f32)>) -> Vec<u32> {
         let lib = &self.library[class.index()];
+        if let Some((target, alpha)) = guide.filter(|g| g.1 > 0.0) {
+            let scores: Vec<f64> = lib
+                .chunks_exact(WORDS)
+                .zip(&self.extents[class.index()])
+                .map(|(shape, e)| {
+                    let (mut inter, mut union) = (0u64, 0u64);
+                    for (a, b) in shape.iter().zip(query) {
+                        inter += u64::from((a & b).count_ones());
+                        union += u64::from((a | b).count_ones());
+                    }
+                    let d: f32 = (0..3).map(|a| (f32::from(e[a]) - target[a]).abs()).sum();
+                    inter as f64 / union.max(1) as f64 - f64::from(alpha * d)
+                })
+                .collect();
+            let mut order: Vec<u32> = (0..scores.len() as u32).collect();
+            order.sort_by(|&i, &j| {
+                scores[j as usize]
+                    .total_cmp(&scores[i as usize])
+                    .then(i.cmp(&j))
+            });
+            return order;
+        }
         let scores: Vec<(u64, u64)> = lib
             .chunks_exact(WORDS)
             .map(|shape| {
@@ -169,6 +212,19 @@ impl ShapePrior {
     /// as it was, when the class has no shapes or `k > 0` and the library
     /// is missing.
     pub fn prior_for(&self, class: Class, p: &[f32], k: usize, out: &mut [f32]) -> bool {
+        self.guided_prior_for(class, p, k, None, out)
+    }
+
+    /// [`ShapePrior::prior_for`], ranking with the extent term when
+    /// `guide = (predicted extents, α)` has `α > 0`.
+    pub fn guided_prior_for(
+        &self,
+        class: Class,
+        p: &[f32],
+        k: usize,
+        guide: Option<([f32; 3], f32)>,
+        out: &mut [f32],
+    ) -> bool {
         let ranked = k > 0 && k < self.counts[class.index()] as usize;
         if ranked && !self.has_library() {
             return false;
@@ -176,7 +232,7 @@ impl ShapePrior {
         let ranking = if ranked {
             let mut query = vec![0u64; WORDS];
             pack(&mut query, p.iter().map(|&v| v >= 0.5));
-            self.ranking(class, &query)
+            self.ranking(class, &query, guide)
         } else {
             Vec::new()
         };
@@ -208,11 +264,33 @@ impl ShapePrior {
     /// Blends `p` in place with [`ShapePrior::prior_for`]:
     /// `p ← (1 − w)·p + w·prior`. `w = 0` or no prior leaves `p` as it was.
     pub fn blend(&self, class: Class, p: &mut [f32], weight: f32, k: usize) {
+        self.guided_blend(class, p, weight, k, 0.0, 0.0);
+    }
+
+    /// [`ShapePrior::blend`] with extent-guided ranking: `p` holds the
+    /// probabilities after the logit `shift`; the regressor reads the
+    /// head's own (`shift` undone) and the ranking weighs its extents by
+    /// `extent_weight` (0, or no regressor, is [`ShapePrior::blend`]).
+    pub fn guided_blend(
+        &self,
+        class: Class,
+        p: &mut [f32],
+        weight: f32,
+        k: usize,
+        extent_weight: f32,
+        shift: f32,
+    ) {
         if weight <= 0.0 {
             return;
         }
+        let guide = if extent_weight > 0.0 {
+            self.predicted_extents(class, p, shift)
+                .map(|e| (e, extent_weight))
+        } else {
+            None
+        };
         let mut prior = vec![0f32; CELLS];
-        if self.prior_for(class, p, k, &mut prior) {
+        if self.guided_prior_for(class, p, k, guide, &mut prior) {
             blend_prior(p, Some(&prior), weight);
         }
     }
@@ -244,6 +322,17 @@ impl ShapePrior {
             map.insert(
                 "library".to_string(),
                 Tensor::from_vec(bytes, (shapes, WORDS * 8), &dev)?,
+            );
+        }
+        if let Some(r) = &self.regressor {
+            let (w, fitted) = r.parts();
+            map.insert(
+                "extent_regressor".to_string(),
+                Tensor::from_vec(w.to_vec(), (CLASSES, EXTENT_FEATURES + 1, 3), &dev)?,
+            );
+            map.insert(
+                "extent_fitted".to_string(),
+                Tensor::from_vec(fitted.map(u8::from).to_vec(), CLASSES, &dev)?,
             );
         }
         let tmp = path.with_extension("safetensors.tmp");
@@ -306,11 +395,55 @@ impl ShapePrior {
                 lib.extend(words.by_ref().take(n as usize * WORDS));
             }
         }
+        let regressor = match map.get("extent_regressor") {
+            None => None,
+            Some(t) => {
+                check(
+                    "extent_regressor",
+                    t,
+                    &[CLASSES, EXTENT_FEATURES + 1, 3],
+                    DType::F32,
+                )?;
+                let w = t.flatten_all()?.to_vec1::<f32>()?;
+                if let Some(i) = w.iter().position(|v| !v.is_finite()) {
+                    return Err(bad(format!(
+                        "tensor `extent_regressor` has {} at index {i}",
+                        w[i]
+                    )));
+                }
+                let f = get("extent_fitted", &[CLASSES], DType::U8)?.to_vec1::<u8>()?;
+                let fitted = std::array::from_fn(|c| f[c] != 0);
+                ExtentRegressor::from_parts(w, fitted)
+            }
+        };
         Ok(Self {
             mean,
             counts,
+            extents: library_extents(&library),
             library,
+            regressor,
         })
+    }
+
+    /// The extent regressor, if fitted ([`fit_extents`]).
+    pub fn extent_regressor(&self) -> Option<&ExtentRegressor> {
+        self.regressor.as_ref()
+    }
+
+    /// Sets the extent regressor (saved with the prior).
+    pub fn set_extent_regressor(&mut self, regressor: Option<ExtentRegressor>) {
+        self.regressor = regressor;
+    }
+
+    /// The extents the regressor predicts for a detection of `class` from
+    /// its probabilities `p` after the logit `shift` (0 = the head's own;
+    /// the regressor reads the head's own); `None` without a regressor or
+    /// when it has no fit for the class.
+    pub fn predicted_extents(&self, class: Class, p: &[f32], shift: f32) -> Option<[f32; 3]> {
+        let r = self.regressor.as_ref()?;
+        let mut f = vec![0f32; EXTENT_FEATURES];
+        extent_features(p, shift, &mut f);
+        r.predict(class, &f)
     }
 }
 
@@ -342,35 +475,25 @@ pub struct CalibrationPoint {
     pub shift: f32,
     /// Library neighbours `k` (0 = the class mean).
     pub neighbours: usize,
+    /// Extent weight `α` of the ranking (0 = by IoU alone).
+    pub extent_weight: f32,
     /// Prior weight.
     pub weight: f32,
     /// Mean voxel IoU (probability ≥ 0.5) of the true positives.
     pub iou: f64,
 }
 
-/// Voxel IoU of the true-positive detections on `dirs` for every
-/// `(shift, neighbours, weight)` triple, from one detection pass (run with
-/// shift 0 and weight 0, then re-mapped with [`shift_probability`],
-/// [`ShapePrior::prior_for`] and [`blend_prior`]), in that nesting order.
-/// The prior grid is the predicted class's, as at inference. Also returns
-/// the number of true positives. The detector's own settings are left as
-/// they were. Neighbours other than 0 need the prior's library.
-pub fn calibrate(
+/// A true positive's class, head probabilities and object grid.
+type HeadTruePositive = (Class, Vec<f32>, std::sync::Arc<VoxelGrid>);
+
+/// The true positives of a detection pass with the head alone (shift 0,
+/// prior weight 0): class, head probabilities and the object's grid. The
+/// detector's own settings are restored afterwards.
+fn head_true_positives(
     detector: &mut Detector,
     dirs: &[PathBuf],
     cfg: &EvalConfig,
-    shifts: &[f32],
-    neighbours: &[usize],
-    weights: &[f32],
-) -> Result<(Vec<CalibrationPoint>, usize)> {
-    // Checked before the detection pass.
-    let ranked = neighbours.iter().any(|&k| k > 0);
-    if ranked && !detector.voxel_prior().is_some_and(ShapePrior::has_library) {
-        return Err(Error::config(
-            "neighbours",
-            "calibrating k > 0 needs a shape prior with its library",
-        ));
-    }
+) -> Result<Vec<HeadTruePositive>> {
     let saved = (
         detector.config().roi.voxel_logit_shift,
         detector.config().roi.voxel_prior_weight,
@@ -381,7 +504,7 @@ pub fn calibrate(
         pose: false,
         ..cfg.clone()
     };
-    let mut pairs: Vec<(Class, Vec<f32>, std::sync::Arc<VoxelGrid>)> = Vec::new();
+    let mut pairs = Vec::new();
     let run = evaluate_with(detector, dirs, &cfg, &mut |d, gt| {
         if let Some(v) = &d.voxels {
             pairs.push((d.class, v.clone(), gt));
@@ -390,41 +513,142 @@ pub fn calibrate(
     detector.set_voxel_logit_shift(saved.0);
     detector.set_voxel_prior_weight(saved.1)?;
     run?;
+    Ok(pairs)
+}
+
+/// What [`fit_extents`] fitted, with its in-sample errors.
+#[derive(Clone, Debug)]
+pub struct ExtentFit {
+    /// The regressor.
+    pub regressor: ExtentRegressor,
+    /// True positives it was fitted on.
+    pub samples: usize,
+    /// Its mean absolute error per axis (voxels) on them.
+    pub error: [f64; 3],
+    /// The same for each class's mean extents of those samples.
+    pub class_mean_error: [f64; 3],
+}
+
+/// Fits the prior's [`ExtentRegressor`] on the true positives of `dirs`
+/// (fresh scenes, not the validation or test split): the head's own
+/// probabilities against the extents of each object's grid, ridge penalty
+/// `lambda`. The detector is unchanged.
+pub fn fit_extents(
+    detector: &mut Detector,
+    dirs: &[PathBuf],
+    cfg: &EvalConfig,
+    lambda: f64,
+) -> Result<ExtentFit> {
+    let pairs = head_true_positives(detector, dirs, cfg)?;
+    let samples: Vec<(Class, Vec<f32>, [u8; 3])> = pairs
+        .iter()
+        .map(|(class, p, gt)| {
+            let mut f = vec![0f32; EXTENT_FEATURES];
+            extent_features(p, 0.0, &mut f);
+            (*class, f, grid_extents(|i| gt.data[i] != 0))
+        })
+        .collect();
+    let regressor = ExtentRegressor::fit(&samples, lambda)?;
+    let mut sum = [[0f64; 3]; CLASSES];
+    let mut count = [0usize; CLASSES];
+    for (c, _, t) in &samples {
+        count[c.index()] += 1;
+        for a in 0..3 {
+            sum[c.index()][a] += f64::from(t[a]);
+        }
+    }
+    let (mut error, mut class_mean_error) = ([0f64; 3], [0f64; 3]);
+    for (c, f, t) in &samples {
+        let e = regressor.predict(*c, f).unwrap_or([0.0; 3]);
+        for a in 0..3 {
+            let t = f64::from(t[a]);
+            error[a] += (f64::from(e[a]) - t).abs();
+            class_mean_error[a] += (sum[c.index()][a] / count[c.index()] as f64 - t).abs();
+        }
+    }
+    let n = samples.len().max(1) as f64;
+    Ok(ExtentFit {
+        regressor,
+        samples: samples.len(),
+        error: error.map(|v| v / n),
+        class_mean_error: class_mean_error.map(|v| v / n),
+    })
+}
+
+/// Voxel IoU of the true-positive detections on `dirs` for every
+/// `(shift, extent weight, neighbours, weight)` point, from one detection
+/// pass (run with shift 0 and weight 0, then re-mapped with
+/// [`shift_probability`], the prior's ranking and [`blend_prior`]), in
+/// the order shift, neighbours, extent weight, weight. The prior grid is
+/// the predicted class's, as at inference. Also returns the number of true
+/// positives. The detector's own settings are left as they were.
+/// Neighbours other than 0 need the prior's library, extent weights above
+/// 0 its extent regressor.
+pub fn calibrate(
+    detector: &mut Detector,
+    dirs: &[PathBuf],
+    cfg: &EvalConfig,
+    shifts: &[f32],
+    neighbours: &[usize],
+    extent_weights: &[f32],
+    weights: &[f32],
+) -> Result<(Vec<CalibrationPoint>, usize)> {
+    // Checked before the detection pass.
+    let ranked = neighbours.iter().any(|&k| k > 0);
+    if ranked && !detector.voxel_prior().is_some_and(ShapePrior::has_library) {
+        return Err(Error::config(
+            "neighbours",
+            "calibrating k > 0 needs a shape prior with its library",
+        ));
+    }
+    if extent_weights.iter().any(|&a| a > 0.0)
+        && detector
+            .voxel_prior()
+            .is_none_or(|p| p.extent_regressor().is_none())
+    {
+        return Err(Error::config(
+            "extent_weights",
+            "calibrating an extent weight above 0 needs a prior with its extent regressor",
+        ));
+    }
+    let pairs = head_true_positives(detector, dirs, cfg)?;
     let prior = detector.voxel_prior();
-    let nw = weights.len();
-    // Per (shift, neighbours, weight): the IoU sum and count.
-    let mut acc = vec![(0f64, 0usize); shifts.len() * neighbours.len() * nw];
+    let (nk, na, nw) = (neighbours.len(), extent_weights.len(), weights.len());
+    // Per point: the IoU sum and count.
+    let mut acc = vec![(0f64, 0usize); shifts.len() * nk * na * nw];
     let mut shifted = vec![0f32; CELLS];
     let mut q = vec![0f32; CELLS];
     let mut p = vec![0f32; CELLS];
     let mut counts = vec![0u32; CELLS];
     let mut query = vec![0u64; WORDS];
     for (class, probs, gt) in &pairs {
+        // The regressor reads the head's own probabilities.
+        let extents = prior.and_then(|pr| pr.predicted_extents(*class, probs, 0.0));
         for (si, &shift) in shifts.iter().enumerate() {
             // The shift is applied once per pair, the library ranked once
-            // per shift, and each weight blends a copy.
+            // per shift and extent weight, and each weight blends a copy.
             for (d, &s) in shifted.iter_mut().zip(probs) {
                 *d = shift_probability(s, shift);
             }
-            // Only k > 0 needs the ranking (the library is there then).
-            let ranking = match prior {
-                Some(pr) if ranked => {
-                    pack(&mut query, shifted.iter().map(|&v| v >= 0.5));
-                    pr.ranking(*class, &query)
-                }
-                _ => Vec::new(),
-            };
-            for (ki, &k) in neighbours.iter().enumerate() {
-                let has_prior = prior.is_some_and(|pr| {
-                    pr.prior_from_ranking(*class, &ranking, k, &mut counts, &mut q)
-                });
-                for (wi, &weight) in weights.iter().enumerate() {
-                    p.copy_from_slice(&shifted);
-                    blend_prior(&mut p, has_prior.then_some(q.as_slice()), weight);
-                    if let Some(iou) = voxel_iou(&p, gt) {
-                        let a = &mut acc[(si * neighbours.len() + ki) * nw + wi];
-                        a.0 += iou;
-                        a.1 += 1;
+            pack(&mut query, shifted.iter().map(|&v| v >= 0.5));
+            for (ai, &alpha) in extent_weights.iter().enumerate() {
+                // Only k > 0 needs the ranking (the library is there then).
+                let ranking = match prior {
+                    Some(pr) if ranked => pr.ranking(*class, &query, extents.map(|e| (e, alpha))),
+                    _ => Vec::new(),
+                };
+                for (ki, &k) in neighbours.iter().enumerate() {
+                    let has_prior = prior.is_some_and(|pr| {
+                        pr.prior_from_ranking(*class, &ranking, k, &mut counts, &mut q)
+                    });
+                    for (wi, &weight) in weights.iter().enumerate() {
+                        p.copy_from_slice(&shifted);
+                        blend_prior(&mut p, has_prior.then_some(q.as_slice()), weight);
+                        if let Some(iou) = voxel_iou(&p, gt) {
+                            let a = &mut acc[((si * nk + ki) * na + ai) * nw + wi];
+                            a.0 += iou;
+                            a.1 += 1;
+                        }
                     }
                 }
             }
@@ -433,14 +657,17 @@ pub fn calibrate(
     let mut out = Vec::with_capacity(acc.len());
     for (si, &shift) in shifts.iter().enumerate() {
         for (ki, &k) in neighbours.iter().enumerate() {
-            for (wi, &weight) in weights.iter().enumerate() {
-                let (sum, n) = acc[(si * neighbours.len() + ki) * nw + wi];
-                out.push(CalibrationPoint {
-                    shift,
-                    neighbours: k,
-                    weight,
-                    iou: if n > 0 { sum / n as f64 } else { f64::NAN },
-                });
+            for (ai, &extent_weight) in extent_weights.iter().enumerate() {
+                for (wi, &weight) in weights.iter().enumerate() {
+                    let (sum, n) = acc[((si * nk + ki) * na + ai) * nw + wi];
+                    out.push(CalibrationPoint {
+                        shift,
+                        neighbours: k,
+                        extent_weight,
+                        weight,
+                        iou: if n > 0 { sum / n as f64 } else { f64::NAN },
+                    });
+                }
             }
         }
     }
@@ -536,6 +763,50 @@ mod tests {
         let mut unchanged = query.clone();
         p.blend(Class::Chair, &mut unchanged, 0.0, 1);
         assert_eq!(unchanged, query);
+    }
+
+    #[test]
+    fn extent_guided_ranking_weighs_the_predicted_extents() -> Result<()> {
+        // Shapes x < 10 and x < 20; the query x < 14 has IoU 10/14 with the
+        // first and 14/20 with the second.
+        let a = grid(|i| i / 1024 < 10);
+        let b = grid(|i| i / 1024 < 20);
+        let mut p = ShapePrior::from_grids([(Class::Chair, &a), (Class::Chair, &b)]);
+        let mut query = vec![0f32; CELLS];
+        query[..14 * 1024].fill(0.7);
+        let mut out = vec![0f32; CELLS];
+        let as_f32 = |g: &VoxelGrid| g.data.iter().map(|&v| f32::from(v)).collect::<Vec<_>>();
+        assert!(p.guided_prior_for(Class::Chair, &query, 1, None, &mut out));
+        assert_eq!(out, as_f32(&a));
+        // Predicted extents 20 × 32 × 32: with α = 0.05 the second wins
+        // (0.7 against 0.714 − 0.5), with α = 0 the IoU decides alone.
+        let target = [20.0, 32.0, 32.0];
+        assert!(p.guided_prior_for(Class::Chair, &query, 1, Some((target, 0.05)), &mut out));
+        assert_eq!(out, as_f32(&b));
+        assert!(p.guided_prior_for(Class::Chair, &query, 1, Some((target, 0.0)), &mut out));
+        assert_eq!(out, as_f32(&a));
+        // Through the regressor (intercept only) and guided_blend; the
+        // regressor is saved and loaded with the prior.
+        let mut w = vec![0f32; CLASSES * (EXTENT_FEATURES + 1) * 3];
+        let c = Class::Chair.index();
+        let base = (c * (EXTENT_FEATURES + 1) + EXTENT_FEATURES) * 3;
+        w[base..base + 3].copy_from_slice(&target);
+        let mut fitted = [false; CLASSES];
+        fitted[c] = true;
+        p.set_extent_regressor(ExtentRegressor::from_parts(w, fitted));
+        assert_eq!(p.predicted_extents(Class::Chair, &query, 0.0), Some(target));
+        assert_eq!(p.predicted_extents(Class::Bed, &query, 0.0), None);
+        let mut blended = query.clone();
+        p.guided_blend(Class::Chair, &mut blended, 1.0, 1, 0.05, 1.0);
+        assert_eq!(blended, as_f32(&b));
+        let mut plain = query.clone();
+        p.guided_blend(Class::Chair, &mut plain, 1.0, 1, 0.0, 1.0);
+        assert_eq!(plain, as_f32(&a));
+        let dir = tempdir()?;
+        let path = dir.path().join(PRIOR_FILE);
+        p.save(&path)?;
+        assert_eq!(ShapePrior::load(&path)?, p);
+        Ok(())
     }
 
     #[test]

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use detector::data::OpenScene;
 use detector::eval::{evaluate, EvalConfig};
-use detector::prior::calibrate;
+use detector::prior::{calibrate, fit_extents};
 use detector::{Detector, Image, ShapePrior};
 use motfront::io::SceneDir;
 use motfront::{Class, VoxelGrid};
@@ -134,19 +134,44 @@ fn voxel_calibration_predicts_the_configured_detector() -> anyhow::Result<()> {
         pose: false,
         ..Default::default()
     };
-    let (shifts, neighbours, weights) = ([0.0, 0.5], [0, 1, 2], [0.0, 0.5, 1.0]);
-    let (grid, tps) = calibrate(&mut det, &dirs, &cfg, &shifts, &neighbours, &weights)?;
+    // An extent regressor fitted on the same frames (a test of the
+    // plumbing, not of generalisation).
+    let fit = fit_extents(&mut det, &dirs, &cfg, 10.0)?;
+    assert!(fit.samples > 0);
+    let mut prior = det.voxel_prior().expect("prior").clone();
+    prior.set_extent_regressor(Some(fit.regressor));
+    det.set_voxel_prior(Some(prior));
+    let (shifts, neighbours, alphas, weights) =
+        ([0.0, 0.5], [0, 1, 2], [0.0, 0.05], [0.0, 0.5, 1.0]);
+    let (grid, tps) = calibrate(
+        &mut det,
+        &dirs,
+        &cfg,
+        &shifts,
+        &neighbours,
+        &alphas,
+        &weights,
+    )?;
     assert!(tps > 0, "no true positive to calibrate on");
-    assert_eq!(grid.len(), shifts.len() * neighbours.len() * weights.len());
-    // Nesting order: shift, then neighbours, then weight.
     assert_eq!(
-        (grid[4].shift, grid[4].neighbours, grid[4].weight),
-        (0.0, 1, 0.5)
+        grid.len(),
+        shifts.len() * neighbours.len() * alphas.len() * weights.len()
     );
-    for p in [grid[0], grid[4], grid[8], grid[11], grid[17]] {
+    // Nesting order: shift, neighbours, extent weight, weight.
+    assert_eq!(
+        (
+            grid[7].shift,
+            grid[7].neighbours,
+            grid[7].extent_weight,
+            grid[7].weight
+        ),
+        (0.0, 1, 0.0, 0.5)
+    );
+    for p in [grid[0], grid[7], grid[11], grid[17], grid[29], grid[35]] {
         det.set_voxel_logit_shift(p.shift);
         det.set_voxel_prior_weight(p.weight)?;
         det.set_voxel_prior_neighbours(p.neighbours)?;
+        det.set_voxel_prior_extent_weight(p.extent_weight)?;
         let iou = evaluate(&det, &dirs, &cfg)?
             .voxel_iou
             .expect("true positives");

@@ -159,6 +159,65 @@ fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
 }
 
 #[test]
+fn extent_guided_priors_are_saved_and_need_the_regressor() -> anyhow::Result<()> {
+    use detector::extents::{ExtentRegressor, EXTENT_FEATURES};
+    use motfront::{Class, VoxelGrid};
+    let a = crate::common::synthetic_frame();
+    let mut det = tiny_keeping_all(5)?;
+    // Two shapes per class, x < 10 and x < 20 (extents 10 and 20 along x).
+    let shape = |n: usize| VoxelGrid {
+        data: (0..32 * 32 * 32).map(|i| u8::from(i / 1024 < n)).collect(),
+    };
+    let (narrow, wide) = (shape(10), shape(20));
+    let mut prior = detector::ShapePrior::from_grids(
+        Class::ALL.iter().flat_map(|&c| [(c, &narrow), (c, &wide)]),
+    );
+    det.set_voxel_prior(Some(prior.clone()));
+    det.set_voxel_prior_weight(1.0)?;
+    det.set_voxel_prior_neighbours(1)?;
+    // Without a regressor the extent weight cannot be set.
+    assert!(det.set_voxel_prior_extent_weight(0.5).is_err());
+    assert!(det.set_voxel_prior_extent_weight(-1.0).is_err());
+    // A regressor that predicts the wide shape's extents for every class
+    // (intercept only): with a large extent weight every detection gets
+    // the wide shape, whatever its head says.
+    let mut w = vec![0f32; 7 * (EXTENT_FEATURES + 1) * 3];
+    for c in 0..7 {
+        let b = (c * (EXTENT_FEATURES + 1) + EXTENT_FEATURES) * 3;
+        w[b..b + 3].copy_from_slice(&[20.0, 32.0, 32.0]);
+    }
+    prior.set_extent_regressor(ExtentRegressor::from_parts(w, [true; 7]));
+    det.set_voxel_prior(Some(prior));
+    det.set_voxel_prior_extent_weight(10.0)?;
+    let out = outputs(&det, &a.images.rgb)?;
+    assert!(!out.is_empty());
+    let want: Vec<f32> = wide.data.iter().map(|&v| f32::from(v)).collect();
+    for d in &out {
+        assert_eq!(d.voxels.as_ref(), Some(&want));
+    }
+    // Saved and loaded with the model.
+    let dir = tempfile::tempdir()?;
+    det.save(dir.path())?;
+    let mut back = Detector::load(dir.path(), &Device::Cpu)?;
+    back.options = det.options.clone();
+    assert_eq!(back.config().roi.voxel_prior_extent_weight, 10.0);
+    assert_eq!(back.voxel_prior(), det.voxel_prior());
+    assert_eq!(outputs(&back, &a.images.rgb)?, out);
+    // A prior file without the regressor cannot serve it: a clear error
+    // naming the file and the field.
+    let prior_file = dir.path().join(detector::PRIOR_FILE);
+    let mut map = candle_core::safetensors::load(&prior_file, &Device::Cpu)?;
+    assert!(map.remove("extent_regressor").is_some());
+    candle_core::safetensors::save(&map, &prior_file)?;
+    let err = load_error(dir.path());
+    assert!(
+        err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_extent_weight"),
+        "{err}"
+    );
+    Ok(())
+}
+
+#[test]
 fn class_rescorer_is_applied_saved_and_needs_depth() -> anyhow::Result<()> {
     use detector::rescore::{ClassRescorer, FEATURES, OUTPUTS};
     use detector::FrameInput;
