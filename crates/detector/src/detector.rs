@@ -7,6 +7,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use motfront::{Class, Detection, Intrinsics, Mask};
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 
 use crate::config::Config;
 use crate::data::input_tensor;
@@ -463,31 +464,36 @@ impl Detector {
             &self.options,
             &mut rescore,
         )?;
+        // Each detection's paste and shape-prior retrieval is independent
+        // of the others: in parallel, collected in score order.
+        let (prior, roi, mask_threshold) =
+            (&self.prior, &self.cfg.roi, self.options.mask_threshold);
         raw.into_iter()
             .zip(frames)
             .map(|(dets, f)| {
-                let mut out = FrameDetections {
-                    detections: Vec::new(),
-                    embeddings: Vec::new(),
-                };
-                for mut d in dets {
-                    let embedding = std::mem::take(&mut d.embedding);
-                    let mut det = to_detection(d, f.frame, w, h, self.options.mask_threshold)?;
-                    if let (Some(v), Some(p)) = (det.voxels.as_mut(), &self.prior) {
-                        let roi = &self.cfg.roi;
-                        p.guided_blend(
-                            det.class,
-                            v,
-                            roi.voxel_prior_weight,
-                            roi.voxel_prior_neighbours,
-                            roi.voxel_prior_extent_weight,
-                            roi.voxel_logit_shift,
-                        );
-                    }
-                    out.detections.push(det);
-                    out.embeddings.push(embedding);
-                }
-                Ok(out)
+                let pairs = dets
+                    .into_par_iter()
+                    .map(|mut d| -> Result<(Detection, Vec<f32>)> {
+                        let embedding = std::mem::take(&mut d.embedding);
+                        let mut det = to_detection(d, f.frame, w, h, mask_threshold)?;
+                        if let (Some(v), Some(p)) = (det.voxels.as_mut(), prior) {
+                            p.guided_blend(
+                                det.class,
+                                v,
+                                roi.voxel_prior_weight,
+                                roi.voxel_prior_neighbours,
+                                roi.voxel_prior_extent_weight,
+                                roi.voxel_logit_shift,
+                            );
+                        }
+                        Ok((det, embedding))
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                let (detections, embeddings) = pairs.into_iter().unzip();
+                Ok(FrameDetections {
+                    detections,
+                    embeddings,
+                })
             })
             .collect()
     }
