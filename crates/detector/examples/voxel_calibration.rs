@@ -56,7 +56,7 @@ fn main() -> anyhow::Result<()> {
     let weights = [0.0f32, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0];
     let alphas: &[f32] = if det
         .voxel_prior()
-        .is_some_and(|p| p.extent_regressor().is_some())
+        .is_some_and(ShapePrior::has_extent_regressor)
     {
         &[0.0, 0.02, 0.04, 0.06]
     } else {

@@ -359,13 +359,7 @@ impl Config {
             return Err(Error::config("roi.voxel_logit_shift", "must be finite"));
         }
         check_prior_weight(self.roi.voxel_prior_weight)?;
-        let a = self.roi.voxel_prior_extent_weight;
-        if !(a.is_finite() && a >= 0.0) {
-            return Err(Error::config(
-                "roi.voxel_prior_extent_weight",
-                format!("{a} is not a finite weight ≥ 0"),
-            ));
-        }
+        check_extent_weight(self.roi.voxel_prior_extent_weight)?;
         if self.rpn.aspect_ratios.is_empty()
             || self
                 .rpn
@@ -402,6 +396,18 @@ pub(crate) fn check_prior_weight(w: f32) -> Result<()> {
         Err(Error::config(
             "roi.voxel_prior_weight",
             format!("{w} is not in [0, 1]"),
+        ))
+    }
+}
+
+/// `roi.voxel_prior_extent_weight` must be finite and ≥ 0.
+pub(crate) fn check_extent_weight(a: f32) -> Result<()> {
+    if a.is_finite() && a >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::config(
+            "roi.voxel_prior_extent_weight",
+            format!("{a} is not a finite weight ≥ 0"),
         ))
     }
 }

@@ -129,7 +129,7 @@ impl Detector {
                     ),
                 });
             }
-            if cfg.roi.voxel_prior_extent_weight > 0.0 && prior.extent_regressor().is_none() {
+            if cfg.roi.voxel_prior_extent_weight > 0.0 && !prior.has_extent_regressor() {
                 return Err(Error::Model {
                     path: prior_path,
                     message: format!(
@@ -256,12 +256,7 @@ impl Detector {
                 "is above 0 but the model has no shape prior with a library",
             ));
         }
-        if self.cfg.roi.voxel_prior_extent_weight > 0.0
-            && self
-                .prior
-                .as_ref()
-                .is_none_or(|p| p.extent_regressor().is_none())
-        {
+        if self.cfg.roi.voxel_prior_extent_weight > 0.0 && !self.has_extent_regressor() {
             return Err(Error::config(
                 "roi.voxel_prior_extent_weight",
                 "is above 0 but the model has no shape prior with an extent regressor",
@@ -320,6 +315,13 @@ impl Detector {
         self.prior.as_ref()
     }
 
+    /// Whether the model's shape prior has its extent regressor.
+    fn has_extent_regressor(&self) -> bool {
+        self.prior
+            .as_ref()
+            .is_some_and(ShapePrior::has_extent_regressor)
+    }
+
     /// Sets the prior's weight in the voxel probabilities
     /// ([`crate::config::RoiConfig::voxel_prior_weight`]); saved with the
     /// model. Outside [0, 1] is an error.
@@ -349,18 +351,8 @@ impl Detector {
     /// with the model. Above 0 needs a prior with its extent regressor;
     /// negative or not finite is an error.
     pub fn set_voxel_prior_extent_weight(&mut self, alpha: f32) -> Result<()> {
-        if !(alpha.is_finite() && alpha >= 0.0) {
-            return Err(Error::config(
-                "roi.voxel_prior_extent_weight",
-                format!("{alpha} is not a finite weight ≥ 0"),
-            ));
-        }
-        if alpha > 0.0
-            && self
-                .prior
-                .as_ref()
-                .is_none_or(|p| p.extent_regressor().is_none())
-        {
+        crate::config::check_extent_weight(alpha)?;
+        if alpha > 0.0 && !self.has_extent_regressor() {
             return Err(Error::config(
                 "roi.voxel_prior_extent_weight",
                 format!("{alpha} needs a shape prior with its extent regressor"),

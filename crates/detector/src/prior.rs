@@ -65,6 +65,16 @@ fn library_extents(library: &[Vec<u64>]) -> Vec<Vec<[u8; 3]>> {
         .collect()
 }
 
+/// Intersection and union (at least 1) of two packed grids, in cells.
+fn overlap(shape: &[u64], query: &[u64]) -> (u64, u64) {
+    let (mut inter, mut union) = (0u64, 0u64);
+    for (a, b) in shape.iter().zip(query) {
+        inter += u64::from((a & b).count_ones());
+        union += u64::from((a | b).count_ones());
+    }
+    (inter, union.max(1))
+}
+
 /// Packs a cell-by-cell occupancy (`p ≥ 0.5`, a grid's nonzero cells)
 /// into bits.
 fn pack(bits: &mut [u64], on: impl Iterator<Item = bool>) {
@@ -147,13 +157,9 @@ impl ShapePrior {
                 .chunks_exact(WORDS)
                 .zip(&self.extents[class.index()])
                 .map(|(shape, e)| {
-                    let (mut inter, mut union) = (0u64, 0u64);
-                    for (a, b) in shape.iter().zip(query) {
-                        inter += u64::from((a & b).count_ones());
-                        union += u64::from((a | b).count_ones());
-                    }
+                    let (inter, union) = overlap(shape, query);
                     let d: f32 = (0..3).map(|a| (f32::from(e[a]) - target[a]).abs()).sum();
-                    inter as f64 / union.max(1) as f64 - f64::from(alpha * d)
+                    inter as f64 / union as f64 - f64::from(alpha * d)
                 })
                 .collect();
             let mut order: Vec<u32> = (0..scores.len() as u32).collect();
@@ -166,14 +172,7 @@ impl ShapePrior {
         }
         let scores: Vec<(u64, u64)> = lib
             .chunks_exact(WORDS)
-            .map(|shape| {
-                let (mut inter, mut union) = (0u64, 0u64);
-                for (a, b) in shape.iter().zip(query) {
-                    inter += u64::from((a & b).count_ones());
-                    union += u64::from((a | b).count_ones());
-                }
-                (inter, union.max(1))
-            })
+            .map(|shape| overlap(shape, query))
             .collect();
         let mut order: Vec<u32> = (0..scores.len() as u32).collect();
         // inter_i / union_i > inter_j / union_j, compared exactly.
@@ -425,6 +424,12 @@ impl ShapePrior {
         })
     }
 
+    /// Whether the extent regressor is there (needed for an extent weight
+    /// above 0).
+    pub fn has_extent_regressor(&self) -> bool {
+        self.regressor.is_some()
+    }
+
     /// The extent regressor, if fitted ([`fit_extents`]).
     pub fn extent_regressor(&self) -> Option<&ExtentRegressor> {
         self.regressor.as_ref()
@@ -576,7 +581,7 @@ pub fn fit_extents(
 }
 
 /// Voxel IoU of the true-positive detections on `dirs` for every
-/// `(shift, extent weight, neighbours, weight)` point, from one detection
+/// `(shift, neighbours, extent weight, weight)` point, from one detection
 /// pass (run with shift 0 and weight 0, then re-mapped with
 /// [`shift_probability`], the prior's ranking and [`blend_prior`]), in
 /// the order shift, neighbours, extent weight, weight. The prior grid is
@@ -602,9 +607,9 @@ pub fn calibrate(
         ));
     }
     if extent_weights.iter().any(|&a| a > 0.0)
-        && detector
+        && !detector
             .voxel_prior()
-            .is_none_or(|p| p.extent_regressor().is_none())
+            .is_some_and(ShapePrior::has_extent_regressor)
     {
         return Err(Error::config(
             "extent_weights",
