@@ -192,6 +192,24 @@ impl Detector {
         cfg.roi.voxel_reduce = voxel_reduce;
         cfg.roi.voxel_fc = voxel_fc;
         cfg.roi.voxel_channels = voxel_channels;
+        self.rebuilt_for_voxel_training(cfg, seed, false)
+    }
+
+    /// A copy of this detector whose voxel head is to be trained further:
+    /// every weight (the voxel head's and its BatchNorm3d statistics
+    /// included) is copied into new variables, so training the copy leaves
+    /// this one as it is, and the calibration is reset to the head alone,
+    /// as in [`Detector::with_new_voxel_head`].
+    pub fn with_voxel_head_to_retrain(&self) -> Result<Self> {
+        self.rebuilt_for_voxel_training(self.cfg.clone(), 0, true)
+    }
+
+    fn rebuilt_for_voxel_training(
+        &self,
+        mut cfg: Config,
+        seed: u64,
+        keep_voxel_head: bool,
+    ) -> Result<Self> {
         cfg.roi.voxel_logit_shift = 0.0;
         cfg.roi.voxel_prior_weight = 0.0;
         cfg.roi.voxel_prior_neighbours = 0;
@@ -209,7 +227,7 @@ impl Detector {
                 .lock()
                 .map_err(|_| Error::config("varmap", "lock poisoned"))?;
             for (name, var) in dst.iter() {
-                if name.starts_with(VOXEL_HEAD_PREFIX) {
+                if !keep_voxel_head && name.starts_with(VOXEL_HEAD_PREFIX) {
                     continue;
                 }
                 let from = src.get(name).ok_or_else(|| {

@@ -56,6 +56,10 @@ pub struct VoxelStageConfig {
     pub voxel_fc: usize,
     /// The new head's `roi.voxel_channels`. Default [32, 16].
     pub voxel_channels: [usize; 2],
+    /// Train the init model's own voxel head further instead of a new one:
+    /// its widths replace `voxel_reduce`, `voxel_fc` and `voxel_channels`.
+    /// Default false.
+    pub warm_start: bool,
 }
 
 impl Default for VoxelStageConfig {
@@ -74,6 +78,7 @@ impl Default for VoxelStageConfig {
             voxel_reduce: 32,
             voxel_fc: 256,
             voxel_channels: [32, 16],
+            warm_start: false,
         }
     }
 }
@@ -148,12 +153,22 @@ impl VoxelStage {
             }
             (Detector::load(out, device)?, state)
         } else {
-            let detector = Detector::load(init, device)?.with_new_voxel_head(
-                cfg.voxel_reduce,
-                cfg.voxel_fc,
-                cfg.voxel_channels,
-                cfg.train.seed,
-            )?;
+            let mut cfg = cfg;
+            let loaded = Detector::load(init, device)?;
+            let detector = if cfg.warm_start {
+                let roi = &loaded.config().roi;
+                cfg.voxel_reduce = roi.voxel_reduce;
+                cfg.voxel_fc = roi.voxel_fc;
+                cfg.voxel_channels = roi.voxel_channels;
+                loaded.with_voxel_head_to_retrain()?
+            } else {
+                loaded.with_new_voxel_head(
+                    cfg.voxel_reduce,
+                    cfg.voxel_fc,
+                    cfg.voxel_channels,
+                    cfg.train.seed,
+                )?
+            };
             let state = VoxelStageState {
                 config: cfg,
                 epoch: 0,

@@ -134,3 +134,81 @@ fn voxel_stage_trains_only_the_head_and_resumes_exactly() -> anyhow::Result<()> 
     assert_eq!(state.history, state2.history);
     Ok(())
 }
+
+#[test]
+fn warm_started_voxel_stage_continues_the_init_models_head() -> anyhow::Result<()> {
+    let dev = Device::Cpu;
+    let data = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(data.path(), 2, 3)?;
+    let init = tempfile::tempdir()?;
+    let mut tiny = Config::tiny();
+    tiny.roi.voxel_logit_shift = 1.0;
+    Detector::new(tiny, 2, &dev)?.save(init.path())?;
+    // Widths that differ from the init model's are overridden by it.
+    let mut cfg = VoxelStageConfig {
+        voxel_fc: 16,
+        warm_start: true,
+        ..Default::default()
+    };
+    cfg.train.epochs = 2;
+    cfg.train.batch_size = 3;
+    cfg.train.lr = 1e-2;
+    cfg.train.warmup_steps = 2;
+    cfg.train.frame_stride = 1;
+    cfg.train.min_gt_pixels = 10;
+    cfg.train.checkpoint_every = 0;
+    cfg.train.eval.max_frames = 0;
+    let out = tempfile::tempdir()?;
+    let mut s = VoxelStage::new(
+        data.path(),
+        init.path(),
+        cfg,
+        out.path(),
+        false,
+        &dev,
+        &mut |_, _| {},
+    )?;
+    let roi = &Config::tiny().roi;
+    assert_eq!(
+        (
+            s.state.config.voxel_reduce,
+            s.state.config.voxel_fc,
+            s.state.config.voxel_channels
+        ),
+        (roi.voxel_reduce, roi.voxel_fc, roi.voxel_channels)
+    );
+    // Before any step the head is the init model's, BatchNorm statistics
+    // included, and the calibration is reset to the head alone.
+    s.checkpoint()?;
+    let (a, b) = (tensors(init.path())?, tensors(out.path())?);
+    assert_eq!(a.len(), b.len());
+    for (name, t) in &b {
+        assert_eq!(
+            max_abs_diff(t, &a[name])?,
+            0.0,
+            "{name} differs before training"
+        );
+    }
+    let det = Detector::load(out.path(), &dev)?;
+    assert_eq!(det.config().roi.voxel_logit_shift, 0.0);
+
+    // Training moves the head only, and leaves the init model's files alone.
+    let before = std::fs::read(init.path().join(detector::WEIGHTS_FILE))?;
+    s.run(&AtomicBool::new(false), &mut |_| {}, &mut |_| {})?;
+    assert_eq!(
+        before,
+        std::fs::read(init.path().join(detector::WEIGHTS_FILE))?
+    );
+    let b = tensors(out.path())?;
+    let mut moved = false;
+    for (name, t) in &b {
+        let d = max_abs_diff(t, &a[name])?;
+        if name.starts_with(VOXEL_HEAD_PREFIX) {
+            moved |= d > 0.0;
+        } else {
+            assert_eq!(d, 0.0, "{name} changed");
+        }
+    }
+    assert!(moved, "the voxel head did not train");
+    Ok(())
+}

@@ -51,6 +51,10 @@ pub struct VoxelHeadArgs {
     /// Jittered copies of each object's box besides the box itself.
     #[arg(long, default_value_t = 2)]
     pub jitter_boxes: usize,
+    /// Train the `--init` model's own voxel head further (fine-tuning, e.g.
+    /// on new scenes) instead of a new one; it keeps that head's widths.
+    #[arg(long, conflicts_with_all = ["fc", "reduce", "channels"])]
+    pub warm_start: bool,
     /// Width of the head's global path (`roi.voxel_fc`; 0: the paper's reshape).
     #[arg(long, default_value_t = 256)]
     pub fc: usize,
@@ -90,6 +94,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
         voxel_reduce: a.reduce,
         voxel_fc: a.fc,
         voxel_channels: [c1, c2],
+        warm_start: a.warm_start,
         ..Default::default()
     };
     let t = &mut cfg.train;
