@@ -102,6 +102,22 @@ pub fn voxel_loss(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
     (((a * has_occ)? + (b * has_free)?)? / halves)?.mean_all()
 }
 
+/// Soft-IoU loss of voxel grids: per RoI `1 − (Σ p·t + 1)/(Σ p + Σ t − Σ p·t + 1)`
+/// with `p = σ(logits)`, then the mean over RoIs. It scores the thresholded
+/// grids' IoU, the evaluation metric, where the balanced BCE
+/// ([`voxel_loss`]) weighs every voxel alone. `logits`, `target`: `(K, V)`,
+/// target in {0, 1}; the `+ 1` keeps an empty grid finite.
+pub fn soft_iou_loss(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
+    if logits.dim(0)? == 0 {
+        return Tensor::zeros((), logits.dtype(), logits.device());
+    }
+    let p = candle_nn::ops::sigmoid(logits)?;
+    let inter = (&p * target)?.sum(D::Minus1)?;
+    let union = ((p.sum(D::Minus1)? + target.sum(D::Minus1)?)? - &inter)?;
+    let iou = ((inter + 1.0)? / (union + 1.0)?)?;
+    (1.0 - iou)?.mean_all()
+}
+
 /// Sum of `smooth_l1` over all elements divided by `norm` (≥ 1).
 pub fn box_loss(pred: &Tensor, target: &Tensor, beta: f64, norm: usize) -> Result<Tensor> {
     if pred.dim(0)? == 0 {
@@ -191,6 +207,26 @@ mod tests {
     }
 
     #[test]
+    fn soft_iou_loss_on_hand_made_grids() -> anyhow::Result<()> {
+        // Saturated logits: p is the target's 0/1 up to e^-40.
+        let y = t(&[1.0, 1.0, 0.0, 0.0], &[1, 4]);
+        let right = t(&[40.0, 40.0, -40.0, -40.0], &[1, 4]);
+        assert!(scalar(&soft_iou_loss(&right, &y)?)?.abs() < 1e-12);
+        // One of two occupied voxels found, one free voxel wrong:
+        // intersection 1, union 3 → 1 − 2/4.
+        let half = t(&[40.0, -40.0, 40.0, -40.0], &[1, 4]);
+        assert!((scalar(&soft_iou_loss(&half, &y)?)? - 0.5).abs() < 1e-12);
+        // Logit 0: p = ½ everywhere → intersection 1, union 2 + 2 − 1 = 3.
+        let zero = t(&[0.0; 4], &[1, 4]);
+        assert!((scalar(&soft_iou_loss(&zero, &y)?)? - 0.5).abs() < 1e-12);
+        // Two RoIs average; an empty target with an empty prediction is 0.
+        let x = Tensor::cat(&[&half, &t(&[-40.0; 4], &[1, 4])], 0)?;
+        let y2 = Tensor::cat(&[&y, &t(&[0.0; 4], &[1, 4])], 0)?;
+        assert!((scalar(&soft_iou_loss(&x, &y2)?)? - 0.25).abs() < 1e-12);
+        Ok(())
+    }
+
+    #[test]
     fn losses_have_finite_difference_gradients() -> anyhow::Result<()> {
         let dev = Device::Cpu;
         let x0 = [0.3, -0.7, 1.2, 0.05, -0.02, 0.6];
@@ -201,6 +237,7 @@ mod tests {
             let var = candle_core::Var::from_slice(v, (1, 6), &dev)?;
             let x = var.as_tensor();
             let l = (voxel_loss(x, &target)?
+                + soft_iou_loss(x, &target)?
                 + nocs_loss(
                     &candle_nn::ops::sigmoid(&x.reshape((1, 3, 1, 2))?)?,
                     &nt,

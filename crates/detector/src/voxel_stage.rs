@@ -60,6 +60,9 @@ pub struct VoxelStageConfig {
     /// its widths replace `voxel_reduce`, `voxel_fc` and `voxel_channels`.
     /// Default false.
     pub warm_start: bool,
+    /// Weight of [`losses::soft_iou_loss`] added to the balanced voxel BCE.
+    /// Default 0 (the paper's loss alone).
+    pub iou_loss_weight: f64,
 }
 
 impl Default for VoxelStageConfig {
@@ -79,6 +82,7 @@ impl Default for VoxelStageConfig {
             voxel_fc: 256,
             voxel_channels: [32, 16],
             warm_start: false,
+            iou_loss_weight: 0.0,
         }
     }
 }
@@ -185,6 +189,12 @@ impl VoxelStage {
         if cfg.train.batch_size == 0 {
             return Err(Error::config("train.batch_size", "must be positive"));
         }
+        if !(cfg.iou_loss_weight >= 0.0 && cfg.iou_loss_weight.is_finite()) {
+            return Err(Error::config(
+                "iou_loss_weight",
+                format!("must be a finite number ≥ 0, got {}", cfg.iou_loss_weight),
+            ));
+        }
         if !(0.0..1.0).contains(&cfg.jitter_min_iou) {
             return Err(Error::config("jitter_min_iou", "must be in [0, 1)"));
         }
@@ -261,7 +271,11 @@ impl VoxelStage {
             .grids
             .index_select(&Tensor::from_vec(grid_rows, batch.len(), &dev)?, 0)?;
         let logits = self.detector.net().voxel_head.forward(&x, true)?;
-        let loss = losses::voxel_loss(&logits, &t)?;
+        let mut loss = losses::voxel_loss(&logits, &t)?;
+        let iou_weight = self.state.config.iou_loss_weight;
+        if iou_weight > 0.0 {
+            loss = (loss + (losses::soft_iou_loss(&logits, &t)? * iou_weight)?)?;
+        }
         let total = (tc.epochs * self.steps_per_epoch()) as u64;
         let lr = learning_rate(tc, self.state.global_step, total);
         let grads = loss.backward()?;

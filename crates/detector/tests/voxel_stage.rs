@@ -148,6 +148,7 @@ fn warm_started_voxel_stage_continues_the_init_models_head() -> anyhow::Result<(
     let mut cfg = VoxelStageConfig {
         voxel_fc: 16,
         warm_start: true,
+        iou_loss_weight: 1.0,
         ..Default::default()
     };
     cfg.train.epochs = 2;
@@ -159,6 +160,21 @@ fn warm_started_voxel_stage_continues_the_init_models_head() -> anyhow::Result<(
     cfg.train.checkpoint_every = 0;
     cfg.train.eval.max_frames = 0;
     let out = tempfile::tempdir()?;
+    let mut bad = cfg.clone();
+    bad.iou_loss_weight = f64::NAN;
+    let err = VoxelStage::new(
+        data.path(),
+        init.path(),
+        bad,
+        out.path(),
+        false,
+        &dev,
+        &mut |_, _| {},
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(err.contains("iou_loss_weight"), "{err}");
     let mut s = VoxelStage::new(
         data.path(),
         init.path(),
@@ -192,7 +208,8 @@ fn warm_started_voxel_stage_continues_the_init_models_head() -> anyhow::Result<(
     let det = Detector::load(out.path(), &dev)?;
     assert_eq!(det.config().roi.voxel_logit_shift, 0.0);
 
-    // Training moves the head only, and leaves the init model's files alone.
+    // Training (with the soft-IoU term) moves the head only, and leaves
+    // the init model's files alone.
     let before = std::fs::read(init.path().join(detector::WEIGHTS_FILE))?;
     s.run(&AtomicBool::new(false), &mut |_| {}, &mut |_| {})?;
     assert_eq!(

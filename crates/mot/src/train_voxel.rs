@@ -55,6 +55,10 @@ pub struct VoxelHeadArgs {
     /// on new scenes) instead of a new one; it keeps that head's widths.
     #[arg(long, conflicts_with_all = ["fc", "reduce", "channels"])]
     pub warm_start: bool,
+    /// Weight of a soft-IoU loss added to the balanced voxel BCE (0: the
+    /// paper's loss alone).
+    #[arg(long, default_value_t = 0.0)]
+    pub iou_loss: f64,
     /// Width of the head's global path (`roi.voxel_fc`; 0: the paper's reshape).
     #[arg(long, default_value_t = 256)]
     pub fc: usize,
@@ -95,6 +99,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
         voxel_fc: a.fc,
         voxel_channels: [c1, c2],
         warm_start: a.warm_start,
+        iou_loss_weight: a.iou_loss,
         ..Default::default()
     };
     let t = &mut cfg.train;
