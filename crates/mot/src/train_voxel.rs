@@ -237,6 +237,11 @@ mod tests {
         bad[16] = "8";
         let err = crate::run(crate::Cli::try_parse_from(bad)?).expect_err("one channel value");
         assert!(err.to_string().contains("--channels"), "{err}");
+        // A warm start keeps the init model's widths: giving them is an error.
+        let mut warm = args.to_vec();
+        warm.push("--warm-start");
+        let err = crate::Cli::try_parse_from(&warm).expect_err("--warm-start with --fc");
+        assert!(err.to_string().contains("--warm-start"), "{err}");
         Ok(())
     }
 }
