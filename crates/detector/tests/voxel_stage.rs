@@ -22,6 +22,19 @@ fn max_abs_diff(a: &Tensor, b: &Tensor) -> anyhow::Result<f32> {
     Ok((a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?)
 }
 
+/// Small steps on every frame of the fixture, no checkpoints or validation.
+fn fixture_settings(cfg: &mut VoxelStageConfig, epochs: usize) {
+    let t = &mut cfg.train;
+    t.epochs = epochs;
+    t.batch_size = 3;
+    t.lr = 1e-2;
+    t.warmup_steps = 2;
+    t.frame_stride = 1;
+    t.min_gt_pixels = 10;
+    t.checkpoint_every = 0;
+    t.eval.max_frames = 0;
+}
+
 #[test]
 fn voxel_stage_trains_only_the_head_and_resumes_exactly() -> anyhow::Result<()> {
     let dev = Device::Cpu;
@@ -35,14 +48,7 @@ fn voxel_stage_trains_only_the_head_and_resumes_exactly() -> anyhow::Result<()> 
         voxel_channels: [8, 4],
         ..Default::default()
     };
-    cfg.train.epochs = 12;
-    cfg.train.batch_size = 3;
-    cfg.train.lr = 1e-2;
-    cfg.train.warmup_steps = 2;
-    cfg.train.frame_stride = 1;
-    cfg.train.min_gt_pixels = 10;
-    cfg.train.checkpoint_every = 0;
-    cfg.train.eval.max_frames = 0;
+    fixture_settings(&mut cfg, 12);
     let never = AtomicBool::new(false);
 
     let full = tempfile::tempdir()?;
@@ -151,14 +157,7 @@ fn warm_started_voxel_stage_continues_the_init_models_head() -> anyhow::Result<(
         iou_loss_weight: 1.0,
         ..Default::default()
     };
-    cfg.train.epochs = 2;
-    cfg.train.batch_size = 3;
-    cfg.train.lr = 1e-2;
-    cfg.train.warmup_steps = 2;
-    cfg.train.frame_stride = 1;
-    cfg.train.min_gt_pixels = 10;
-    cfg.train.checkpoint_every = 0;
-    cfg.train.eval.max_frames = 0;
+    fixture_settings(&mut cfg, 2);
     let out = tempfile::tempdir()?;
     let mut bad = cfg.clone();
     bad.iou_loss_weight = f64::NAN;
