@@ -13,7 +13,11 @@
 //! - `shape_prior_600`: one detection's prior grid from a library of 600
 //!   seeded random shapes of one class (the size of the shipped library's
 //!   largest class): the class mean (`k = 0`) and the mean of the nearest
-//!   `k` shapes.
+//!   `k` shapes;
+//! - `class_rescorer_100_rois`: the shipped class rescorer (when present)
+//!   on the 100 RoIs of one image, as `infer`'s hook runs it: each RoI's
+//!   depth features (`roi_features`) and the MLP (`ClassRescorer::apply`),
+//!   on a synthetic depth ramp.
 //!
 //! `cargo bench -p detector --bench detector -- --warm-up-time 1 --measurement-time 3`
 
@@ -257,5 +261,35 @@ fn shape_prior(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, scene, inference, shape_prior);
+fn class_rescorer(c: &mut Criterion) {
+    use detector::rescore::{roi_features, FEATURES};
+    let Some(r) = detector().rescorer().cloned() else {
+        eprintln!("no class rescorer in the default model: class_rescorer_100_rois skipped");
+        return;
+    };
+    let (w, h) = (320u32, 240u32);
+    let depth: Vec<f32> = (0..w * h).map(|i| 1.5 + (i % 97) as f32 * 0.01).collect();
+    let embedding = vec![0.1f32; 256];
+    let boxes: Vec<[f32; 4]> = (0..100)
+        .map(|i| {
+            let (x, y) = ((i % 10) as f32 * 25.0, (i / 10) as f32 * 18.0);
+            [x, y, x + 60.0, y + 50.0]
+        })
+        .collect();
+    let intr = r.intrinsics;
+    let mut feat = [0f32; FEATURES];
+    let mut probs = vec![0f32; 8];
+    c.bench_function("class_rescorer_100_rois", |b| {
+        b.iter(|| {
+            for bx in &boxes {
+                probs.fill(0.125);
+                roi_features(bx, black_box(&depth), w, h, &intr, &probs, &mut feat);
+                r.apply(&feat, &embedding, &mut probs);
+            }
+            black_box(&probs);
+        })
+    });
+}
+
+criterion_group!(benches, scene, inference, shape_prior, class_rescorer);
 criterion_main!(benches);
