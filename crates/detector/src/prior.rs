@@ -151,35 +151,48 @@ impl ShapePrior {
     /// first; equal IoUs keep library order. With `guide = (extents, α)`
     /// and `α > 0` the score is `IoU − α·|shape extents − extents|₁`.
     fn ranking(&self, class: Class, query: &[u64], guide: Option<([f32; 3], f32)>) -> Vec<u32> {
-        let lib = &self.library[class.index()];
+        self.order(class, &self.overlaps(class, query), guide)
+    }
+
+    /// Intersection and union with the packed query of every library shape
+    /// of `class`, in library order.
+    fn overlaps(&self, class: Class, query: &[u64]) -> Vec<(u64, u64)> {
+        self.library[class.index()]
+            .chunks_exact(WORDS)
+            .map(|shape| overlap(shape, query))
+            .collect()
+    }
+
+    /// The shapes ranked from their [`ShapePrior::overlaps`], as
+    /// [`ShapePrior::ranking`] describes.
+    fn order(
+        &self,
+        class: Class,
+        overlaps: &[(u64, u64)],
+        guide: Option<([f32; 3], f32)>,
+    ) -> Vec<u32> {
+        let mut order: Vec<u32> = (0..overlaps.len() as u32).collect();
         if let Some((target, alpha)) = guide.filter(|g| g.1 > 0.0) {
-            let scores: Vec<f64> = lib
-                .chunks_exact(WORDS)
+            let scores: Vec<f64> = overlaps
+                .iter()
                 .zip(&self.extents[class.index()])
-                .map(|(shape, e)| {
-                    let (inter, union) = overlap(shape, query);
+                .map(|(&(inter, union), e)| {
                     let d: f32 = (0..3).map(|a| (f32::from(e[a]) - target[a]).abs()).sum();
                     inter as f64 / union as f64 - f64::from(alpha * d)
                 })
                 .collect();
-            let mut order: Vec<u32> = (0..scores.len() as u32).collect();
             order.sort_by(|&i, &j| {
                 scores[j as usize]
                     .total_cmp(&scores[i as usize])
                     .then(i.cmp(&j))
             });
-            return order;
+        } else {
+            // inter_i / union_i > inter_j / union_j, compared exactly.
+            order.sort_by(|&i, &j| {
+                let ((ni, ui), (nj, uj)) = (overlaps[i as usize], overlaps[j as usize]);
+                (nj * ui).cmp(&(ni * uj)).then(i.cmp(&j))
+            });
         }
-        let scores: Vec<(u64, u64)> = lib
-            .chunks_exact(WORDS)
-            .map(|shape| overlap(shape, query))
-            .collect();
-        let mut order: Vec<u32> = (0..scores.len() as u32).collect();
-        // inter_i / union_i > inter_j / union_j, compared exactly.
-        order.sort_by(|&i, &j| {
-            let ((ni, ui), (nj, uj)) = (scores[i as usize], scores[j as usize]);
-            (nj * ui).cmp(&(ni * uj)).then(i.cmp(&j))
-        });
         order
     }
 
@@ -630,16 +643,22 @@ pub fn calibrate(
         // The regressor reads the head's own probabilities.
         let extents = prior.and_then(|pr| pr.predicted_extents(*class, probs, 0.0));
         for (si, &shift) in shifts.iter().enumerate() {
-            // The shift is applied once per pair, the library ranked once
-            // per shift and extent weight, and each weight blends a copy.
+            // The shift is applied once per pair, the overlaps counted once
+            // per shift, the library ranked once per shift and extent
+            // weight, and each weight blends a copy.
             for (d, &s) in shifted.iter_mut().zip(probs) {
                 *d = shift_probability(s, shift);
             }
+            // Only k > 0 needs the ranking (the library is there then);
+            // the overlaps do not depend on the extent weight.
             pack(&mut query, shifted.iter().map(|&v| v >= 0.5));
+            let overlaps = match prior {
+                Some(pr) if ranked => pr.overlaps(*class, &query),
+                _ => Vec::new(),
+            };
             for (ai, &alpha) in extent_weights.iter().enumerate() {
-                // Only k > 0 needs the ranking (the library is there then).
                 let ranking = match prior {
-                    Some(pr) if ranked => pr.ranking(*class, &query, extents.map(|e| (e, alpha))),
+                    Some(pr) if ranked => pr.order(*class, &overlaps, extents.map(|e| (e, alpha))),
                     _ => Vec::new(),
                 };
                 for (ki, &k) in neighbours.iter().enumerate() {
