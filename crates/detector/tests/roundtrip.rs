@@ -34,15 +34,30 @@ fn load_error(dir: &std::path::Path) -> String {
         .unwrap_or_default()
 }
 
-#[test]
-fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
-    let dev = Device::Cpu;
-    let a = crate::common::synthetic_frame();
-    let det = tiny_keeping_all(5)?;
+/// `det` saved into a fresh folder and loaded back, with `det`'s options.
+fn saved_and_loaded(det: &Detector) -> anyhow::Result<(tempfile::TempDir, Detector)> {
     let dir = tempfile::tempdir()?;
     det.save(dir.path())?;
-    let mut back = Detector::load(dir.path(), &dev)?;
+    let mut back = Detector::load(dir.path(), &Device::Cpu)?;
     back.options = det.options.clone();
+    Ok((dir, back))
+}
+
+/// The message of loading the model in `dir` after removing `tensor` (which
+/// must be there) from its prior file.
+fn load_error_without_prior_tensor(dir: &std::path::Path, tensor: &str) -> anyhow::Result<String> {
+    let prior_file = dir.join(detector::PRIOR_FILE);
+    let mut map = candle_core::safetensors::load(&prior_file, &Device::Cpu)?;
+    assert!(map.remove(tensor).is_some(), "{tensor} missing");
+    candle_core::safetensors::save(&map, &prior_file)?;
+    Ok(load_error(dir))
+}
+
+#[test]
+fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
+    let a = crate::common::synthetic_frame();
+    let det = tiny_keeping_all(5)?;
+    let (dir, back) = saved_and_loaded(&det)?;
     let (x, y) = (
         outputs(&det, &a.images.rgb)?,
         outputs(&back, &a.images.rgb)?,
@@ -62,7 +77,6 @@ fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
 #[test]
 fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     use motfront::{Class, VoxelGrid};
-    let dev = Device::Cpu;
     let a = crate::common::synthetic_frame();
     let mut det = tiny_keeping_all(5)?;
     let head = outputs(&det, &a.images.rgb)?;
@@ -88,10 +102,7 @@ fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
         }
     }
     // Saved and loaded with the model.
-    let dir = tempfile::tempdir()?;
-    det.save(dir.path())?;
-    let mut back = Detector::load(dir.path(), &dev)?;
-    back.options = det.options.clone();
+    let (dir, back) = saved_and_loaded(&det)?;
     assert_eq!(back.voxel_prior(), Some(&prior));
     assert_eq!(outputs(&back, &a.images.rgb)?, blended);
     // A config that asks for the prior without its file is a clear error.
@@ -130,25 +141,18 @@ fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
         assert!(v.iter().all(|&p| p == v[0]) && (v[0] == 0.0 || v[0] == 1.0));
     }
     // Saved and loaded with the model.
-    let dir = tempfile::tempdir()?;
-    det.save(dir.path())?;
-    let mut back = Detector::load(dir.path(), &Device::Cpu)?;
-    back.options = det.options.clone();
+    let (dir, back) = saved_and_loaded(&det)?;
     assert_eq!(back.config().roi.voxel_prior_neighbours, 1);
     assert_eq!(outputs(&back, &a.images.rgb)?, out);
     // A prior file holding only the means (as written before the library
     // existed) cannot serve k > 0: a clear error naming the file.
-    let prior_file = dir.path().join(detector::PRIOR_FILE);
-    let mut map = candle_core::safetensors::load(&prior_file, &Device::Cpu)?;
-    assert!(map.remove("library").is_some());
-    candle_core::safetensors::save(&map, &prior_file)?;
-    let err = load_error(dir.path());
+    let err = load_error_without_prior_tensor(dir.path(), "library")?;
     assert!(
         err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_neighbours"),
         "{err}"
     );
     // Saving such a model is refused before anything is written.
-    let means_only = detector::ShapePrior::load(&prior_file)?;
+    let means_only = detector::ShapePrior::load(&dir.path().join(detector::PRIOR_FILE))?;
     assert!(!means_only.has_library());
     det.set_voxel_prior(Some(means_only));
     let fresh = tempfile::tempdir()?;
@@ -196,20 +200,13 @@ fn extent_guided_priors_are_saved_and_need_the_regressor() -> anyhow::Result<()>
         assert_eq!(d.voxels.as_ref(), Some(&want));
     }
     // Saved and loaded with the model.
-    let dir = tempfile::tempdir()?;
-    det.save(dir.path())?;
-    let mut back = Detector::load(dir.path(), &Device::Cpu)?;
-    back.options = det.options.clone();
+    let (dir, back) = saved_and_loaded(&det)?;
     assert_eq!(back.config().roi.voxel_prior_extent_weight, 10.0);
     assert_eq!(back.voxel_prior(), det.voxel_prior());
     assert_eq!(outputs(&back, &a.images.rgb)?, out);
     // A prior file without the regressor cannot serve it: a clear error
     // naming the file and the field.
-    let prior_file = dir.path().join(detector::PRIOR_FILE);
-    let mut map = candle_core::safetensors::load(&prior_file, &Device::Cpu)?;
-    assert!(map.remove("extent_regressor").is_some());
-    candle_core::safetensors::save(&map, &prior_file)?;
-    let err = load_error(dir.path());
+    let err = load_error_without_prior_tensor(dir.path(), "extent_regressor")?;
     assert!(
         err.contains(detector::PRIOR_FILE) && err.contains("voxel_prior_extent_weight"),
         "{err}"
