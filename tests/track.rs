@@ -153,6 +153,17 @@ fn model_detections_are_tracked_end_to_end() -> anyhow::Result<()> {
     assert!(rows
         .iter()
         .all(|r| r.rotation.is_some() && r.score.is_some()));
+    // The default upright pose fit: every object's NOCS +Y is the world's +Z.
+    for r in &rows {
+        let [w, x, y, z] = r.rotation.unwrap_or_default();
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let up = q * nalgebra::Vector3::y();
+        assert!(
+            (up - nalgebra::Vector3::z()).norm() < 1e-6,
+            "{:?}: {up:?}",
+            r
+        );
+    }
     let l2 = track_and_eval(&root, &["--tracker", "l2", "--detections", "model"], &out)?;
     eprintln!("model detections, l2: {:?}, MOTA {:.3}", l2.counts, l2.mota);
     Ok(())

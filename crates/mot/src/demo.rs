@@ -154,7 +154,13 @@ fn table(
         DetectionsArg::Oracle => {
             format!("oracle detections ({:?} noise)", det.settings.oracle_noise)
         }
-        DetectionsArg::Model => "model detections (detector + pose)".to_string(),
+        DetectionsArg::Model => format!(
+            "model detections (detector + {} pose)",
+            match det.settings.pose_rotation {
+                crate::track::PoseRotationArg::Upright => "upright",
+                crate::track::PoseRotationArg::Free => "free 7-DoF",
+            }
+        ),
     };
     println!(
         "\nmot demo: {} scenes in {}, {what}, graph model {}",

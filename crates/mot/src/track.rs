@@ -22,6 +22,17 @@ pub enum DetectionsArg {
     Model,
 }
 
+/// The rotation model of the pose fit for model detections.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PoseRotationArg {
+    /// NOCS +Y stays along the world's +Z and only the yaw is free
+    /// (`pose::PoseConfig::upright`): furniture in a Z-up world, the
+    /// dataset format's convention.
+    Upright,
+    /// The paper's free 7-DoF similarity.
+    Free,
+}
+
 /// Oracle corruption presets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum NoiseArg {
@@ -82,6 +93,21 @@ pub struct SourceSettings {
     /// (docs/results.md).
     #[arg(long)]
     pub detector_rescorer: bool,
+    /// With `--detections model`, the rotation model of the pose fit.
+    /// `upright` needs a gravity-aligned (Z-up) world frame; `free` fits
+    /// any world (docs/pose.md).
+    #[arg(long, value_enum, default_value = "upright")]
+    pub pose_rotation: PoseRotationArg,
+}
+
+impl SourceSettings {
+    /// The pose stage's settings for model detections.
+    pub fn pose_config(&self) -> pose::PoseConfig {
+        pose::PoseConfig {
+            upright: self.pose_rotation == PoseRotationArg::Upright,
+            ..pose::PoseConfig::default()
+        }
+    }
 }
 
 /// Detections for tracking: ready-made per scene, or the detector run
@@ -91,7 +117,12 @@ pub enum SceneSource {
     /// Oracle or precomputed detections.
     Ready(DetectionSource),
     /// The detector with the `pose` stage.
-    Model(Box<detector::Detector>),
+    Model {
+        /// The detector.
+        detector: Box<detector::Detector>,
+        /// The pose stage's settings.
+        pose: pose::PoseConfig,
+    },
 }
 
 impl DetectionArgs {
@@ -127,7 +158,8 @@ impl DetectionArgs {
                 Ok(DetectionSource::Oracle(self.settings.oracle_noise.config()))
             }
             DetectionsArg::Model => {
-                Ok(crate::detect::model_source(&self.detector()?, dirs, scenes, false)?.0)
+                let pose = self.settings.pose_config();
+                Ok(crate::detect::model_source(&self.detector()?, dirs, scenes, &pose, false)?.0)
             }
         }
     }
@@ -138,7 +170,10 @@ impl DetectionArgs {
             DetectionsArg::Oracle => Ok(SceneSource::Ready(DetectionSource::Oracle(
                 self.settings.oracle_noise.config(),
             ))),
-            DetectionsArg::Model => Ok(SceneSource::Model(Box::new(self.detector()?))),
+            DetectionsArg::Model => Ok(SceneSource::Model {
+                detector: Box::new(self.detector()?),
+                pose: self.settings.pose_config(),
+            }),
         }
     }
 }
@@ -326,7 +361,6 @@ pub fn track_scenes(
     post: &PostConfig,
 ) -> anyhow::Result<Vec<motfront::Track>> {
     let mut out = Vec::new();
-    let pose_cfg = pose::PoseConfig::default();
     let mut stats = crate::detect::DetectStats::default();
     let t0 = std::time::Instant::now();
     for s in scenes {
@@ -341,11 +375,14 @@ pub fn track_scenes(
                 };
                 (frames, views)
             }
-            SceneSource::Model(det) => {
+            SceneSource::Model {
+                detector: det,
+                pose: pose_cfg,
+            } => {
                 let dir = s.dir.as_deref().with_context(|| {
                     format!("{}: model detections need the scene folder", s.seq.name)
                 })?;
-                let (frames, views, st) = crate::detect::detect_scene(det, dir, s, &pose_cfg)?;
+                let (frames, views, st) = crate::detect::detect_scene(det, dir, s, pose_cfg)?;
                 stats += st;
                 (frames, Some(views))
             }
@@ -356,7 +393,7 @@ pub fn track_scenes(
                 .with_context(|| format!("tracking {}", s.seq.name))?,
         );
     }
-    if matches!(source, SceneSource::Model(_)) {
+    if matches!(source, SceneSource::Model { .. }) {
         crate::detect::report(&stats, t0.elapsed().as_secs_f64());
     }
     Ok(out)
@@ -440,6 +477,22 @@ mod tests {
         assert_eq!(cc.options.cross_class_nms_iou, 0.7);
         let bad = Wrap::try_parse_from(base.iter().chain(&["--detector-cross-class-nms", "0"]))?;
         assert!(bad.det.detector().is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn poses_are_upright_unless_asked_for_free() -> anyhow::Result<()> {
+        let base = ["x", "--detections", "model"];
+        assert!(
+            Wrap::try_parse_from(base)?
+                .det
+                .settings
+                .pose_config()
+                .upright
+        );
+        let free = Wrap::try_parse_from(base.iter().chain(&["--pose-rotation", "free"]))?;
+        assert_eq!(free.det.settings.pose_config(), pose::PoseConfig::default());
+        assert!(Wrap::try_parse_from(base.iter().chain(&["--pose-rotation", "tilted"])).is_err());
         Ok(())
     }
 }

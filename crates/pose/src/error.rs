@@ -43,6 +43,19 @@ pub enum Error {
         /// Singular values of the cross-covariance, decreasing.
         singular_values: [f64; 3],
     },
+    /// The upright fit ([`crate::umeyama_upright`]) has no rotation about
+    /// the up axis: the centred points have no spread across it in one of
+    /// the clouds, or the clouds' spreads along it are anti-correlated so
+    /// that no positive scale fits.
+    #[error(
+        "no upright rotation: horizontal cross term {horizontal:.3e}, vertical {vertical:.3e}"
+    )]
+    NoUprightRotation {
+        /// Magnitude of the cross-covariance across the up axis.
+        horizontal: f64,
+        /// Cross-covariance along the up axis.
+        vertical: f64,
+    },
     /// A non-finite coordinate in the input.
     #[error("{cloud} point {index} is not finite")]
     NonFinite {

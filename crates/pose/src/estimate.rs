@@ -2,13 +2,13 @@
 
 use motfront::io::u16_to_nocs;
 use motfront::{Camera, Class, Detection, Mask, Pose};
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Point3, Unit, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::outlier::{remove_outliers_paired, OutlierConfig};
-use crate::ransac::{ransac, RansacConfig};
+use crate::ransac::{ransac, ransac_upright, RansacConfig};
 use crate::symmetry::{Symmetry, SymmetryTable};
-use crate::umeyama::{check_finite, umeyama_subset};
+use crate::umeyama::{check_finite, check_up, umeyama_subset, umeyama_upright_subset};
 use crate::{Error, Result};
 
 /// Where the NOCS values of the masked pixels come from.
@@ -76,6 +76,15 @@ pub struct PoseConfig {
     /// Per-class symmetry. Default [`SymmetryTable::default`] (tables
     /// 2-fold about NOCS Y).
     pub symmetry: SymmetryTable,
+    /// Keep every object upright: the rotation maps NOCS +Y onto the
+    /// world's +Z, leaving only the yaw free ([`crate::umeyama_upright`]).
+    /// Right for furniture in a Z-up world (the MOTFront convention,
+    /// `docs/dataset-format.md`); wrong for a world frame that is not
+    /// gravity-aligned or for objects that tip over. [`estimate`] reads it
+    /// (it knows the camera); [`fit_correspondences`] is always free and
+    /// [`fit_correspondences_upright`] always constrained. Default false:
+    /// the paper's free 7-DoF fit.
+    pub upright: bool,
 }
 
 impl Default for PoseConfig {
@@ -84,7 +93,18 @@ impl Default for PoseConfig {
             outliers: Some(OutlierConfig::default()),
             ransac: Some(RansacConfig::default()),
             symmetry: SymmetryTable::default(),
+            upright: false,
         }
+    }
+}
+
+impl PoseConfig {
+    /// The world's up (+Z) in `camera`'s frame when [`Self::upright`] is
+    /// set: the `up` of [`fit_correspondences_upright`] for points in that
+    /// camera's frame.
+    pub fn up_in_camera(&self, camera: &Camera) -> Option<Unit<Vector3<f64>>> {
+        self.upright
+            .then(|| Unit::new_normalize(camera.cam_to_world.rotation.inverse() * Vector3::z()))
     }
 }
 
@@ -264,6 +284,33 @@ pub fn fit_correspondences(
     observed: &[Point3<f64>],
     cfg: &PoseConfig,
 ) -> Result<(Pose, Vec<usize>, f64)> {
+    fit_impl(nocs, observed, None, cfg)
+}
+
+/// [`fit_correspondences`] with the rotation kept upright: NOCS +Y along
+/// `up`, a unit vector in the observed points' frame
+/// ([`PoseConfig::up_in_camera`] for camera-frame points). Outlier
+/// removal, RANSAC hypotheses and refits all use
+/// [`crate::umeyama_upright`].
+///
+/// Errors: as [`fit_correspondences`], [`Error::BadInput`] when `up` is
+/// not a finite unit vector, and [`Error::NoUprightRotation`].
+pub fn fit_correspondences_upright(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    up: &Unit<Vector3<f64>>,
+    cfg: &PoseConfig,
+) -> Result<(Pose, Vec<usize>, f64)> {
+    check_up(up)?;
+    fit_impl(nocs, observed, Some(up), cfg)
+}
+
+fn fit_impl(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    up: Option<&Unit<Vector3<f64>>>,
+    cfg: &PoseConfig,
+) -> Result<(Pose, Vec<usize>, f64)> {
     if nocs.len() != observed.len() {
         return Err(Error::LengthMismatch {
             nocs: nocs.len(),
@@ -280,12 +327,18 @@ pub fn fit_correspondences(
         Some(r) => {
             let sub_n: Vec<_> = kept.iter().map(|&i| nocs[i]).collect();
             let sub_o: Vec<_> = kept.iter().map(|&i| observed[i]).collect();
-            let res = ransac(&sub_n, &sub_o, r)?;
+            let res = match up {
+                Some(u) => ransac_upright(&sub_n, &sub_o, u, r)?,
+                None => ransac(&sub_n, &sub_o, r)?,
+            };
             let inliers = res.inliers.iter().map(|&j| kept[j]).collect();
             Ok((res.model.to_pose(), inliers, res.inlier_ratio))
         }
         None => {
-            let m = umeyama_subset(nocs, observed, &kept)?;
+            let m = match up {
+                Some(u) => umeyama_upright_subset(nocs, observed, &kept, u)?,
+                None => umeyama_subset(nocs, observed, &kept)?,
+            };
             Ok((m.to_pose(), kept, 1.0))
         }
     }
@@ -302,8 +355,11 @@ pub fn fit_correspondences(
 /// [`Error::Collinear`], [`Error::AmbiguousRotation`]).
 pub fn estimate(input: &PoseInput<'_>, cfg: &PoseConfig) -> Result<PoseEstimate> {
     let correspondences = backproject(input)?;
-    let (camera, inliers, inlier_ratio) =
-        fit_correspondences(&correspondences.nocs, &correspondences.observed, cfg)?;
+    let (nocs, observed) = (&correspondences.nocs, &correspondences.observed);
+    let (camera, inliers, inlier_ratio) = match cfg.up_in_camera(&input.camera) {
+        Some(up) => fit_correspondences_upright(nocs, observed, &up, cfg)?,
+        None => fit_correspondences(nocs, observed, cfg)?,
+    };
     let world = camera.transformed_by(&input.camera.cam_to_world);
     Ok(PoseEstimate {
         camera,

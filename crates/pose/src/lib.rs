@@ -46,10 +46,13 @@ pub mod outlier;
 
 pub use error::{Error, Result};
 pub use estimate::{
-    backproject, estimate, fit_correspondences, instance_mask, Correspondences, NocsSource,
-    PoseConfig, PoseEstimate, PoseInput,
+    backproject, estimate, fit_correspondences, fit_correspondences_upright, instance_mask,
+    Correspondences, NocsSource, PoseConfig, PoseEstimate, PoseInput,
 };
 pub use outlier::OutlierConfig;
-pub use ransac::{ransac, robust_spread, RansacConfig, RansacResult};
+pub use ransac::{ransac, ransac_upright, robust_spread, RansacConfig, RansacResult};
 pub use symmetry::{Symmetry, SymmetryTable};
-pub use umeyama::{umeyama, umeyama_subset, Similarity, MIN_POINTS, SINGULAR_TOL};
+pub use umeyama::{
+    umeyama, umeyama_subset, umeyama_upright, umeyama_upright_subset, Similarity, MIN_POINTS,
+    SINGULAR_TOL,
+};

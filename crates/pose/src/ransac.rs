@@ -1,11 +1,13 @@
 //! RANSAC over small samples with Umeyama as the model.
 
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Matrix3, Point3, Unit, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::umeyama::{check_finite, umeyama_subset, Similarity, MIN_POINTS};
+use crate::umeyama::{
+    check_finite, check_up, umeyama_subset, umeyama_upright_subset, Similarity, MIN_POINTS,
+};
 use crate::{Error, Result};
 
 /// Parameters of [`ransac`].
@@ -179,6 +181,35 @@ pub fn ransac(
     observed: &[Point3<f64>],
     cfg: &RansacConfig,
 ) -> Result<RansacResult> {
+    search(nocs, observed, cfg, None)
+}
+
+/// [`ransac`] with [`crate::umeyama_upright`] as the model: every
+/// hypothesis and refit keeps NOCS +Y along `up` (a unit vector in the
+/// observed points' frame).
+///
+/// Errors: as [`ransac`], and [`Error::BadInput`] when `up` is not a
+/// finite unit vector.
+pub fn ransac_upright(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    up: &Unit<Vector3<f64>>,
+    cfg: &RansacConfig,
+) -> Result<RansacResult> {
+    check_up(up)?;
+    search(nocs, observed, cfg, Some(up))
+}
+
+fn search(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    cfg: &RansacConfig,
+    up: Option<&Unit<Vector3<f64>>>,
+) -> Result<RansacResult> {
+    let fit = |idx: &[usize]| match up {
+        Some(u) => umeyama_upright_subset(nocs, observed, idx, u),
+        None => umeyama_subset(nocs, observed, idx),
+    };
     cfg.validate()?;
     if nocs.len() != observed.len() {
         return Err(Error::LengthMismatch {
@@ -209,7 +240,7 @@ pub fn ransac(
         iterations += 1;
         sample.clear();
         sample.extend(rand::seq::index::sample(&mut rng, n, s).iter());
-        let m = match umeyama_subset(nocs, observed, &sample) {
+        let m = match fit(&sample) {
             Ok(m) => m,
             Err(e) => {
                 last_err = Some(e);
@@ -237,7 +268,7 @@ pub fn ransac(
     }
     let Some((_, _, mut model)) = best else {
         // Every sample was degenerate: report why if the whole set is.
-        umeyama_subset(nocs, observed, &(0..n).collect::<Vec<_>>())?;
+        fit(&(0..n).collect::<Vec<_>>())?;
         return Err(last_err.unwrap_or(Error::NoPose {
             inlier_ratio: 0.0,
             inliers: 0,
@@ -251,7 +282,7 @@ pub fn ransac(
         if inliers.len() < MIN_POINTS {
             break;
         }
-        let Ok(refit) = umeyama_subset(nocs, observed, &inliers) else {
+        let Ok(refit) = fit(&inliers) else {
             break;
         };
         let mut next = Vec::with_capacity(n);
@@ -268,7 +299,7 @@ pub fn ransac(
     }
     // The model is always the fit on exactly the reported inliers.
     if inliers.len() >= MIN_POINTS {
-        if let Ok(m) = umeyama_subset(nocs, observed, &inliers) {
+        if let Ok(m) = fit(&inliers) {
             model = m;
         }
     }

@@ -4,9 +4,14 @@
 //! `nᵢ` and observed points `oᵢ` (S. Umeyama, "Least-squares estimation of
 //! transformation parameters between two point patterns", PAMI 1991), with
 //! the determinant correction that keeps `R` a proper rotation.
+//!
+//! [`umeyama_upright`] is the same least-squares problem with the rotation
+//! constrained to keep NOCS +Y (the object's up) along a given direction:
+//! furniture stands upright, and with a gravity-aligned world the only
+//! free rotation is the yaw about the up axis (5 DoF in all).
 
 use motfront::Pose;
-use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Point3, Rotation3, Unit, UnitQuaternion, Vector3};
 
 use crate::{Error, Result};
 
@@ -95,6 +100,154 @@ pub fn umeyama_subset(
     idx: &[usize],
 ) -> Result<Similarity> {
     fit(nocs, observed, idx.iter().copied())
+}
+
+/// The upright similarity: `argmin Σ ‖oᵢ − (c R nᵢ + t)‖²` over scale,
+/// translation and the rotations `R` that map NOCS +Y onto `up` (a unit
+/// vector in the observed points' frame, e.g. the world's +Z seen from the
+/// camera). Closed form: with `R = Rot(up, ψ)·R₀`, where `R₀` is the
+/// shortest rotation from +Y to `up`, and centred points `a = R₀(n − n̄)`,
+/// `b = o − ō` split into their parts along `up` (`∥`) and across it
+/// (`⊥`), `ψ = atan2(Σ b⊥·(up × a⊥), Σ b⊥·a⊥)`,
+/// `c = (Σ a∥·b∥ + |(Σ b⊥·a⊥, Σ b⊥·(up × a⊥))|) / Σ ‖a‖²` and
+/// `t = ō − c R n̄`.
+///
+/// ```
+/// use nalgebra::{Point3, Unit, UnitQuaternion, Vector3};
+/// let n = [[0.1, 0.2, 0.3], [-0.4, 0.1, 0.0], [0.2, -0.3, 0.1], [0.0, 0.0, -0.5]]
+///     .map(|p| Point3::from(p));
+/// // An upright object in a Z-up world: R = Rz(yaw) · Rx(90°).
+/// let rot = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.8)
+///     * UnitQuaternion::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.0, 0.0);
+/// let truth = motfront::Pose::new(Vector3::new(1.0, 2.0, 0.4), rot, 0.7);
+/// let o = n.map(|p| truth.transform_point(&p));
+/// let est = pose::umeyama_upright(&n, &o, &Vector3::z_axis()).unwrap();
+/// assert!((est.scale - 0.7).abs() < 1e-12);
+/// assert!(est.rotation.angle_to(&truth.rotation) < 1e-12);
+/// ```
+///
+/// Errors: as [`umeyama`] for mismatched, non-finite or too few pairs and
+/// coinciding points; [`Error::BadInput`] when `up` is not a finite unit
+/// vector; [`Error::NoUprightRotation`] when no rotation about `up` or no
+/// positive scale is defined.
+pub fn umeyama_upright(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    up: &Unit<Vector3<f64>>,
+) -> Result<Pose> {
+    if nocs.len() != observed.len() {
+        return Err(Error::LengthMismatch {
+            nocs: nocs.len(),
+            observed: observed.len(),
+        });
+    }
+    check_finite(nocs, "nocs")?;
+    check_finite(observed, "observed")?;
+    check_up(up)?;
+    fit_upright(nocs, observed, 0..nocs.len(), up).map(|s| s.to_pose())
+}
+
+/// [`umeyama_upright`] on the pairs with indices `idx`, for inner loops
+/// (inputs checked as in [`umeyama_subset`]; `up` is not checked).
+pub fn umeyama_upright_subset(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    idx: &[usize],
+    up: &Unit<Vector3<f64>>,
+) -> Result<Similarity> {
+    fit_upright(nocs, observed, idx.iter().copied(), up)
+}
+
+/// Errors unless `up` is a finite unit vector.
+pub(crate) fn check_up(up: &Unit<Vector3<f64>>) -> Result<()> {
+    let n = up.norm();
+    if up.iter().all(|v| v.is_finite()) && (n - 1.0).abs() < 1e-9 {
+        Ok(())
+    } else {
+        Err(Error::bad_input(
+            "up",
+            format!("{:?} is not a finite unit vector", up.as_ref()),
+        ))
+    }
+}
+
+/// The shortest rotation taking NOCS +Y to `up` (a half turn about X when
+/// `up` is −Y).
+fn align_y(up: &Unit<Vector3<f64>>) -> UnitQuaternion<f64> {
+    UnitQuaternion::rotation_between(&Vector3::y(), up).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    })
+}
+
+fn fit_upright<I>(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    idx: I,
+    up: &Unit<Vector3<f64>>,
+) -> Result<Similarity>
+where
+    I: Iterator<Item = usize> + Clone,
+{
+    let n = idx.clone().count();
+    if n < MIN_POINTS {
+        return Err(Error::TooFewPoints {
+            stage: "umeyama (upright)",
+            got: n,
+            min: MIN_POINTS,
+        });
+    }
+    let r0 = align_y(up).to_rotation_matrix().into_inner();
+    let u = up.into_inner();
+    let inv_n = 1.0 / n as f64;
+    let (mut mu_n, mut mu_o) = (Vector3::zeros(), Vector3::zeros());
+    for i in idx.clone() {
+        mu_n += nocs[i].coords;
+        mu_o += observed[i].coords;
+    }
+    mu_n *= inv_n;
+    mu_o *= inv_n;
+    let (mut var_n, mut var_o) = (0.0, 0.0);
+    let (mut cos_t, mut sin_t, mut par) = (0.0, 0.0, 0.0);
+    for i in idx {
+        let a = r0 * (nocs[i].coords - mu_n);
+        let b = observed[i].coords - mu_o;
+        var_n += a.norm_squared();
+        var_o += b.norm_squared();
+        let (a_par, b_par) = (a.dot(&u), b.dot(&u));
+        let a_perp = a - u * a_par;
+        par += a_par * b_par;
+        cos_t += b.dot(&a_perp);
+        sin_t += b.dot(&u.cross(&a_perp));
+    }
+    let zero_var = |var: f64, mu: &Vector3<f64>| var * inv_n <= (1e-12 * (1.0 + mu.norm())).powi(2);
+    if zero_var(var_n, &mu_n) {
+        return Err(Error::ZeroVariance {
+            cloud: "nocs",
+            variance: var_n * inv_n,
+        });
+    }
+    if zero_var(var_o, &mu_o) {
+        return Err(Error::ZeroVariance {
+            cloud: "observed",
+            variance: var_o * inv_n,
+        });
+    }
+    let horizontal = cos_t.hypot(sin_t);
+    let scale = (par + horizontal) / var_n;
+    if horizontal <= SINGULAR_TOL * (var_n * var_o).sqrt() || scale <= 0.0 || !scale.is_finite() {
+        return Err(Error::NoUprightRotation {
+            horizontal: horizontal * inv_n,
+            vertical: par * inv_n,
+        });
+    }
+    let yaw = Rotation3::from_axis_angle(up, sin_t.atan2(cos_t)).into_inner();
+    let rotation = yaw * r0;
+    let translation = mu_o - rotation * mu_n * scale;
+    Ok(Similarity {
+        rotation,
+        scale,
+        translation,
+    })
 }
 
 pub(crate) fn check_finite(pts: &[Point3<f64>], cloud: &'static str) -> Result<()> {

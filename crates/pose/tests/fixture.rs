@@ -153,6 +153,23 @@ fn ground_truth_masks_and_nocs_recover_annotated_poses() -> anyhow::Result<()> {
         };
         let est = estimate(&input, &cfg)?;
         let truth = state.pose();
+        // The upright fit (these boxes stand upright) recovers them too, with
+        // NOCS +Y exactly along the world's +Z.
+        let up = estimate(
+            &input,
+            &PoseConfig {
+                upright: true,
+                ..PoseConfig::default()
+            },
+        )?;
+        let deg = up.world.rotation.angle_to(&truth.rotation).to_degrees();
+        let m = (up.world.translation - truth.translation).norm();
+        assert!(
+            deg < 1.0 && m < 0.01,
+            "upright, object {}: {deg}° {m} m",
+            state.instance_id
+        );
+        assert!((up.world.rotation * Vector3::y() - Vector3::z()).norm() < 1e-9);
         let truth_m = Pose::from_matrix(&state.nocs_to_world_matrix())?;
         for t in [truth, truth_m] {
             let deg = est.world.rotation.angle_to(&t.rotation).to_degrees();

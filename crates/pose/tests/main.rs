@@ -6,3 +6,4 @@ mod diff;
 mod fixture;
 mod recovery;
 mod robust;
+mod upright;
