@@ -122,6 +122,18 @@ fn pipeline(c: &mut Criterion) {
         g.bench_function(BenchmarkId::new("ransac_umeyama", n), |b| {
             b.iter(|| pose::ransac(black_box(&c.nocs), &c.observed, &rc))
         });
+        // The upright fit (the object stands upright in the bench's world).
+        let up_cfg = PoseConfig {
+            upright: true,
+            ..PoseConfig::default()
+        };
+        g.bench_with_input(BenchmarkId::new("total_upright", n), &input, |b, inp| {
+            b.iter(|| estimate(black_box(inp), &up_cfg))
+        });
+        let up = up_cfg.up_in_camera(&det.cam).expect("upright");
+        g.bench_function(BenchmarkId::new("ransac_umeyama_upright", n), |b| {
+            b.iter(|| pose::ransac_upright(black_box(&c.nocs), &c.observed, &up, &rc))
+        });
     }
     g.finish();
 }

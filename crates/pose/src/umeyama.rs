@@ -206,19 +206,22 @@ where
     }
     mu_n *= inv_n;
     mu_o *= inv_n;
+    // One pass for the cross-covariance S = Σ b (n − n̄)ᵀ; with M = S R₀ᵀ
+    // (= Σ b aᵀ), the sums along and across `up` are
+    // Σ a∥b∥ = uᵀMu, Σ b·a⊥ = tr M − uᵀMu and Σ b·(u × a⊥) = tr([u]ₓ Mᵀ).
     let (mut var_n, mut var_o) = (0.0, 0.0);
-    let (mut cos_t, mut sin_t, mut par) = (0.0, 0.0, 0.0);
+    let mut sigma = Matrix3::zeros();
     for i in idx {
-        let a = r0 * (nocs[i].coords - mu_n);
+        let a = nocs[i].coords - mu_n;
         let b = observed[i].coords - mu_o;
         var_n += a.norm_squared();
         var_o += b.norm_squared();
-        let (a_par, b_par) = (a.dot(&u), b.dot(&u));
-        let a_perp = a - u * a_par;
-        par += a_par * b_par;
-        cos_t += b.dot(&a_perp);
-        sin_t += b.dot(&u.cross(&a_perp));
+        sigma += b * a.transpose();
     }
+    let m = sigma * r0.transpose();
+    let par = u.dot(&(m * u));
+    let cos_t = m.trace() - par;
+    let sin_t = (u.cross_matrix() * m.transpose()).trace();
     let zero_var = |var: f64, mu: &Vector3<f64>| var * inv_n <= (1e-12 * (1.0 + mu.norm())).powi(2);
     if zero_var(var_n, &mu_n) {
         return Err(Error::ZeroVariance {
