@@ -61,7 +61,7 @@ fi
 if [[ $which == model || $which == all ]]; then
     # One detector pass shared by every row: `mot demo --data`.
     echo
-    echo "### Model detections (default detector, ν = 0.35)"
+    echo "### Model detections (default detector, ν = 0.35, upright poses)"
     echo
     echo '```'
     echo "\$ mot demo --data $data --detections model"

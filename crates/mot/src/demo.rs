@@ -133,18 +133,25 @@ fn table(
     // Model detections are computed once for all the trackers.
     let source =
         crate::track::SceneSource::Ready(det.source(dirs, &scenes.iter().collect::<Vec<_>>())?);
+    // The default graph model's gap filling (on for the oracle-trained
+    // model, off for the one trained on model detections): the ablation
+    // rows share it, and one row flips it.
+    let graph_fill = load_tracker(TrackerKind::Graph, None, false, false, det.detections)?
+        .default_post()
+        .fill
+        .enabled;
+    let flipped = if graph_fill {
+        "graph --no-fill-gaps"
+    } else {
+        "graph --fill-gaps"
+    };
+    let g = Some(graph_fill);
     // (row, tracker, --no-geometry, --no-pose, gap filling override)
     let rows: [(&str, TrackerKind, bool, bool, Option<bool>); 8] = [
-        ("graph", TrackerKind::Graph, false, false, None),
-        ("graph --no-geometry", TrackerKind::Graph, true, false, None),
-        ("graph --no-pose", TrackerKind::Graph, false, true, None),
-        (
-            "graph --no-fill-gaps",
-            TrackerKind::Graph,
-            false,
-            false,
-            Some(false),
-        ),
+        ("graph", TrackerKind::Graph, false, false, g),
+        ("graph --no-geometry", TrackerKind::Graph, true, false, g),
+        ("graph --no-pose", TrackerKind::Graph, false, true, g),
+        (flipped, TrackerKind::Graph, false, false, Some(!graph_fill)),
         ("l2", TrackerKind::L2, false, false, None),
         ("l2 --fill-gaps", TrackerKind::L2, false, false, Some(true)),
         ("f2f", TrackerKind::F2f, false, false, None),

@@ -6,10 +6,11 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use graph_tracker::model::ModelConfig;
+use graph_tracker::post::{FillConfig, PostConfig};
 use graph_tracker::train::{train, TrainConfig};
 use graph_tracker::ModelFile;
 
-use crate::track::{read_scenes, scene_dirs, DetectionArgs};
+use crate::track::{read_scenes, scene_dirs, DetectionArgs, DetectionsArg};
 
 /// Arguments of `mot train`.
 #[derive(Debug, clap::Args)]
@@ -65,9 +66,34 @@ pub struct TrackerArgs {
     /// Use at most this many training scenes.
     #[arg(long)]
     pub max_scenes: Option<usize>,
+    /// Whether the trained tracker fills bridged gaps by default (saved in
+    /// its config; `mot track --fill-gaps/--no-fill-gaps` override it).
+    /// Default: true with oracle detections, false with model detections,
+    /// whose gaps it would fill between badly placed detections (on the
+    /// val split MOTA −59.2 % with filling against −37.6 % without,
+    /// docs/results.md). Training itself never fills gaps.
+    #[arg(long, value_name = "BOOL")]
+    pub fill_gaps: Option<bool>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+impl TrackerArgs {
+    /// The saved tracker's post-association defaults.
+    fn post(&self) -> PostConfig {
+        let fill = self
+            .fill_gaps
+            .unwrap_or(self.det.detections == DetectionsArg::Oracle);
+        PostConfig {
+            fill: if fill {
+                FillConfig::default()
+            } else {
+                FillConfig::off()
+            },
+            ..PostConfig::default()
+        }
+    }
 }
 
 /// Runs `mot train`.
@@ -98,6 +124,7 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     };
     let file = ModelFile {
         model,
+        post: a.post(),
         ..Default::default()
     };
     let tc = TrainConfig {
@@ -136,4 +163,31 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         a.out.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        t: TrackerArgs,
+    }
+
+    #[test]
+    fn gap_filling_defaults_follow_the_detections() -> anyhow::Result<()> {
+        let base = ["x", "--data", "d", "--out", "o"];
+        let fill = |extra: &[&str]| -> anyhow::Result<bool> {
+            let w = Wrap::try_parse_from(base.iter().chain(extra))?;
+            Ok(w.t.post().fill.enabled)
+        };
+        assert!(fill(&[])?);
+        assert!(!fill(&["--detections", "model"])?);
+        assert!(fill(&["--detections", "model", "--fill-gaps", "true"])?);
+        assert!(!fill(&["--fill-gaps", "false"])?);
+        assert!(Wrap::try_parse_from(base.iter().chain(&["--fill-gaps", "maybe"])).is_err());
+        Ok(())
+    }
 }
