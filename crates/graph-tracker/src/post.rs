@@ -27,6 +27,13 @@
 //!   the object (`min_visible` of them). An object that was occluded or
 //!   out of view stays a gap. This needs each frame's camera and depth map
 //!   ([`SceneViews`]); without them nothing is filled.
+//! - **Smoothing** ([`smooth_tracks`], off by default; on in the graph
+//!   tracker trained on model detections). Each track's centres are
+//!   replaced by a Gaussian-weighted local linear fit over the track's own
+//!   rows (σ = `sigma` frames, rows within 3σ): a track moving at constant
+//!   velocity is left exactly as it is, and independent per-frame errors
+//!   of the detector's centres average out. Rotation, scale, ids and
+//!   scores are unchanged.
 
 use std::collections::HashMap;
 
@@ -110,6 +117,47 @@ impl FillConfig {
     }
 }
 
+/// Track smoothing settings ([`smooth_tracks`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SmoothConfig {
+    /// Whether to smooth (default false).
+    pub enabled: bool,
+    /// Standard deviation of the Gaussian weights, frames (8).
+    pub sigma: f64,
+}
+
+impl Default for SmoothConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            sigma: 8.0,
+        }
+    }
+}
+
+impl SmoothConfig {
+    /// Smoothing with standard deviation `sigma` frames.
+    pub fn with_sigma(sigma: f64) -> Self {
+        Self {
+            enabled: true,
+            sigma,
+        }
+    }
+
+    /// Errors unless `sigma` is a positive finite number (when enabled).
+    pub fn validate(&self, context: &str) -> crate::Result<()> {
+        if self.enabled && !(self.sigma.is_finite() && self.sigma > 0.0) {
+            return Err(crate::Error::invalid(
+                context.to_string(),
+                "post.smooth.sigma",
+                format!("{} is not a positive number of frames", self.sigma),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Post-association settings of a tracker.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -118,6 +166,8 @@ pub struct PostConfig {
     pub reid: ReidConfig,
     /// Gap filling.
     pub fill: FillConfig,
+    /// Smoothing of each track's centres.
+    pub smooth: SmoothConfig,
 }
 
 /// What a tracker observed besides its detections: each frame's camera and
@@ -356,6 +406,69 @@ pub fn build_tracks(
     out
 }
 
+/// Smooths the centres of every track in `rows` (one sequence's tracks,
+/// any order) with a Gaussian-weighted local linear fit over the same
+/// track's rows within 3σ frames (see the module docs); nothing when
+/// `cfg.enabled` is false. A track with one row, or whose rows in the
+/// window share one frame, keeps the weighted mean. Deterministic: each
+/// row's value depends only on its own track's rows.
+pub fn smooth_tracks(rows: &mut [Track], cfg: &SmoothConfig) {
+    if !cfg.enabled || rows.is_empty() {
+        return;
+    }
+    // Row indices of each track, by frame.
+    let mut by_track: HashMap<u64, Vec<usize>> = HashMap::new();
+    for (i, r) in rows.iter().enumerate() {
+        by_track.entry(r.track_id).or_default().push(i);
+    }
+    let reach = (3.0 * cfg.sigma).ceil();
+    let inv = 1.0 / (2.0 * cfg.sigma * cfg.sigma);
+    let mut centres = Vec::new();
+    let mut smoothed = Vec::new();
+    for members in by_track.values_mut() {
+        members.sort_by_key(|&i| rows[i].frame);
+        centres.clear();
+        centres.extend(
+            members
+                .iter()
+                .map(|&i| (rows[i].frame as f64, rows[i].pose.translation)),
+        );
+        smoothed.clear();
+        for &(t0, _) in &centres {
+            let (mut w_sum, mut t_sum) = (0.0, 0.0);
+            let mut p_sum = Vector3::zeros();
+            for &(t, p) in &centres {
+                let d = t - t0;
+                if d.abs() <= reach {
+                    let w = (-d * d * inv).exp();
+                    w_sum += w;
+                    t_sum += w * d;
+                    p_sum += w * p;
+                }
+            }
+            let (t_mean, p_mean) = (t_sum / w_sum, p_sum / w_sum);
+            let (mut stt, mut stp) = (0.0, Vector3::zeros());
+            for &(t, p) in &centres {
+                let d = t - t0;
+                if d.abs() <= reach {
+                    let w = (-d * d * inv).exp();
+                    stt += w * (d - t_mean) * (d - t_mean);
+                    stp += w * (d - t_mean) * (p - p_mean);
+                }
+            }
+            // The fitted line at the row's own frame (offset 0).
+            smoothed.push(if stt > 1e-12 {
+                p_mean - stp * (t_mean / stt)
+            } else {
+                p_mean
+            });
+        }
+        for (&i, p) in members.iter().zip(&smoothed) {
+            rows[i].pose.translation = *p;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -564,5 +677,51 @@ mod tests {
         assert!((m.scale - 2.0).abs() < 1e-12);
         assert!((m.rotation.angle() - 0.5).abs() < 1e-12);
         assert!((interpolate_pose(&a, &b, 1.0).translation - b.translation).norm() < 1e-12);
+    }
+
+    fn row(id: u64, frame: usize, x: f64, y: f64) -> Track {
+        Track {
+            sequence: "s".into(),
+            frame,
+            track_id: id,
+            class: Class::Chair,
+            pose: Pose::new(Vector3::new(x, y, 0.4), UnitQuaternion::identity(), 1.0),
+            score: 0.9,
+        }
+    }
+
+    #[test]
+    fn smoothing_keeps_constant_velocity_and_averages_noise() {
+        let cfg = SmoothConfig::with_sigma(8.0);
+        // Track 1: constant velocity with a gap, exactly on a line.
+        // Track 2: parked at (2, 0) with ±0.3 m alternating noise.
+        let mut rows: Vec<Track> = (0..25)
+            .filter(|t| !(10..13).contains(t))
+            .map(|t| row(1, t, 0.05 * t as f64, -0.02 * t as f64))
+            .chain((0..25).map(|t| row(2, t, 2.0 + if t % 2 == 0 { 0.3 } else { -0.3 }, 0.0)))
+            .collect();
+        rows.push(row(3, 7, 9.0, 9.0));
+        let before = rows.clone();
+        smooth_tracks(&mut rows, &cfg);
+        for (a, b) in rows.iter().zip(&before) {
+            assert_eq!(
+                (a.frame, a.track_id, a.pose.rotation),
+                (b.frame, b.track_id, b.pose.rotation)
+            );
+            match a.track_id {
+                1 | 3 => assert!((a.pose.translation - b.pose.translation).norm() < 1e-9),
+                _ => {
+                    let e = (a.pose.translation - Vector3::new(2.0, 0.0, 0.4)).norm();
+                    assert!(e < 0.1, "frame {}: {e}", a.frame);
+                }
+            }
+        }
+        // Off: nothing moves.
+        let mut same = before.clone();
+        smooth_tracks(&mut same, &SmoothConfig::default());
+        assert_eq!(same, before);
+        assert!(SmoothConfig::with_sigma(0.0).validate("x").is_err());
+        assert!(SmoothConfig::with_sigma(f64::NAN).validate("x").is_err());
+        assert!(SmoothConfig::with_sigma(2.0).validate("x").is_ok());
     }
 }

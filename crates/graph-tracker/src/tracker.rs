@@ -16,7 +16,7 @@ use crate::assemble::{assemble, AssemblyConfig};
 use crate::baselines::{track_f2f, track_kalman, track_l2, F2fConfig, KalmanConfig, L2Config};
 use crate::graph::{combine_probabilities, BatchGraph, GraphConfig, Nodes};
 use crate::model::{voxel_tensor, GraphTensors, ModelConfig, TrackerNet};
-use crate::post::{build_tracks, reidentify, FillConfig, PostConfig, SceneViews};
+use crate::post::{build_tracks, reidentify, smooth_tracks, FillConfig, PostConfig, SceneViews};
 use crate::{Error, Result};
 
 /// Which tracker.
@@ -165,6 +165,9 @@ impl GraphTracker {
     /// Loads `config.json` and `model.safetensors` from a model folder.
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let file: ModelFile = motfront::io::read_json(&dir.join(CONFIG_FILE))?;
+        file.post
+            .smooth
+            .validate(&dir.join(CONFIG_FILE).display().to_string())?;
         let weights = dir.join(WEIGHTS_FILE);
         let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
         let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)?;
@@ -400,8 +403,9 @@ impl Tracker {
     }
 
     /// The tracker's output for a sequence: one [`Track`] per detection,
-    /// plus the filled gaps when `post.fill` is on and `views` are given
-    /// (see [`crate::post`]). Rows are ordered by frame, then track id.
+    /// plus the filled gaps when `post.fill` is on and `views` are given,
+    /// with centres smoothed when `post.smooth` is on (see
+    /// [`crate::post`]). Rows are ordered by frame, then track id.
     pub fn track_with(
         &self,
         name: &str,
@@ -409,8 +413,11 @@ impl Tracker {
         views: Option<&SceneViews>,
         post: &PostConfig,
     ) -> Result<Vec<Track>> {
+        post.smooth.validate("post-association settings")?;
         let ids = self.associate_with(name, frames, post)?;
-        Ok(build_tracks(name, frames, &ids, views, &post.fill))
+        let mut rows = build_tracks(name, frames, &ids, views, &post.fill);
+        smooth_tracks(&mut rows, &post.smooth);
+        Ok(rows)
     }
 }
 

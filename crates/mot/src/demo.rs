@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use graph_tracker::post::SmoothConfig;
 use graph_tracker::TrackerKind;
 
 use crate::track::{
@@ -75,6 +76,17 @@ pub fn table_header() -> String {
     )
 }
 
+/// A table row: name, tracker, `--no-geometry`, `--no-pose`, then the gap
+/// filling and smoothing overrides (`None`: the tracker's default).
+type Row<'a> = (
+    &'a str,
+    TrackerKind,
+    bool,
+    bool,
+    Option<bool>,
+    Option<&'a SmoothConfig>,
+);
+
 /// Runs `mot demo`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let t0 = std::time::Instant::now();
@@ -134,28 +146,70 @@ fn table(
     let source =
         crate::track::SceneSource::Ready(det.source(dirs, &scenes.iter().collect::<Vec<_>>())?);
     // The default graph model's gap filling (on for the oracle-trained
-    // model, off for the one trained on model detections): the ablation
-    // rows share it, and one row flips it.
-    let graph_fill = load_tracker(TrackerKind::Graph, None, false, false, det.detections)?
-        .default_post()
-        .fill
-        .enabled;
+    // model, off for the one trained on model detections) and smoothing
+    // (off, and on): the ablation rows share them, one row flips the
+    // filling, and one gives l2 the graph model's smoothing (or the
+    // default σ when it has none).
+    let graph_post =
+        load_tracker(TrackerKind::Graph, None, false, false, det.detections)?.default_post();
+    let graph_fill = graph_post.fill.enabled;
     let flipped = if graph_fill {
         "graph --no-fill-gaps"
     } else {
         "graph --fill-gaps"
     };
     let g = Some(graph_fill);
-    // (row, tracker, --no-geometry, --no-pose, gap filling override)
-    let rows: [(&str, TrackerKind, bool, bool, Option<bool>); 8] = [
-        ("graph", TrackerKind::Graph, false, false, g),
-        ("graph --no-geometry", TrackerKind::Graph, true, false, g),
-        ("graph --no-pose", TrackerKind::Graph, false, true, g),
-        (flipped, TrackerKind::Graph, false, false, Some(!graph_fill)),
-        ("l2", TrackerKind::L2, false, false, None),
-        ("l2 --fill-gaps", TrackerKind::L2, false, false, Some(true)),
-        ("f2f", TrackerKind::F2f, false, false, None),
-        ("kalman", TrackerKind::Kalman, false, false, None),
+    let smooth = if graph_post.smooth.enabled {
+        graph_post.smooth.clone()
+    } else {
+        SmoothConfig::with_sigma(SmoothConfig::default().sigma)
+    };
+    let l2_smooth = format!("l2 --smooth {}", smooth.sigma);
+    let rows: [Row<'_>; 9] = [
+        ("graph", TrackerKind::Graph, false, false, g, None),
+        (
+            "graph --no-geometry",
+            TrackerKind::Graph,
+            true,
+            false,
+            g,
+            Some(&graph_post.smooth),
+        ),
+        (
+            "graph --no-pose",
+            TrackerKind::Graph,
+            false,
+            true,
+            g,
+            Some(&graph_post.smooth),
+        ),
+        (
+            flipped,
+            TrackerKind::Graph,
+            false,
+            false,
+            Some(!graph_fill),
+            None,
+        ),
+        ("l2", TrackerKind::L2, false, false, None, None),
+        (
+            "l2 --fill-gaps",
+            TrackerKind::L2,
+            false,
+            false,
+            Some(true),
+            None,
+        ),
+        (
+            &l2_smooth,
+            TrackerKind::L2,
+            false,
+            false,
+            None,
+            Some(&smooth),
+        ),
+        ("f2f", TrackerKind::F2f, false, false, None, None),
+        ("kalman", TrackerKind::Kalman, false, false, None, None),
     ];
     let what = match det.detections {
         DetectionsArg::Oracle => {
@@ -176,7 +230,7 @@ fn table(
         crate::track::model_dir(None, false, false, det.detections)?.display()
     );
     println!("{}  {:>6}", table_header(), "secs");
-    for (name, kind, ng, np, fill) in rows {
+    for (name, kind, ng, np, fill, smooth) in rows {
         let tracker = match load_tracker(kind, None, ng, np, det.detections) {
             Ok(t) => t,
             Err(e) if kind == TrackerKind::Graph && (ng || np) => {
@@ -188,6 +242,9 @@ fn table(
         let mut post = tracker.default_post();
         if let Some(f) = fill {
             post.fill.enabled = f;
+        }
+        if let Some(s) = smooth {
+            post.smooth = s.clone();
         }
         let t_row = std::time::Instant::now();
         let tracks = track_scenes(&tracker, scenes, &source, det.settings.oracle_seed, &post)?;

@@ -224,11 +224,19 @@ pub struct PostArgs {
     /// Do not fill gaps.
     #[arg(long)]
     pub no_fill_gaps: bool,
+    /// Smooth each track's centres with a Gaussian-weighted local linear
+    /// fit of this standard deviation, in frames (the default of the graph
+    /// tracker trained on model detections: 8; docs/tracker.md).
+    #[arg(long, value_name = "SIGMA", conflicts_with = "no_smooth")]
+    pub smooth: Option<f64>,
+    /// Do not smooth.
+    #[arg(long)]
+    pub no_smooth: bool,
 }
 
 impl PostArgs {
     /// The tracker's defaults with these overrides.
-    pub fn apply(&self, tracker: &Tracker) -> PostConfig {
+    pub fn apply(&self, tracker: &Tracker) -> anyhow::Result<PostConfig> {
         let mut p = tracker.default_post();
         if self.no_reid {
             p.reid.enabled = false;
@@ -239,7 +247,16 @@ impl PostArgs {
         if self.no_fill_gaps {
             p.fill.enabled = false;
         }
-        p
+        if let Some(sigma) = self.smooth {
+            if !(sigma.is_finite() && sigma > 0.0) {
+                bail!("--smooth {sigma}: expected a positive number of frames");
+            }
+            p.smooth = graph_tracker::post::SmoothConfig::with_sigma(sigma);
+        }
+        if self.no_smooth {
+            p.smooth.enabled = false;
+        }
+        Ok(p)
     }
 }
 
@@ -413,7 +430,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let scenes = read_scenes(&dirs)?;
     let t0 = std::time::Instant::now();
     let source = a.det.scene_source()?;
-    let post = a.post.apply(&tracker);
+    let post = a.post.apply(&tracker)?;
     let tracks = track_scenes(
         &tracker,
         &scenes,
@@ -477,6 +494,29 @@ mod tests {
         assert_eq!(cc.options.cross_class_nms_iou, 0.7);
         let bad = Wrap::try_parse_from(base.iter().chain(&["--detector-cross-class-nms", "0"]))?;
         assert!(bad.det.detector().is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn smoothing_overrides_are_checked() -> anyhow::Result<()> {
+        #[derive(clap::Parser)]
+        struct P {
+            #[command(flatten)]
+            post: PostArgs,
+        }
+        let l2 = Tracker::baseline(TrackerKind::L2)?;
+        let apply = |a: &[&str]| {
+            P::try_parse_from(a)
+                .map_err(anyhow::Error::from)?
+                .post
+                .apply(&l2)
+        };
+        assert!(!apply(&["x"])?.smooth.enabled);
+        let s = apply(&["x", "--smooth", "5"])?.smooth;
+        assert!(s.enabled && s.sigma == 5.0);
+        let e = apply(&["x", "--smooth", "0"]).unwrap_err();
+        assert!(format!("{e:#}").contains("--smooth 0"), "{e:#}");
+        assert!(apply(&["x", "--smooth", "5", "--no-smooth"]).is_err());
         Ok(())
     }
 

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use graph_tracker::model::ModelConfig;
-use graph_tracker::post::{FillConfig, PostConfig};
+use graph_tracker::post::{FillConfig, PostConfig, SmoothConfig};
 use graph_tracker::train::{train, TrainConfig};
 use graph_tracker::ModelFile;
 
@@ -74,6 +74,13 @@ pub struct TrackerArgs {
     /// docs/results.md). Training itself never fills gaps.
     #[arg(long, value_name = "BOOL")]
     pub fill_gaps: Option<bool>,
+    /// The trained tracker's default smoothing of its tracks' centres:
+    /// the standard deviation in frames, 0 for none (`mot track --smooth /
+    /// --no-smooth` override it). Default: none with oracle detections, 8
+    /// with model detections, whose centres carry independent errors of
+    /// tens of centimetres (docs/tracker.md).
+    #[arg(long, value_name = "SIGMA")]
+    pub smooth: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -81,18 +88,26 @@ pub struct TrackerArgs {
 
 impl TrackerArgs {
     /// The saved tracker's post-association defaults.
-    fn post(&self) -> PostConfig {
-        let fill = self
-            .fill_gaps
-            .unwrap_or(self.det.detections == DetectionsArg::Oracle);
-        PostConfig {
+    fn post(&self) -> anyhow::Result<PostConfig> {
+        let oracle = self.det.detections == DetectionsArg::Oracle;
+        let fill = self.fill_gaps.unwrap_or(oracle);
+        let sigma = self.smooth.unwrap_or(if oracle { 0.0 } else { 8.0 });
+        if !(sigma.is_finite() && sigma >= 0.0) {
+            anyhow::bail!("--smooth {sigma}: expected a number of frames, 0 for none");
+        }
+        Ok(PostConfig {
             fill: if fill {
                 FillConfig::default()
             } else {
                 FillConfig::off()
             },
+            smooth: if sigma > 0.0 {
+                SmoothConfig::with_sigma(sigma)
+            } else {
+                SmoothConfig::default()
+            },
             ..PostConfig::default()
-        }
+        })
     }
 }
 
@@ -124,7 +139,7 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     };
     let file = ModelFile {
         model,
-        post: a.post(),
+        post: a.post()?,
         ..Default::default()
     };
     let tc = TrainConfig {
@@ -181,13 +196,34 @@ mod tests {
         let base = ["x", "--data", "d", "--out", "o"];
         let fill = |extra: &[&str]| -> anyhow::Result<bool> {
             let w = Wrap::try_parse_from(base.iter().chain(extra))?;
-            Ok(w.t.post().fill.enabled)
+            Ok(w.t.post()?.fill.enabled)
         };
         assert!(fill(&[])?);
         assert!(!fill(&["--detections", "model"])?);
         assert!(fill(&["--detections", "model", "--fill-gaps", "true"])?);
         assert!(!fill(&["--fill-gaps", "false"])?);
         assert!(Wrap::try_parse_from(base.iter().chain(&["--fill-gaps", "maybe"])).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn smoothing_defaults_follow_the_detections() -> anyhow::Result<()> {
+        let base = ["x", "--data", "d", "--out", "o"];
+        let smooth = |extra: &[&str]| -> anyhow::Result<SmoothConfig> {
+            Wrap::try_parse_from(base.iter().chain(extra))?
+                .t
+                .post()
+                .map(|p| p.smooth)
+        };
+        assert!(!smooth(&[])?.enabled);
+        assert_eq!(
+            smooth(&["--detections", "model"])?,
+            SmoothConfig::with_sigma(8.0)
+        );
+        assert!(!smooth(&["--detections", "model", "--smooth", "0"])?.enabled);
+        assert_eq!(smooth(&["--smooth", "3"])?, SmoothConfig::with_sigma(3.0));
+        assert!(smooth(&["--smooth", "-1"]).is_err());
+        assert!(smooth(&["--smooth", "NaN"]).is_err());
         Ok(())
     }
 }
