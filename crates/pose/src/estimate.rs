@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::outlier::{remove_outliers_paired, OutlierConfig};
 use crate::ransac::{ransac, ransac_upright, RansacConfig};
 use crate::symmetry::{Symmetry, SymmetryTable};
-use crate::umeyama::{check_finite, check_up, umeyama_subset, umeyama_upright_subset};
+use crate::umeyama::{check_pairs, check_up, umeyama_subset, umeyama_upright_subset};
 use crate::{Error, Result};
 
 /// Where the NOCS values of the masked pixels come from.
@@ -311,14 +311,7 @@ fn fit_impl(
     up: Option<&Unit<Vector3<f64>>>,
     cfg: &PoseConfig,
 ) -> Result<(Pose, Vec<usize>, f64)> {
-    if nocs.len() != observed.len() {
-        return Err(Error::LengthMismatch {
-            nocs: nocs.len(),
-            observed: observed.len(),
-        });
-    }
-    check_finite(nocs, "nocs")?;
-    check_finite(observed, "observed")?;
+    check_pairs(nocs, observed)?;
     let kept: Vec<usize> = match &cfg.outliers {
         Some(o) => remove_outliers_paired(nocs, observed, o)?,
         None => (0..nocs.len()).collect(),

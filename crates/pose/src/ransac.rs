@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::umeyama::{
-    check_finite, check_up, umeyama_subset, umeyama_upright_subset, Similarity, MIN_POINTS,
+    check_pairs, check_up, umeyama_subset, umeyama_upright_subset, Similarity, MIN_POINTS,
 };
 use crate::{Error, Result};
 
@@ -211,14 +211,7 @@ fn search(
         None => umeyama_subset(nocs, observed, idx),
     };
     cfg.validate()?;
-    if nocs.len() != observed.len() {
-        return Err(Error::LengthMismatch {
-            nocs: nocs.len(),
-            observed: observed.len(),
-        });
-    }
-    check_finite(nocs, "nocs")?;
-    check_finite(observed, "observed")?;
+    check_pairs(nocs, observed)?;
     let n = nocs.len();
     if n < MIN_POINTS {
         return Err(Error::TooFewPoints {

@@ -74,14 +74,7 @@ impl Similarity {
 /// assert!(est.rotation.angle_to(&truth.rotation) < 1e-12);
 /// ```
 pub fn umeyama(nocs: &[Point3<f64>], observed: &[Point3<f64>]) -> Result<Pose> {
-    if nocs.len() != observed.len() {
-        return Err(Error::LengthMismatch {
-            nocs: nocs.len(),
-            observed: observed.len(),
-        });
-    }
-    check_finite(nocs, "nocs")?;
-    check_finite(observed, "observed")?;
+    check_pairs(nocs, observed)?;
     fit(nocs, observed, 0..nocs.len()).map(|s| s.to_pose())
 }
 
@@ -135,14 +128,7 @@ pub fn umeyama_upright(
     observed: &[Point3<f64>],
     up: &Unit<Vector3<f64>>,
 ) -> Result<Pose> {
-    if nocs.len() != observed.len() {
-        return Err(Error::LengthMismatch {
-            nocs: nocs.len(),
-            observed: observed.len(),
-        });
-    }
-    check_finite(nocs, "nocs")?;
-    check_finite(observed, "observed")?;
+    check_pairs(nocs, observed)?;
     check_up(up)?;
     fit_upright(nocs, observed, 0..nocs.len(), up).map(|s| s.to_pose())
 }
@@ -188,64 +174,29 @@ fn fit_upright<I>(
 where
     I: Iterator<Item = usize> + Clone,
 {
-    let n = idx.clone().count();
-    if n < MIN_POINTS {
-        return Err(Error::TooFewPoints {
-            stage: "umeyama (upright)",
-            got: n,
-            min: MIN_POINTS,
-        });
-    }
+    let mo = moments(nocs, observed, idx, "umeyama (upright)")?;
     let r0 = align_y(up).to_rotation_matrix().into_inner();
     let u = up.into_inner();
-    let inv_n = 1.0 / n as f64;
-    let (mut mu_n, mut mu_o) = (Vector3::zeros(), Vector3::zeros());
-    for i in idx.clone() {
-        mu_n += nocs[i].coords;
-        mu_o += observed[i].coords;
-    }
-    mu_n *= inv_n;
-    mu_o *= inv_n;
-    // One pass for the cross-covariance S = Σ b (n − n̄)ᵀ; with M = S R₀ᵀ
-    // (= Σ b aᵀ), the sums along and across `up` are
+    // With M = S R₀ᵀ (= mean of b aᵀ), the sums along and across `up` are
     // Σ a∥b∥ = uᵀMu, Σ b·a⊥ = tr M − uᵀMu and Σ b·(u × a⊥) = tr([u]ₓ Mᵀ).
-    let (mut var_n, mut var_o) = (0.0, 0.0);
-    let mut sigma = Matrix3::zeros();
-    for i in idx {
-        let a = nocs[i].coords - mu_n;
-        let b = observed[i].coords - mu_o;
-        var_n += a.norm_squared();
-        var_o += b.norm_squared();
-        sigma += b * a.transpose();
-    }
-    let m = sigma * r0.transpose();
+    let m = mo.sigma * r0.transpose();
     let par = u.dot(&(m * u));
     let cos_t = m.trace() - par;
     let sin_t = (u.cross_matrix() * m.transpose()).trace();
-    let zero_var = |var: f64, mu: &Vector3<f64>| var * inv_n <= (1e-12 * (1.0 + mu.norm())).powi(2);
-    if zero_var(var_n, &mu_n) {
-        return Err(Error::ZeroVariance {
-            cloud: "nocs",
-            variance: var_n * inv_n,
-        });
-    }
-    if zero_var(var_o, &mu_o) {
-        return Err(Error::ZeroVariance {
-            cloud: "observed",
-            variance: var_o * inv_n,
-        });
-    }
     let horizontal = cos_t.hypot(sin_t);
-    let scale = (par + horizontal) / var_n;
-    if horizontal <= SINGULAR_TOL * (var_n * var_o).sqrt() || scale <= 0.0 || !scale.is_finite() {
+    let scale = (par + horizontal) / mo.var_n;
+    if horizontal <= SINGULAR_TOL * (mo.var_n * mo.var_o).sqrt()
+        || scale <= 0.0
+        || !scale.is_finite()
+    {
         return Err(Error::NoUprightRotation {
-            horizontal: horizontal * inv_n,
-            vertical: par * inv_n,
+            horizontal,
+            vertical: par,
         });
     }
     let yaw = Rotation3::from_axis_angle(up, sin_t.atan2(cos_t)).into_inner();
     let rotation = yaw * r0;
-    let translation = mu_o - rotation * mu_n * scale;
+    let translation = mo.mu_o - rotation * mo.mu_n * scale;
     Ok(Similarity {
         rotation,
         scale,
@@ -253,7 +204,19 @@ where
     })
 }
 
-pub(crate) fn check_finite(pts: &[Point3<f64>], cloud: &'static str) -> Result<()> {
+/// Errors unless the two clouds have the same length and finite points.
+pub(crate) fn check_pairs(nocs: &[Point3<f64>], observed: &[Point3<f64>]) -> Result<()> {
+    if nocs.len() != observed.len() {
+        return Err(Error::LengthMismatch {
+            nocs: nocs.len(),
+            observed: observed.len(),
+        });
+    }
+    check_finite(nocs, "nocs")?;
+    check_finite(observed, "observed")
+}
+
+fn check_finite(pts: &[Point3<f64>], cloud: &'static str) -> Result<()> {
     match pts
         .iter()
         .position(|p| !p.coords.iter().all(|v| v.is_finite()))
@@ -263,14 +226,31 @@ pub(crate) fn check_finite(pts: &[Point3<f64>], cloud: &'static str) -> Result<(
     }
 }
 
-fn fit<I>(nocs: &[Point3<f64>], observed: &[Point3<f64>], idx: I) -> Result<Similarity>
+/// Means, mean squared spreads and the mean cross-covariance
+/// `S = mean of (o − ō)(n − n̄)ᵀ` of the pairs `idx`, shared by both fits.
+struct Moments {
+    mu_n: Vector3<f64>,
+    mu_o: Vector3<f64>,
+    var_n: f64,
+    var_o: f64,
+    sigma: Matrix3<f64>,
+}
+
+/// The [`Moments`] of the pairs `idx`; errors on fewer than [`MIN_POINTS`]
+/// pairs (naming `stage`) and on a cloud whose points all coincide.
+fn moments<I>(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    idx: I,
+    stage: &'static str,
+) -> Result<Moments>
 where
     I: Iterator<Item = usize> + Clone,
 {
     let n = idx.clone().count();
     if n < MIN_POINTS {
         return Err(Error::TooFewPoints {
-            stage: "umeyama",
+            stage,
             got: n,
             min: MIN_POINTS,
         });
@@ -309,6 +289,26 @@ where
             variance: var_o,
         });
     }
+    Ok(Moments {
+        mu_n,
+        mu_o,
+        var_n,
+        var_o,
+        sigma,
+    })
+}
+
+fn fit<I>(nocs: &[Point3<f64>], observed: &[Point3<f64>], idx: I) -> Result<Similarity>
+where
+    I: Iterator<Item = usize> + Clone,
+{
+    let Moments {
+        mu_n,
+        mu_o,
+        var_n,
+        var_o,
+        sigma,
+    } = moments(nocs, observed, idx, "umeyama")?;
     let svd = sigma.svd(true, true);
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
         return Err(Error::Collinear {
