@@ -16,7 +16,7 @@ use candle_core::Device;
 use detector::data::OpenScene;
 use detector::{Detector, FrameInput, Image};
 use motfront::Pose;
-use nalgebra::{Point3, Unit, Vector3};
+use nalgebra::{Point3, Vector3};
 use pose::{PoseConfig, PoseInput, SymmetryTable};
 
 #[derive(Default)]
@@ -89,10 +89,10 @@ fn main() -> anyhow::Result<()> {
         dirs = idx.scenes.iter().map(|s| root.join(s)).collect();
     }
     let sym = SymmetryTable::default();
-    let cfg = PoseConfig::default();
-    let loose = PoseConfig {
-        ransac: None,
-        ..cfg.clone()
+    let free_cfg = PoseConfig::default();
+    let upright_cfg = PoseConfig {
+        upright: true,
+        ..PoseConfig::default()
     };
     let (mut pipe, mut upright, mut centroid, mut upright_gt_scale) = (
         Errs::default(),
@@ -151,17 +151,8 @@ fn main() -> anyhow::Result<()> {
                 let nocs: Vec<_> = corr.nocs.iter().step_by(step).copied().collect();
                 let obs: Vec<_> = corr.observed.iter().step_by(step).copied().collect();
                 // As `mot track --detections model` fits them.
-                let fit = |up: Option<&Unit<Vector3<f64>>>, cfg: &PoseConfig| match up {
-                    Some(u) => pose::fit_correspondences_upright(&nocs, &obs, u, cfg),
-                    None => pose::fit_correspondences(&nocs, &obs, cfg),
-                };
-                let run = |up: Option<&Unit<Vector3<f64>>>| match fit(up, &cfg) {
-                    Ok((p, _, _)) => Some(p),
-                    Err(pose::Error::NoPose { .. }) => fit(up, &loose).ok().map(|x| x.0),
-                    Err(_) => None,
-                };
-                let up = Unit::new_normalize(camera.cam_to_world.rotation.inverse() * Vector3::z());
-                let (Some(free), Some(upr)) = (run(None), run(Some(&up))) else {
+                let run = |cfg: &PoseConfig| pose::fit_with_fallback(&nocs, &obs, &camera, cfg);
+                let (Ok((free, _)), Ok((upr, _))) = (run(&free_cfg), run(&upright_cfg)) else {
                     continue;
                 };
                 let free = free.transformed_by(&camera.cam_to_world);

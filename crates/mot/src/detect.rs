@@ -12,7 +12,8 @@
 //! statistical outlier removal instead, and counted as a fallback.
 //! With `PoseConfig::upright` (the CLI's default, `--pose-rotation
 //! upright`) every fit keeps NOCS +Y along the world's +Z
-//! (`pose::fit_correspondences_upright`).
+//! (`pose::fit_correspondences_upright`). The fit and its fallback are
+//! `pose::fit_with_fallback`.
 //! Detections whose pose cannot be solved at all (too few valid depth
 //! pixels under the mask, a degenerate point set) are dropped and counted.
 
@@ -116,8 +117,8 @@ pub fn detect_scene(
                     let step = corr.len().div_ceil(MAX_POINTS).max(1);
                     let nocs: Vec<_> = corr.nocs.iter().step_by(step).copied().collect();
                     let obs: Vec<_> = corr.observed.iter().step_by(step).copied().collect();
-                    let up = pose_cfg.up_in_camera(&camera);
-                    let (cam_pose, fallback) = fit_pose(&nocs, &obs, up.as_ref(), pose_cfg)?;
+                    let (cam_pose, fallback) =
+                        pose::fit_with_fallback(&nocs, &obs, &camera, pose_cfg).ok()?;
                     d.pose = Some(cam_pose.transformed_by(&camera.cam_to_world));
                     // Trackers read class, score, pose and voxels (oracle
                     // detections have neither mask nor NOCS patch): the
@@ -142,34 +143,6 @@ pub fn detect_scene(
             .extend(images.into_iter().map(|(_, _, _, depth)| depth));
     }
     Ok((out, views, stats))
-}
-
-/// One detection's camera-frame pose from its paired points, and whether
-/// it took the fallback: the pipeline of `cfg` (upright about `up` when
-/// given), or, when RANSAC finds too few agreeing pairs (noisy NOCS), the
-/// same fit on every pair that survived the outlier removal. `None` when
-/// neither fits.
-fn fit_pose(
-    nocs: &[nalgebra::Point3<f64>],
-    obs: &[nalgebra::Point3<f64>],
-    up: Option<&nalgebra::Unit<nalgebra::Vector3<f64>>>,
-    cfg: &PoseConfig,
-) -> Option<(motfront::Pose, bool)> {
-    let fit = |cfg: &PoseConfig| match up {
-        Some(u) => pose::fit_correspondences_upright(nocs, obs, u, cfg),
-        None => pose::fit_correspondences(nocs, obs, cfg),
-    };
-    match fit(cfg) {
-        Ok((p, _, _)) => Some((p, false)),
-        Err(pose::Error::NoPose { .. }) => {
-            let loose = PoseConfig {
-                ransac: None,
-                ..cfg.clone()
-            };
-            fit(&loose).ok().map(|(p, _, _)| (p, true))
-        }
-        Err(_) => None,
-    }
 }
 
 /// Runs the detector over every scene and returns the detections as a

@@ -6,9 +6,9 @@ use nalgebra::{Point3, Unit, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::outlier::{remove_outliers_paired, OutlierConfig};
-use crate::ransac::{ransac, ransac_upright, RansacConfig};
+use crate::ransac::{search, RansacConfig};
 use crate::symmetry::{Symmetry, SymmetryTable};
-use crate::umeyama::{check_pairs, check_up, umeyama_subset, umeyama_upright_subset};
+use crate::umeyama::{check_pairs, check_up, fit_subset};
 use crate::{Error, Result};
 
 /// Where the NOCS values of the masked pixels come from.
@@ -320,20 +320,57 @@ fn fit_impl(
         Some(r) => {
             let sub_n: Vec<_> = kept.iter().map(|&i| nocs[i]).collect();
             let sub_o: Vec<_> = kept.iter().map(|&i| observed[i]).collect();
-            let res = match up {
-                Some(u) => ransac_upright(&sub_n, &sub_o, u, r)?,
-                None => ransac(&sub_n, &sub_o, r)?,
-            };
+            let res = search(&sub_n, &sub_o, r, up)?;
             let inliers = res.inliers.iter().map(|&j| kept[j]).collect();
             Ok((res.model.to_pose(), inliers, res.inlier_ratio))
         }
         None => {
-            let m = match up {
-                Some(u) => umeyama_upright_subset(nocs, observed, &kept, u)?,
-                None => umeyama_subset(nocs, observed, &kept)?,
-            };
+            let m = fit_subset(nocs, observed, &kept, up)?;
             Ok((m.to_pose(), kept, 1.0))
         }
+    }
+}
+
+/// The fit [`estimate`] runs on camera-frame pairs seen by `camera`:
+/// [`fit_correspondences_upright`] about the world's up
+/// ([`PoseConfig::up_in_camera`]) when [`PoseConfig::upright`] is set,
+/// else [`fit_correspondences`].
+pub fn fit_for_camera(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    camera: &Camera,
+    cfg: &PoseConfig,
+) -> Result<(Pose, Vec<usize>, f64)> {
+    match cfg.up_in_camera(camera) {
+        Some(up) => fit_correspondences_upright(nocs, observed, &up, cfg),
+        None => fit_correspondences(nocs, observed, cfg),
+    }
+}
+
+/// [`fit_for_camera`], and when RANSAC finds too few agreeing pairs
+/// ([`Error::NoPose`]: noisy predicted NOCS), the same fit without RANSAC
+/// on every pair that survives the outlier removal. Returns the
+/// camera-frame pose and whether it took that fallback. This is how `mot
+/// track --detections model` poses the detector's output.
+///
+/// Errors: those of [`fit_for_camera`] other than [`Error::NoPose`], and
+/// those of the fallback fit.
+pub fn fit_with_fallback(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    camera: &Camera,
+    cfg: &PoseConfig,
+) -> Result<(Pose, bool)> {
+    match fit_for_camera(nocs, observed, camera, cfg) {
+        Ok((p, _, _)) => Ok((p, false)),
+        Err(Error::NoPose { .. }) => {
+            let loose = PoseConfig {
+                ransac: None,
+                ..cfg.clone()
+            };
+            fit_for_camera(nocs, observed, camera, &loose).map(|(p, _, _)| (p, true))
+        }
+        Err(e) => Err(e),
     }
 }
 
@@ -348,11 +385,12 @@ fn fit_impl(
 /// [`Error::Collinear`], [`Error::AmbiguousRotation`]).
 pub fn estimate(input: &PoseInput<'_>, cfg: &PoseConfig) -> Result<PoseEstimate> {
     let correspondences = backproject(input)?;
-    let (nocs, observed) = (&correspondences.nocs, &correspondences.observed);
-    let (camera, inliers, inlier_ratio) = match cfg.up_in_camera(&input.camera) {
-        Some(up) => fit_correspondences_upright(nocs, observed, &up, cfg)?,
-        None => fit_correspondences(nocs, observed, cfg)?,
-    };
+    let (camera, inliers, inlier_ratio) = fit_for_camera(
+        &correspondences.nocs,
+        &correspondences.observed,
+        &input.camera,
+        cfg,
+    )?;
     let world = camera.transformed_by(&input.camera.cam_to_world);
     Ok(PoseEstimate {
         camera,

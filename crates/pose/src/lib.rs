@@ -46,8 +46,9 @@ pub mod outlier;
 
 pub use error::{Error, Result};
 pub use estimate::{
-    backproject, estimate, fit_correspondences, fit_correspondences_upright, instance_mask,
-    Correspondences, NocsSource, PoseConfig, PoseEstimate, PoseInput,
+    backproject, estimate, fit_correspondences, fit_correspondences_upright, fit_for_camera,
+    fit_with_fallback, instance_mask, Correspondences, NocsSource, PoseConfig, PoseEstimate,
+    PoseInput,
 };
 pub use outlier::OutlierConfig;
 pub use ransac::{ransac, ransac_upright, robust_spread, RansacConfig, RansacResult};

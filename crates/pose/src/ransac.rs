@@ -5,9 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::umeyama::{
-    check_pairs, check_up, umeyama_subset, umeyama_upright_subset, Similarity, MIN_POINTS,
-};
+use crate::umeyama::{check_pairs, check_up, fit_subset, Similarity, MIN_POINTS};
 use crate::{Error, Result};
 
 /// Parameters of [`ransac`].
@@ -200,16 +198,15 @@ pub fn ransac_upright(
     search(nocs, observed, cfg, Some(up))
 }
 
-fn search(
+/// The search of [`ransac`] (free, `up` = `None`) and [`ransac_upright`]
+/// (`up` already checked).
+pub(crate) fn search(
     nocs: &[Point3<f64>],
     observed: &[Point3<f64>],
     cfg: &RansacConfig,
     up: Option<&Unit<Vector3<f64>>>,
 ) -> Result<RansacResult> {
-    let fit = |idx: &[usize]| match up {
-        Some(u) => umeyama_upright_subset(nocs, observed, idx, u),
-        None => umeyama_subset(nocs, observed, idx),
-    };
+    let fit = |idx: &[usize]| fit_subset(nocs, observed, idx, up);
     cfg.validate()?;
     check_pairs(nocs, observed)?;
     let n = nocs.len();

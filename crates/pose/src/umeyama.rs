@@ -144,6 +144,20 @@ pub fn umeyama_upright_subset(
     fit_upright(nocs, observed, idx.iter().copied(), up)
 }
 
+/// [`umeyama_upright_subset`] about `up` when given, else
+/// [`umeyama_subset`]: the one place the pipeline picks its model.
+pub(crate) fn fit_subset(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    idx: &[usize],
+    up: Option<&Unit<Vector3<f64>>>,
+) -> Result<Similarity> {
+    match up {
+        Some(u) => umeyama_upright_subset(nocs, observed, idx, u),
+        None => umeyama_subset(nocs, observed, idx),
+    }
+}
+
 /// Errors unless `up` is a finite unit vector.
 pub(crate) fn check_up(up: &Unit<Vector3<f64>>) -> Result<()> {
     let n = up.norm();

@@ -2,7 +2,10 @@
 
 use motfront::Pose;
 use nalgebra::{Point3, Vector3};
-use pose::{fit_correspondences, umeyama, Error, PoseConfig, RansacConfig};
+use pose::{
+    fit_correspondences, fit_for_camera, fit_with_fallback, umeyama, Error, PoseConfig,
+    RansacConfig,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -118,4 +121,44 @@ fn below_a_tenth_of_inliers_there_is_no_pose() {
         ..Default::default()
     };
     assert!(fit_correspondences(&nocs, &obs, &cfg).is_ok());
+}
+
+#[test]
+fn the_fallback_fits_what_ransac_rejects() -> anyhow::Result<()> {
+    let camera = motfront::Camera {
+        intrinsics: motfront::Intrinsics::default(),
+        cam_to_world: nalgebra::Isometry3::identity(),
+    };
+    let cfg = PoseConfig::default();
+    // Clean data: RANSAC succeeds and the fallback is not taken.
+    let (truth, nocs, obs) = scene(3, false);
+    let (p, fell_back) = fit_with_fallback(&nocs, &obs, &camera, &cfg)?;
+    let (deg, m) = pose_error(&p, &truth);
+    assert!(!fell_back && deg < 2.0 && m < 0.02, "{deg}° {m} m");
+    let (q, _, _) = fit_for_camera(&nocs, &obs, &camera, &cfg)?;
+    assert_eq!(p, q);
+    // Shuffled pairs: RANSAC gives NoPose, the fallback fits every pair
+    // that survives the outlier removal, exactly as without RANSAC.
+    let mut shuffled = obs.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for i in (1..shuffled.len()).rev() {
+        shuffled.swap(i, rng.random_range(0..=i));
+    }
+    assert!(matches!(
+        fit_for_camera(&nocs, &shuffled, &camera, &cfg),
+        Err(Error::NoPose { .. })
+    ));
+    let (p, fell_back) = fit_with_fallback(&nocs, &shuffled, &camera, &cfg)?;
+    let loose = PoseConfig {
+        ransac: None,
+        ..PoseConfig::default()
+    };
+    assert!(fell_back);
+    assert_eq!(p, fit_correspondences(&nocs, &shuffled, &loose)?.0);
+    // Other errors pass through.
+    assert!(matches!(
+        fit_with_fallback(&nocs[..2], &obs[..2], &camera, &cfg),
+        Err(Error::TooFewPoints { .. })
+    ));
+    Ok(())
 }
