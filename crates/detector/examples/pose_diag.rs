@@ -14,7 +14,7 @@ use std::path::PathBuf;
 
 use candle_core::Device;
 use detector::data::OpenScene;
-use detector::{Detector, FrameInput, Image};
+use detector::{Detector, FrameInput};
 use motfront::Pose;
 use nalgebra::{Point3, Vector3};
 use pose::{PoseConfig, PoseInput, SymmetryTable};
@@ -111,21 +111,8 @@ fn main() -> anyhow::Result<()> {
             let a = scene.frame(f)?;
             let camera = scene.seq.camera(f)?;
             let cam_c = Point3::from(camera.cam_to_world.translation.vector);
-            let input = FrameInput {
-                frame: f,
-                image: Image {
-                    width: a.images.width,
-                    height: a.images.height,
-                    rgb: &a.images.rgb,
-                },
-                depth: Some(&a.images.depth),
-                intrinsics: Some(scene.seq.intrinsics),
-            };
-            let dets = det
-                .detect_batch(&[input])?
-                .pop()
-                .map(|x| x.detections)
-                .unwrap_or_default();
+            let input = FrameInput::from_images(f, &a.images, Some(scene.seq.intrinsics));
+            let dets = det.detect_frame(&input)?;
             for d in &dets {
                 let best = scene.seq.frames[f]
                     .objects

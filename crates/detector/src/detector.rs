@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use motfront::io::FrameImages;
 use motfront::{Class, Detection, Intrinsics, Mask};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
@@ -46,6 +47,27 @@ pub struct FrameInput<'a> {
     /// The camera. Only the class rescorer reads it; without it the
     /// rescorer assumes the camera of its training scenes.
     pub intrinsics: Option<Intrinsics>,
+}
+
+impl<'a> FrameInput<'a> {
+    /// Frame `frame` of a dataset: its RGB and depth images, seen through
+    /// `intrinsics` (`None`: the rescorer assumes its training camera).
+    pub fn from_images(
+        frame: usize,
+        images: &'a FrameImages,
+        intrinsics: Option<Intrinsics>,
+    ) -> Self {
+        Self {
+            frame,
+            image: Image {
+                width: images.width,
+                height: images.height,
+                rgb: &images.rgb,
+            },
+            depth: Some(&images.depth),
+            intrinsics,
+        }
+    }
 }
 
 /// Detections of one frame with their RoI embeddings (same order), the
@@ -398,12 +420,18 @@ impl Detector {
     /// Detects objects in one image (depth only for RGB-D models). No
     /// ground truth is used.
     pub fn detect(&self, rgb: &Image<'_>, depth: Option<&[f32]>) -> Result<Vec<Detection>> {
-        let mut out = self.detect_batch(&[FrameInput {
+        self.detect_frame(&FrameInput {
             frame: 0,
             image: *rgb,
             depth,
             intrinsics: None,
-        }])?;
+        })
+    }
+
+    /// The detections of one frame: [`Self::detect_batch`] on a batch of
+    /// one.
+    pub fn detect_frame(&self, frame: &FrameInput<'_>) -> Result<Vec<Detection>> {
+        let mut out = self.detect_batch(std::slice::from_ref(frame))?;
         Ok(out.pop().map(|f| f.detections).unwrap_or_default())
     }
 

@@ -10,7 +10,7 @@ use pose::{PoseConfig, PoseInput, SymmetryTable};
 use serde::{Deserialize, Serialize};
 
 use crate::data::OpenScene;
-use crate::detector::{Detector, FrameInput, Image};
+use crate::detector::{Detector, FrameInput};
 use crate::prior::voxel_iou;
 use crate::Result;
 
@@ -224,21 +224,8 @@ pub fn evaluate_with(
                     pose: o.pose(),
                 });
             }
-            let input = FrameInput {
-                frame: f,
-                image: Image {
-                    width: a.images.width,
-                    height: a.images.height,
-                    rgb: &a.images.rgb,
-                },
-                depth: Some(&a.images.depth),
-                intrinsics: Some(scene.seq.intrinsics),
-            };
-            let dets = detector
-                .detect_batch(&[input])?
-                .pop()
-                .map(|x| x.detections)
-                .unwrap_or_default();
+            let input = FrameInput::from_images(f, &a.images, Some(scene.seq.intrinsics));
+            let dets = detector.detect_frame(&input)?;
             m.gt_objects += gts.len();
             m.detections += dets.len();
             for g in &gts {

@@ -81,16 +81,7 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
     let inputs: Vec<detector::FrameInput> = frames
         .iter()
         .enumerate()
-        .map(|(i, a)| detector::FrameInput {
-            frame: i,
-            image: Image {
-                width: a.images.width,
-                height: a.images.height,
-                rgb: &a.images.rgb,
-            },
-            depth: Some(&a.images.depth),
-            intrinsics: None,
-        })
+        .map(|(i, a)| detector::FrameInput::from_images(i, &a.images, None))
         .collect();
     let out = det.detect_batch(&inputs)?;
     assert_eq!(out.len(), frames.len());

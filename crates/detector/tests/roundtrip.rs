@@ -243,11 +243,7 @@ fn class_rescorer_is_applied_saved_and_needs_depth() -> anyhow::Result<()> {
             depth: depth.then_some(&a.images.depth[..]),
             intrinsics,
         };
-        Ok(det
-            .detect_batch(&[input])?
-            .pop()
-            .map(|f| f.detections)
-            .unwrap_or_default())
+        det.detect_frame(&input)
     };
     // The untrained box head is close to uniform: nothing passes ν = 0.35.
     assert!(run(&det, true, None)?.is_empty());
