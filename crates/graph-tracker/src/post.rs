@@ -425,6 +425,8 @@ pub fn smooth_tracks(rows: &mut [Track], cfg: &SmoothConfig) {
     let inv = 1.0 / (2.0 * cfg.sigma * cfg.sigma);
     let mut centres = Vec::new();
     let mut smoothed = Vec::new();
+    // The rows within reach of one row: (weight, frame offset, centre).
+    let mut window: Vec<(f64, f64, Vector3<f64>)> = Vec::new();
     for members in by_track.values_mut() {
         members.sort_by_key(|&i| rows[i].frame);
         centres.clear();
@@ -435,26 +437,23 @@ pub fn smooth_tracks(rows: &mut [Track], cfg: &SmoothConfig) {
         );
         smoothed.clear();
         for &(t0, _) in &centres {
+            window.clear();
+            window.extend(centres.iter().filter_map(|&(t, p)| {
+                let d = t - t0;
+                (d.abs() <= reach).then(|| ((-d * d * inv).exp(), d, p))
+            }));
             let (mut w_sum, mut t_sum) = (0.0, 0.0);
             let mut p_sum = Vector3::zeros();
-            for &(t, p) in &centres {
-                let d = t - t0;
-                if d.abs() <= reach {
-                    let w = (-d * d * inv).exp();
-                    w_sum += w;
-                    t_sum += w * d;
-                    p_sum += w * p;
-                }
+            for &(w, d, p) in &window {
+                w_sum += w;
+                t_sum += w * d;
+                p_sum += w * p;
             }
             let (t_mean, p_mean) = (t_sum / w_sum, p_sum / w_sum);
             let (mut stt, mut stp) = (0.0, Vector3::zeros());
-            for &(t, p) in &centres {
-                let d = t - t0;
-                if d.abs() <= reach {
-                    let w = (-d * d * inv).exp();
-                    stt += w * (d - t_mean) * (d - t_mean);
-                    stp += w * (d - t_mean) * (p - p_mean);
-                }
+            for &(w, d, p) in &window {
+                stt += w * (d - t_mean) * (d - t_mean);
+                stp += w * (d - t_mean) * (p - p_mean);
             }
             // The fitted line at the row's own frame (offset 0).
             smoothed.push(if stt > 1e-12 {

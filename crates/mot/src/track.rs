@@ -248,10 +248,8 @@ impl PostArgs {
             p.fill.enabled = false;
         }
         if let Some(sigma) = self.smooth {
-            if !(sigma.is_finite() && sigma > 0.0) {
-                bail!("--smooth {sigma}: expected a positive number of frames");
-            }
             p.smooth = graph_tracker::post::SmoothConfig::with_sigma(sigma);
+            p.smooth.validate(&format!("--smooth {sigma}"))?;
         }
         if self.no_smooth {
             p.smooth.enabled = false;

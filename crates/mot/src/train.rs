@@ -92,20 +92,19 @@ impl TrackerArgs {
         let oracle = self.det.detections == DetectionsArg::Oracle;
         let fill = self.fill_gaps.unwrap_or(oracle);
         let sigma = self.smooth.unwrap_or(if oracle { 0.0 } else { 8.0 });
-        if !(sigma.is_finite() && sigma >= 0.0) {
-            anyhow::bail!("--smooth {sigma}: expected a number of frames, 0 for none");
-        }
+        let smooth = if sigma == 0.0 {
+            SmoothConfig::default()
+        } else {
+            SmoothConfig::with_sigma(sigma)
+        };
+        smooth.validate(&format!("--smooth {sigma} (0 for none)"))?;
         Ok(PostConfig {
             fill: if fill {
                 FillConfig::default()
             } else {
                 FillConfig::off()
             },
-            smooth: if sigma > 0.0 {
-                SmoothConfig::with_sigma(sigma)
-            } else {
-                SmoothConfig::default()
-            },
+            smooth,
             ..PostConfig::default()
         })
     }
