@@ -1,4 +1,5 @@
 //! End-to-end tests of the mot toolchain, on tiny generated datasets.
 
+mod eval_detector;
 mod inspect;
 mod track;

@@ -3,7 +3,7 @@
 
 use clap::Parser;
 
-fn generate(root: &std::path::Path, seed: u64) -> anyhow::Result<()> {
+pub(crate) fn generate(root: &std::path::Path, seed: u64) -> anyhow::Result<()> {
     let mut opts = motfront_gen::dataset::GenerateOptions::new(root, 2, seed);
     opts.quiet = true;
     let cfg = motfront_gen::config::GenConfig::default();

@@ -28,6 +28,13 @@ pub struct EvalConfig {
     pub min_visible_fraction: f64,
     /// Estimate poses (RANSAC per detection). Default true.
     pub pose: bool,
+    /// Evaluation only: the paper's κ filter. `Some(κ)` drops every
+    /// detection whose best 2D IoU with a ground-truth box of the frame
+    /// (the objects counted in `gt_objects`) is below κ before scoring
+    /// ([`crate::evaluation_only_gt_iou_filter`]). It reads ground truth,
+    /// so it inflates every figure against the detector alone; it exists
+    /// to reproduce the paper's protocol. Default `None`.
+    pub gt_iou_filter: Option<f32>,
 }
 
 impl Default for EvalConfig {
@@ -38,6 +45,7 @@ impl Default for EvalConfig {
             min_gt_pixels: 30,
             min_visible_fraction: 0.3,
             pose: true,
+            gt_iou_filter: None,
         }
     }
 }
@@ -225,7 +233,11 @@ pub fn evaluate_with(
                 });
             }
             let input = FrameInput::from_images(f, &a.images, Some(scene.seq.intrinsics));
-            let dets = detector.detect_frame(&input)?;
+            let mut dets = detector.detect_frame(&input)?;
+            if let Some(kappa) = cfg.gt_iou_filter {
+                let boxes: Vec<[f32; 4]> = gts.iter().map(|g| g.bbox).collect();
+                dets = crate::evaluation_only_gt_iou_filter(dets, &boxes, kappa);
+            }
             m.gt_objects += gts.len();
             m.detections += dets.len();
             for g in &gts {

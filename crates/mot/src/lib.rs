@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod demo;
 mod detect;
 mod eval;
+mod eval_detector;
 mod export_gt;
 mod inspect;
 mod track;
@@ -32,6 +33,8 @@ pub enum Cmd {
     Inspect(inspect::Args),
     /// Evaluate predictions: CLEAR-MOT, IDF1, per-class and per-sequence tables.
     Eval(eval::Args),
+    /// Score a detector on a generated dataset: box and mask AP50, recall, voxel IoU, NOCS L1, pose accuracy.
+    EvalDetector(eval_detector::Args),
     /// Export a dataset's ground truth as a tracks CSV.
     ExportGt(export_gt::Args),
     /// Train a learned stage (`mot train tracker ...`).
@@ -47,6 +50,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Inspect(a) => inspect::run(&a),
         Cmd::Eval(a) => eval::run(&a),
+        Cmd::EvalDetector(a) => eval_detector::run(&a),
         Cmd::ExportGt(a) => export_gt::run(&a),
         Cmd::Train(a) => train::run(&a),
         Cmd::Track(a) => track::run(&a),

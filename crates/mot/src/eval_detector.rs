@@ -1,0 +1,255 @@
+//! `mot eval-detector`: the detector's own metrics on a generated dataset
+//! (box and mask AP50, recall, voxel IoU per class, NOCS L1, pose
+//! accuracy), as `mot train detector` validates, for any model folder.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+use detector::eval::{evaluate, EvalConfig, ValMetrics};
+use motfront::Class;
+
+/// Arguments of `mot eval-detector`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A dataset root (with `dataset.json`) or one scene folder, with its
+    /// annotations.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// With a dataset root: only the scenes of this split (train, val or
+    /// test). Default: every scene.
+    #[arg(long)]
+    pub split: Option<String>,
+    /// The detector's model folder [default: models/default/detector].
+    #[arg(long)]
+    pub detector_model: Option<PathBuf>,
+    /// Drop the model's class rescorer (what `mot track` does unless
+    /// `--detector-rescorer`). By default the model is scored as it is.
+    #[arg(long)]
+    pub no_rescorer: bool,
+    /// Every this many frames of each scene.
+    #[arg(long, default_value_t = 5)]
+    pub frame_stride: usize,
+    /// At most this many frames in all [default: every frame at the stride].
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Score threshold ν [default: the model's, 0.35].
+    #[arg(long)]
+    pub score_threshold: Option<f32>,
+    /// Skip the pose fits (RANSAC per true positive): faster, and the pose
+    /// figures are left out.
+    #[arg(long)]
+    pub no_pose: bool,
+    /// Evaluation only: the paper's κ filter. Drops every detection whose
+    /// best 2D IoU with a ground-truth box is below KAPPA (the paper uses
+    /// 0.35) before scoring. It reads ground truth, so the figures are no
+    /// longer the detector's alone.
+    #[arg(long, value_name = "KAPPA")]
+    pub paper_kappa_filter: Option<f32>,
+    /// Also write the settings and metrics as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+impl Args {
+    /// The evaluation settings; all flag validation happens here.
+    pub fn to_config(&self) -> anyhow::Result<EvalConfig> {
+        if self.frame_stride == 0 {
+            bail!("--frame-stride 0: expected at least 1");
+        }
+        if self.max_frames == Some(0) {
+            bail!("--max-frames 0: expected at least 1");
+        }
+        if let Some(t) = self.score_threshold {
+            if !(t.is_finite() && (0.0..1.0).contains(&t)) {
+                bail!("--score-threshold {t}: expected a score in [0, 1)");
+            }
+        }
+        if let Some(k) = self.paper_kappa_filter {
+            if !(k.is_finite() && k > 0.0 && k <= 1.0) {
+                bail!("--paper-kappa-filter {k}: expected an IoU in (0, 1]");
+            }
+        }
+        Ok(EvalConfig {
+            max_frames: self.max_frames.unwrap_or(usize::MAX),
+            frame_stride: self.frame_stride,
+            pose: !self.no_pose,
+            gt_iou_filter: self.paper_kappa_filter,
+            ..Default::default()
+        })
+    }
+}
+
+/// An f32 setting as the f64 its shortest decimal form denotes (0.35, not
+/// 0.3499999940395355, in the JSON).
+fn shortest(v: f32) -> f64 {
+    v.to_string().parse().unwrap_or(f64::from(v))
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"))
+}
+
+/// The report `mot eval-detector` prints.
+pub fn render(m: &ValMetrics, pose: bool) -> String {
+    let mut s = format!(
+        "frames {}, ground-truth objects {} (at least 30 visible pixels), detections {}\n\
+         box AP50 {:.3}, mask AP50 {:.3}\n\
+         recall at 2D IoU 0.5, objects at least 30 % visible: {:.3} (same class), {:.3} (any class)\n\
+         voxel IoU of the true positives: {}\n",
+        m.frames,
+        m.gt_objects,
+        m.detections,
+        m.box_ap50,
+        m.mask_ap50,
+        m.recall50_visible,
+        m.recall50_visible_any_class,
+        opt(m.voxel_iou),
+    );
+    let per_class: Vec<String> = Class::ALL
+        .iter()
+        .zip(&m.voxel_iou_per_class)
+        .map(|(c, v)| format!("{} {}", c.name(), opt(*v)))
+        .collect();
+    s.push_str(&format!("  per class: {}\n", per_class.join(", ")));
+    s.push_str(&format!(
+        "NOCS L1 (true positives' pixels): {}\n",
+        opt(m.nocs_l1)
+    ));
+    if pose {
+        s.push_str(&format!(
+            "pose (free 7-DoF fit): within 5°/5 cm {}, within 10°/10 cm {}, fits failed {}\n",
+            opt(m.pose_5deg_5cm),
+            opt(m.pose_10deg_10cm),
+            m.pose_failures
+        ));
+    }
+    s
+}
+
+/// Runs `mot eval-detector`.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    let cfg = a.to_config()?;
+    let dirs = crate::track::scene_dirs(&a.data, a.split.as_deref())?;
+    if dirs.is_empty() {
+        bail!("{}: no scenes to evaluate", a.data.display());
+    }
+    let mut det = crate::detect::load_detector(a.detector_model.as_deref())?;
+    if a.no_rescorer {
+        det.set_rescorer(None);
+    }
+    if let Some(t) = a.score_threshold {
+        det.options.score_threshold = t;
+    }
+    let model = match &a.detector_model {
+        Some(p) => p.display().to_string(),
+        None => detector::default_model_dir()
+            .map_or_else(|| "the default model".into(), |p| p.display().to_string()),
+    };
+    let rescorer = det.rescorer().is_some();
+    println!(
+        "mot eval-detector: {} scene(s) of {}, model {model} (class rescorer {}), ν {}, every {} frame(s){}",
+        dirs.len(),
+        a.data.display(),
+        if rescorer { "on" } else { "off" },
+        det.options.score_threshold,
+        cfg.frame_stride,
+        match cfg.gt_iou_filter {
+            Some(k) => format!(", the paper's κ filter at {k} (reads ground truth)"),
+            None => String::new(),
+        }
+    );
+    let t0 = std::time::Instant::now();
+    let m = evaluate(&det, &dirs, &cfg)
+        .with_context(|| format!("evaluating on {}", a.data.display()))?;
+    print!("{}", render(&m, cfg.pose));
+    println!("({:.1} s)", t0.elapsed().as_secs_f64());
+    if let Some(p) = &a.json {
+        let report = serde_json::json!({
+            "data": a.data,
+            "split": a.split,
+            "model": model,
+            "rescorer": rescorer,
+            "score_threshold": shortest(det.options.score_threshold),
+            "frame_stride": cfg.frame_stride,
+            "paper_kappa_filter": cfg.gt_iou_filter.map(shortest),
+            "metrics": m,
+        });
+        let mut s = serde_json::to_string_pretty(&report)?;
+        s.push('\n');
+        motfront::io::write_atomic(p, s.as_bytes())
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        a: Args,
+    }
+
+    fn parse(extra: &[&str]) -> anyhow::Result<Args> {
+        let base = ["x", "--data", "d"];
+        Ok(Wrap::try_parse_from(base.iter().chain(extra))?.a)
+    }
+
+    #[test]
+    fn flags_are_checked_before_any_work() -> anyhow::Result<()> {
+        let cfg = parse(&[])?.to_config()?;
+        assert_eq!(
+            (
+                cfg.frame_stride,
+                cfg.max_frames,
+                cfg.pose,
+                cfg.gt_iou_filter
+            ),
+            (5, usize::MAX, true, None)
+        );
+        let cfg = parse(&[
+            "--paper-kappa-filter",
+            "0.35",
+            "--no-pose",
+            "--max-frames",
+            "7",
+        ])?
+        .to_config()?;
+        assert_eq!(
+            (cfg.max_frames, cfg.pose, cfg.gt_iou_filter),
+            (7, false, Some(0.35))
+        );
+        for bad in [
+            &["--frame-stride", "0"][..],
+            &["--max-frames", "0"],
+            &["--score-threshold", "1.5"],
+            &["--score-threshold", "NaN"],
+            &["--paper-kappa-filter", "0"],
+            &["--paper-kappa-filter", "2"],
+        ] {
+            let err = parse(bad)?.to_config().expect_err("rejected");
+            assert!(err.to_string().contains(bad[0]), "{err}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn the_report_names_every_figure() {
+        let m = ValMetrics {
+            frames: 3,
+            voxel_iou: Some(0.5),
+            voxel_iou_per_class: vec![Some(0.25), None, None, None, None, None, None],
+            ..Default::default()
+        };
+        let s = render(&m, true);
+        assert!(s.contains("frames 3"), "{s}");
+        assert!(s.contains("voxel IoU of the true positives: 0.500"), "{s}");
+        assert!(s.contains("chair 0.250, table -"), "{s}");
+        assert!(s.contains("within 10°/10 cm -"), "{s}");
+        assert!(!render(&m, false).contains("pose"));
+    }
+}
