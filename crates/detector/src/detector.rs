@@ -436,7 +436,12 @@ impl Detector {
     }
 
     /// Detects objects in a batch of same-size frames (one forward pass).
+    /// It runs on a worker of rayon's global pool ([`on_pool`]).
     pub fn detect_batch(&self, frames: &[FrameInput<'_>]) -> Result<Vec<FrameDetections>> {
+        on_pool(|| self.detect_batch_on_pool(frames))
+    }
+
+    fn detect_batch_on_pool(&self, frames: &[FrameInput<'_>]) -> Result<Vec<FrameDetections>> {
         let Some(first) = frames.first() else {
             return Ok(Vec::new());
         };
@@ -541,8 +546,13 @@ impl Detector {
     /// The RPN's RoIs of one frame after the box head: each decoded,
     /// clipped box with its class probabilities (background first) and its
     /// embedding, before the rescorer, the score threshold and the NMS.
-    /// What [`crate::rescore::collect`] trains the rescorer on.
+    /// What [`crate::rescore::collect`] trains the rescorer on. It runs
+    /// on a worker of rayon's global pool ([`on_pool`]).
     pub fn roi_class_scores(&self, frame: &FrameInput<'_>) -> Result<Vec<RoiScores>> {
+        on_pool(|| self.roi_class_scores_on_pool(frame))
+    }
+
+    fn roi_class_scores_on_pool(&self, frame: &FrameInput<'_>) -> Result<Vec<RoiScores>> {
         let t = input_tensor(
             frame.image.width,
             frame.image.height,
@@ -584,6 +594,25 @@ pub struct RoiScores {
     pub probs: Vec<f32>,
     /// Box-head embedding.
     pub embedding: Vec<f32>,
+}
+
+/// Runs `f` on a worker thread of rayon's global pool, the calling thread
+/// waiting asleep, or directly when already on one. candle's CPU kernels
+/// and the per-detection work run on that pool. Computed from a thread
+/// outside it, the caller and every worker compete for the cores (the
+/// workers spin for a while after each parallel section): on the 2-core
+/// VM a frame with 10 detections took 122–129 ms from the main thread
+/// against 88–93 ms on a worker (`examples/profile MODEL 10 40`, three
+/// alternating runs each). The result is the same: only which thread
+/// starts the work changes.
+pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        f()
+    } else {
+        // From outside the pool, `scope` queues its body on a worker and
+        // blocks until it is done.
+        rayon::scope(|_| f())
+    }
 }
 
 /// Where the default model is, if anywhere.

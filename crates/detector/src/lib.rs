@@ -35,8 +35,9 @@ pub use config::{
     BackboneConfig, BlockKind, Config, InputKind, LossWeights, RoiConfig, RpnConfig, NUM_CLASSES,
 };
 pub use detector::{
-    default_model_dir, evaluation_only_gt_iou_filter, save_varmap_atomic, seeded_init, Detector,
-    FrameDetections, FrameInput, Image, RoiScores, CONFIG_FILE, VOXEL_HEAD_PREFIX, WEIGHTS_FILE,
+    default_model_dir, evaluation_only_gt_iou_filter, on_pool, save_varmap_atomic, seeded_init,
+    Detector, FrameDetections, FrameInput, Image, RoiScores, CONFIG_FILE, VOXEL_HEAD_PREFIX,
+    WEIGHTS_FILE,
 };
 pub use error::{Error, Result};
 pub use forward::{DetectOptions, LossValues};

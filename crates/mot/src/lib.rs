@@ -45,8 +45,15 @@ pub enum Cmd {
     Demo(demo::Args),
 }
 
-/// Runs a parsed command line. Returns the process exit code.
+/// Runs a parsed command line. Returns the process exit code. The command
+/// runs on a worker of rayon's global pool (`detector::on_pool`), where
+/// candle's CPU kernels run: computing from the main thread would leave it
+/// competing for the cores with the pool's spinning workers.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    detector::on_pool(|| run_here(cli))
+}
+
+fn run_here(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.cmd {
         Cmd::Inspect(a) => inspect::run(&a),
         Cmd::Eval(a) => eval::run(&a),
