@@ -232,10 +232,7 @@ impl Detector {
         seed: u64,
         keep_voxel_head: bool,
     ) -> Result<Self> {
-        cfg.roi.voxel_logit_shift = 0.0;
-        cfg.roi.voxel_prior_weight = 0.0;
-        cfg.roi.voxel_prior_neighbours = 0;
-        cfg.roi.voxel_prior_extent_weight = 0.0;
+        reset_calibration(&mut cfg.roi);
         let mut out = Self::new(cfg, seed, &self.device)?;
         {
             let src = self
@@ -327,6 +324,14 @@ impl Detector {
     /// The configuration.
     pub fn config(&self) -> &Config {
         &self.cfg
+    }
+
+    /// Resets the voxel calibration to the head alone: logit shift 0, prior
+    /// weight 0, no neighbours, extent weight 0 (saved with the model).
+    /// What training a head, or replacing the prior it was chosen with,
+    /// makes stale; `examples/voxel_calibration` chooses it again.
+    pub fn reset_voxel_calibration(&mut self) {
+        reset_calibration(&mut self.cfg.roi);
     }
 
     /// Sets the voxel calibration shift ([`crate::config::RoiConfig::voxel_logit_shift`]);
@@ -594,6 +599,13 @@ pub struct RoiScores {
     pub probs: Vec<f32>,
     /// Box-head embedding.
     pub embedding: Vec<f32>,
+}
+
+fn reset_calibration(roi: &mut crate::config::RoiConfig) {
+    roi.voxel_logit_shift = 0.0;
+    roi.voxel_prior_weight = 0.0;
+    roi.voxel_prior_neighbours = 0;
+    roi.voxel_prior_extent_weight = 0.0;
 }
 
 /// Runs `f` on a worker thread of rayon's global pool, the calling thread

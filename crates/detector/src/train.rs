@@ -369,9 +369,14 @@ impl Trainer {
             let detector = match &cfg.init {
                 Some(init) => {
                     // The class rescorer corrects the box head it was
-                    // fitted on; training changes that head.
+                    // fitted on, and the voxel calibration was chosen for
+                    // the init model's voxel head and shape prior (its
+                    // extent regressor included); training changes the
+                    // heads, and the prior is rebuilt below from this run's
+                    // train split. Both go: calibrate again afterwards.
                     let mut d = Detector::load(init, device)?;
                     d.set_rescorer(None);
+                    d.reset_voxel_calibration();
                     d
                 }
                 None => Detector::new(model_cfg, cfg.seed, device)?,

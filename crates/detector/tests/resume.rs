@@ -114,7 +114,25 @@ fn init_starts_from_the_given_model() -> anyhow::Result<()> {
     let init = tempfile::tempdir()?;
     let mut cfg = Config::tiny();
     cfg.roi.box_hidden = 24;
-    let base = Detector::new(cfg.clone(), 7, &dev)?;
+    let mut base = Detector::new(cfg.clone(), 7, &dev)?;
+    // Calibrated as the shipped model is: a prior with its library and an
+    // extent regressor, neighbours and an extent weight.
+    let mut prior = detector::ShapePrior::from_scenes(
+        &detector::data::split_dirs(data.path(), "train")?
+            .iter()
+            .map(|d| detector::data::OpenScene::open(d))
+            .collect::<detector::Result<Vec<_>>>()?,
+    );
+    let dim = detector::extents::EXTENT_FEATURES + 1;
+    prior.set_extent_regressor(detector::extents::ExtentRegressor::from_parts(
+        vec![0.0; 7 * dim * 3],
+        [true; 7],
+    ));
+    base.set_voxel_prior(Some(prior));
+    base.set_voxel_logit_shift(0.5);
+    base.set_voxel_prior_weight(0.7)?;
+    base.set_voxel_prior_neighbours(1)?;
+    base.set_voxel_prior_extent_weight(0.04)?;
     base.save(init.path())?;
     let tc = TrainConfig {
         epochs: 1,
@@ -141,6 +159,27 @@ fn init_starts_from_the_given_model() -> anyhow::Result<()> {
             .to_scalar::<f32>()?;
         assert_eq!(d, 0.0, "{name} differs from the init model");
     }
+    // The calibration belonged to the init model's head and prior (the
+    // prior is rebuilt from this run's train split, without a
+    // regressor): reset, so that training runs and checkpoints.
+    let roi = &t.detector.config().roi;
+    assert_eq!(
+        (
+            roi.voxel_logit_shift,
+            roi.voxel_prior_weight,
+            roi.voxel_prior_neighbours,
+            roi.voxel_prior_extent_weight
+        ),
+        (0.0, 0.0, 0, 0.0)
+    );
+    let mut t = t;
+    let state = t.run(&AtomicBool::new(false), &mut |_| {}, &mut |_| {})?;
+    assert!(state.finished);
+    let back = Detector::load(out.path(), &dev)?;
+    assert_eq!(back.config().roi.voxel_prior_extent_weight, 0.0);
+    assert!(back
+        .voxel_prior()
+        .is_some_and(|p| !p.has_extent_regressor()));
     // A missing init folder is an error naming it.
     let tc = TrainConfig {
         init: Some(data.path().join("nope")),

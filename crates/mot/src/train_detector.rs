@@ -29,6 +29,7 @@ pub struct DetectorArgs {
     pub data: PathBuf,
     /// Start from this trained model folder (fine-tuning: its config and
     /// weights, a fresh optimizer and schedule) instead of random weights.
+    /// Its class rescorer is dropped and its voxel calibration reset.
     #[arg(long, conflicts_with_all = ["preset", "input", "resume"])]
     pub init: Option<PathBuf>,
     /// Model preset: `small` (CPU) or `paper` (R50-FPN, GPU).
