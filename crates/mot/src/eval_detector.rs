@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use detector::eval::{evaluate, EvalConfig, ValMetrics};
 use motfront::Class;
+use serde::Serialize;
 
 /// Arguments of `mot eval-detector`.
 #[derive(Debug, clap::Args)]
@@ -51,6 +52,19 @@ pub struct Args {
     pub json: Option<PathBuf>,
 }
 
+/// What `--json` writes: the settings, then every metric.
+#[derive(Serialize)]
+struct Report<'a> {
+    data: &'a std::path::Path,
+    split: Option<&'a str>,
+    model: &'a str,
+    rescorer: bool,
+    score_threshold: f32,
+    frame_stride: usize,
+    paper_kappa_filter: Option<f32>,
+    metrics: &'a ValMetrics,
+}
+
 impl Args {
     /// The evaluation settings; all flag validation happens here.
     pub fn to_config(&self) -> anyhow::Result<EvalConfig> {
@@ -80,28 +94,25 @@ impl Args {
     }
 }
 
-/// An f32 setting as the f64 its shortest decimal form denotes (0.35, not
-/// 0.3499999940395355, in the JSON).
-fn shortest(v: f32) -> f64 {
-    v.to_string().parse().unwrap_or(f64::from(v))
-}
-
 fn opt(v: Option<f64>) -> String {
     v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"))
 }
 
-/// The report `mot eval-detector` prints.
-pub fn render(m: &ValMetrics, pose: bool) -> String {
+/// The report `mot eval-detector` prints for metrics `m` measured with
+/// `cfg`.
+pub fn render(m: &ValMetrics, cfg: &EvalConfig) -> String {
     let mut s = format!(
-        "frames {}, ground-truth objects {} (at least 30 visible pixels), detections {}\n\
+        "frames {}, ground-truth objects {} (at least {} visible pixels), detections {}\n\
          box AP50 {:.3}, mask AP50 {:.3}\n\
-         recall at 2D IoU 0.5, objects at least 30 % visible: {:.3} (same class), {:.3} (any class)\n\
+         recall at 2D IoU 0.5, objects at least {:.0} % visible: {:.3} (same class), {:.3} (any class)\n\
          voxel IoU of the true positives: {}\n",
         m.frames,
         m.gt_objects,
+        cfg.min_gt_pixels,
         m.detections,
         m.box_ap50,
         m.mask_ap50,
+        cfg.min_visible_fraction * 100.0,
         m.recall50_visible,
         m.recall50_visible_any_class,
         opt(m.voxel_iou),
@@ -116,7 +127,7 @@ pub fn render(m: &ValMetrics, pose: bool) -> String {
         "NOCS L1 (true positives' pixels): {}\n",
         opt(m.nocs_l1)
     ));
-    if pose {
+    if cfg.pose {
         s.push_str(&format!(
             "pose (free 7-DoF fit): within 5°/5 cm {}, within 10°/10 cm {}, fits failed {}\n",
             opt(m.pose_5deg_5cm),
@@ -162,23 +173,20 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let t0 = std::time::Instant::now();
     let m = evaluate(&det, &dirs, &cfg)
         .with_context(|| format!("evaluating on {}", a.data.display()))?;
-    print!("{}", render(&m, cfg.pose));
+    print!("{}", render(&m, &cfg));
     println!("({:.1} s)", t0.elapsed().as_secs_f64());
     if let Some(p) = &a.json {
-        let report = serde_json::json!({
-            "data": a.data,
-            "split": a.split,
-            "model": model,
-            "rescorer": rescorer,
-            "score_threshold": shortest(det.options.score_threshold),
-            "frame_stride": cfg.frame_stride,
-            "paper_kappa_filter": cfg.gt_iou_filter.map(shortest),
-            "metrics": m,
-        });
-        let mut s = serde_json::to_string_pretty(&report)?;
-        s.push('\n');
-        motfront::io::write_atomic(p, s.as_bytes())
-            .with_context(|| format!("writing {}", p.display()))?;
+        let report = Report {
+            data: &a.data,
+            split: a.split.as_deref(),
+            model: &model,
+            rescorer,
+            score_threshold: det.options.score_threshold,
+            frame_stride: cfg.frame_stride,
+            paper_kappa_filter: cfg.gt_iou_filter,
+            metrics: &m,
+        };
+        motfront::io::write_json(p, &report).with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -245,11 +253,14 @@ mod tests {
             voxel_iou_per_class: vec![Some(0.25), None, None, None, None, None, None],
             ..Default::default()
         };
-        let s = render(&m, true);
+        let cfg = EvalConfig::default();
+        let s = render(&m, &cfg);
         assert!(s.contains("frames 3"), "{s}");
         assert!(s.contains("voxel IoU of the true positives: 0.500"), "{s}");
         assert!(s.contains("chair 0.250, table -"), "{s}");
         assert!(s.contains("within 10°/10 cm -"), "{s}");
-        assert!(!render(&m, false).contains("pose"));
+        assert!(s.contains("at least 30 visible pixels") && s.contains("at least 30 % visible"));
+        let no_pose = EvalConfig { pose: false, ..cfg };
+        assert!(!render(&m, &no_pose).contains("pose"));
     }
 }
