@@ -134,9 +134,8 @@ fn main() -> anyhow::Result<()> {
                 let Ok(corr) = pose::backproject(&inp) else {
                     continue;
                 };
-                let step = corr.len().div_ceil(2000).max(1);
-                let nocs: Vec<_> = corr.nocs.iter().step_by(step).copied().collect();
-                let obs: Vec<_> = corr.observed.iter().step_by(step).copied().collect();
+                let corr = corr.thinned(pose::FIT_PAIRS);
+                let (nocs, obs) = (corr.nocs, corr.observed);
                 // As `mot track --detections model` fits them.
                 let run = |cfg: &PoseConfig| pose::fit_with_fallback(&nocs, &obs, &camera, cfg);
                 let (Ok((free, _)), Ok((upr, _))) = (run(&free_cfg), run(&upright_cfg)) else {

@@ -55,10 +55,6 @@ impl std::ops::AddAssign for DetectStats {
 /// Frames per detector forward pass.
 const BATCH: usize = 4;
 
-/// Most correspondences per pose fit (evenly subsampled), as in the `pose`
-/// crate's benchmark.
-const MAX_POINTS: usize = 2000;
-
 /// The detector's detections, with world poses (and without the mask and
 /// NOCS patches the poses were fitted from), for every frame of a scene,
 /// and the views (cameras and depth maps) they were computed from.
@@ -111,14 +107,10 @@ pub fn detect_scene(
                 .into_par_iter()
                 .map(|mut d| {
                     let inp = PoseInput::from_detection(&d, depth, camera).ok()?;
-                    let corr = pose::backproject(&inp).ok()?;
-                    // At most MAX_POINTS evenly spaced pairs: the k-NN
-                    // outlier filter dominates the cost on large masks.
-                    let step = corr.len().div_ceil(MAX_POINTS).max(1);
-                    let nocs: Vec<_> = corr.nocs.iter().step_by(step).copied().collect();
-                    let obs: Vec<_> = corr.observed.iter().step_by(step).copied().collect();
+                    let corr = pose::backproject(&inp).ok()?.thinned(pose::FIT_PAIRS);
                     let (cam_pose, fallback) =
-                        pose::fit_with_fallback(&nocs, &obs, &camera, pose_cfg).ok()?;
+                        pose::fit_with_fallback(&corr.nocs, &corr.observed, &camera, pose_cfg)
+                            .ok()?;
                     d.pose = Some(cam_pose.transformed_by(&camera.cam_to_world));
                     // Trackers read class, score, pose and voxels (oracle
                     // detections have neither mask nor NOCS patch): the

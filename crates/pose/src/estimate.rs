@@ -130,7 +130,26 @@ impl Correspondences {
     pub fn is_empty(&self) -> bool {
         self.nocs.is_empty()
     }
+
+    /// At most `max` of the pairs, evenly spaced (every
+    /// `⌈len / max⌉`-th, from the first); all of them when there are no
+    /// more than `max`. `mot track --detections model` fits at most
+    /// [`FIT_PAIRS`] of them.
+    pub fn thinned(&self, max: usize) -> Self {
+        let step = self.len().div_ceil(max.max(1)).max(1);
+        let every = |v: &[Point3<f64>]| v.iter().step_by(step).copied().collect();
+        Self {
+            pixels: self.pixels.iter().step_by(step).copied().collect(),
+            nocs: every(&self.nocs),
+            observed: every(&self.observed),
+        }
+    }
 }
+
+/// The most pairs ([`Correspondences::thinned`]) that `mot track
+/// --detections model` fits per detection: the k-NN outlier filter
+/// dominates the cost on large masks.
+pub const FIT_PAIRS: usize = 2000;
 
 /// A detection's pose.
 #[derive(Clone, Debug, PartialEq)]
@@ -445,6 +464,24 @@ pub fn instance_mask(instance: &[u16], width: u32, height: u32, instance_id: u16
 mod tests {
     use super::*;
     use motfront::Intrinsics;
+
+    #[test]
+    fn thinning_keeps_evenly_spaced_pairs_together() {
+        let p = |i: usize| Point3::new(i as f64, 0.0, 0.0);
+        let c = Correspondences {
+            pixels: (0..10).collect(),
+            nocs: (0..10).map(p).collect(),
+            observed: (0..10).map(|i| p(100 + i)).collect(),
+        };
+        // 10 pairs, at most 4: every 3rd.
+        let t = c.thinned(4);
+        assert_eq!(t.pixels, vec![0, 3, 6, 9]);
+        assert_eq!(t.nocs, [0, 3, 6, 9].map(p).to_vec());
+        assert_eq!(t.observed, [100, 103, 106, 109].map(p).to_vec());
+        assert_eq!(c.thinned(10), c);
+        assert_eq!(c.thinned(0).len(), 1);
+        assert!(Correspondences::default().thinned(4).is_empty());
+    }
 
     #[test]
     fn backprojection_follows_motfront_conventions() {

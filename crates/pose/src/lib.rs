@@ -48,7 +48,7 @@ pub use error::{Error, Result};
 pub use estimate::{
     backproject, estimate, fit_correspondences, fit_correspondences_upright, fit_for_camera,
     fit_with_fallback, instance_mask, Correspondences, NocsSource, PoseConfig, PoseEstimate,
-    PoseInput,
+    PoseInput, FIT_PAIRS,
 };
 pub use outlier::OutlierConfig;
 pub use ransac::{ransac, ransac_upright, robust_spread, RansacConfig, RansacResult};
