@@ -87,8 +87,8 @@ fn main() -> anyhow::Result<()> {
     let rois = Tensor::from_vec(rois, (k, 5), &dev)?;
     let pool = time(|| Ok(net.pool(&feats, &rois, 14).map(|_| ())?))?;
     let x14 = net.pool(&feats, &rois, 14)?;
-    let mask = time(|| Ok(net.mask_head.forward(&x14).map(|_| ())?))?;
-    let nocs = time(|| Ok(net.nocs_head.forward(&x14).map(|_| ())?))?;
+    let mask = time(|| Ok(net.mask_head.forward(&x14, false).map(|_| ())?))?;
+    let nocs = time(|| Ok(net.nocs_head.forward(&x14, false).map(|_| ())?))?;
     let vox = time(|| Ok(net.voxel_head.forward(&x14, false).map(|_| ())?))?;
     det.options.score_threshold = 0.0;
     det.options.max_detections = k;

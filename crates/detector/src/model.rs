@@ -305,13 +305,21 @@ impl MaskLikeHead {
         })
     }
 
-    /// Raw 28×28 outputs.
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// Raw 28×28 outputs. With `train` false the layers run the
+    /// inference-only kernels (`forward_eval`: one RoI per task, no
+    /// gradient); the map is the same to float rounding.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut y = x.clone();
-        for c in &self.convs {
-            y = c.forward(&y)?.relu()?;
+        if train {
+            for c in &self.convs {
+                y = c.forward(&y)?.relu()?;
+            }
+            return self.pred.forward(&self.up.forward(&y)?.relu()?);
         }
-        self.pred.forward(&self.up.forward(&y)?.relu()?)
+        for c in &self.convs {
+            y = c.forward_eval(&y)?.relu()?;
+        }
+        self.pred.forward_eval(&self.up.forward_eval(&y)?.relu()?)
     }
 }
 
@@ -384,30 +392,44 @@ impl VoxelHead {
     /// Logits; `train` selects batch statistics in the BatchNorm3d layers
     /// (and updates their running statistics). In eval mode each BatchNorm3d
     /// is folded into the transposed conv before it (the same map, to float
-    /// rounding, in one pass instead of five).
+    /// rounding, in one pass instead of five), and the convolutions run the
+    /// inference-only kernels (`forward_eval`: one RoI per task, no
+    /// gradient).
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let k = x.dim(0)?;
-        let mut y = self.volume(x)?;
+        let mut y = self.volume(x, train)?;
         for (up, bn) in self.up.iter().zip(&self.bn) {
             y = if train {
                 bn.forward_train(&up.forward(&y)?)?
             } else {
-                fold_batch_norm(up, bn)?.forward(&y)?
+                fold_batch_norm(up, bn)?.forward_eval(&y)?
             }
             .relu()?;
         }
-        self.up[2].forward(&y)?.reshape((k, 32 * 32 * 32))
+        let y = if train {
+            self.up[2].forward(&y)?
+        } else {
+            self.up[2].forward_eval(&y)?
+        };
+        y.reshape((k, 32 * 32 * 32))
     }
 
     /// The `(K, C, 4, 4, 4)` volume the transposed convs start from.
-    fn volume(&self, x: &Tensor) -> Result<Tensor> {
+    fn volume(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let k = x.dim(0)?;
+        let conv = |c: &Conv2d, x: &Tensor| {
+            if train {
+                c.forward(x)
+            } else {
+                c.forward_eval(x)
+            }
+        };
         let y = match &self.embedding {
-            VoxelEmbedding::Reshape { reduce } => reduce.forward(x)?.relu()?,
+            VoxelEmbedding::Reshape { reduce } => conv(reduce, x)?.relu()?,
             VoxelEmbedding::Global { down, fc1, fc2 } => {
                 let mut y = x.clone();
                 for d in down {
-                    y = d.forward(&y)?.relu()?;
+                    y = conv(d, &y)?.relu()?;
                 }
                 let y = fc1.forward(&y.flatten_from(1)?)?.relu()?;
                 fc2.forward(&y)?.relu()?
@@ -493,8 +515,8 @@ impl DetectorNet {
     pub fn mask_heads(&self, feats: &[Tensor], rois: &Tensor, train: bool) -> Result<MaskOutputs> {
         let x = self.pool(feats, rois, 14)?;
         Ok(MaskOutputs {
-            mask_logits: self.mask_head.forward(&x)?,
-            nocs: candle_nn::ops::sigmoid(&self.nocs_head.forward(&x)?)?,
+            mask_logits: self.mask_head.forward(&x, train)?,
+            nocs: candle_nn::ops::sigmoid(&self.nocs_head.forward(&x, train)?)?,
             voxel_logits: self.voxel_head.forward(&x, train)?,
         })
     }
@@ -510,6 +532,25 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device};
     use candle_nn::VarMap;
+
+    /// The mask-like head's eval path (the inference-only kernels) equals
+    /// its training path to float rounding.
+    #[test]
+    fn mask_like_head_eval_equals_train_path() -> Result<()> {
+        let cfg = Config::tiny();
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let head = MaskLikeHead::new(&cfg, 3, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+        crate::seeded_init(&varmap, 5).map_err(candle_core::Error::wrap)?;
+        let x = Tensor::randn(0f32, 1.0, (3, cfg.fpn_channels, 14, 14), &dev)?;
+        let want = head.forward(&x, true)?;
+        let got = head.forward(&x, false)?;
+        assert_eq!(got.dims(), &[3, 3, 28, 28]);
+        let err = (got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        let scale = want.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(err <= 1e-5 * scale.max(1.0), "err {err}, scale {scale}");
+        Ok(())
+    }
 
     /// The eval path with each BatchNorm3d folded into its transposed conv
     /// equals the unfolded composition `relu(bn(up(x)))`.
@@ -536,7 +577,7 @@ mod tests {
             let x = Tensor::randn(0f32, 1.0, (2, f, 14, 14), &dev)?;
             let got = head.forward(&x, false)?;
             assert_eq!(got.dims(), &[2, 32 * 32 * 32]);
-            let mut y = head.volume(&x)?;
+            let mut y = head.volume(&x, true)?;
             assert_eq!(y.dims(), &[2, cfg.voxel_embed_channels(), 4, 4, 4]);
             for (up, bn) in head.up.iter().zip(&head.bn) {
                 y = bn.forward_eval(&up.forward(&y)?)?.relu()?;

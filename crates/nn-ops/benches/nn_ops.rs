@@ -10,6 +10,11 @@
 //!   `(5, 64, 14, 14)` → `(5, 64, 28, 28)`: [`nn_ops::conv_transpose2d`]
 //!   (gemm and pixel shuffle) against candle's CPU `conv_transpose2d`.
 //!
+//! - the inference-only kernels against the autodiff ops at the shipped
+//!   detector's per-RoI head shapes, 10 RoIs: the mask/NOCS head's 3×3
+//!   conv `(10, 64, 14, 14)`, its 2× upsampling, and the voxel decoder
+//!   `(10, 49, 4³)` → `(10, 1, 32³)` (49 → 32 → 16 → 1 channels).
+//!
 //! Each forward, and forward plus backward of `sum(y · r)` for a fixed random
 //! `r` (a dense output gradient, as a real loss gives; `sum(y)` alone would
 //! hand candle a stride-0 gradient, which takes its slow strided paths).
@@ -20,7 +25,10 @@
 
 use candle_core::{Device, Result, Tensor, Var};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use nn_ops::{conv3d, conv_transpose2d, conv_transpose3d, roi_align, RoiAlignConfig};
+use nn_ops::{
+    conv2d_eval, conv2d_im2col, conv3d, conv_transpose2d, conv_transpose2d_eval, conv_transpose3d,
+    conv_transpose3d_eval, roi_align, RoiAlignConfig,
+};
 
 /// conv3d as a sum over depth taps of candle conv2d calls (the alternative
 /// the issue names), for comparison.
@@ -190,5 +198,55 @@ fn upsample(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, encoder, decoder, roi, upsample);
+fn eval_heads(c: &mut Criterion) {
+    let dev = Device::Cpu;
+    let x = Tensor::randn(0f32, 1., (10, 64, 14, 14), &dev).unwrap();
+    let w = Tensor::randn(0f32, 0.1, (64, 64, 3, 3), &dev).unwrap();
+    let b = Tensor::randn(0f32, 0.1, 64, &dev).unwrap();
+    let mut g = c.benchmark_group("eval_10_rois");
+    g.bench_function("conv2d_3x3_64_14x14/autodiff", |bn| {
+        bn.iter(|| conv2d_im2col(&x, &w, Some(&b), 1, 1, 1).unwrap())
+    });
+    g.bench_function("conv2d_3x3_64_14x14/eval", |bn| {
+        bn.iter(|| conv2d_eval(&x, &w, Some(&b), 1, 1, 1).unwrap())
+    });
+    let wu = Tensor::randn(0f32, 0.1, (64, 64, 2, 2), &dev).unwrap();
+    g.bench_function("conv_transpose2d_k2s2_64_14x14/autodiff", |bn| {
+        bn.iter(|| conv_transpose2d(&x, &wu, Some(&b), 0, 0, 2, 1).unwrap())
+    });
+    g.bench_function("conv_transpose2d_k2s2_64_14x14/eval", |bn| {
+        bn.iter(|| conv_transpose2d_eval(&x, &wu, Some(&b), 0, 0, 2, 1).unwrap())
+    });
+    let v = Tensor::randn(0f32, 1., (10, 49, 4, 4, 4), &dev).unwrap();
+    let layers: Vec<(Tensor, Tensor)> = [(49, 32), (32, 16), (16, 1)]
+        .iter()
+        .map(|&(ci, co)| {
+            (
+                Tensor::randn(0f32, 0.1, (ci, co, 4, 4, 4), &dev).unwrap(),
+                Tensor::randn(0f32, 0.1, co, &dev).unwrap(),
+            )
+        })
+        .collect();
+    let decode = |eval: bool| {
+        let mut y = v.clone();
+        for (w, b) in &layers {
+            y = if eval {
+                conv_transpose3d_eval(&y, w, Some(b), 1, 0, 2, 1).unwrap()
+            } else {
+                conv_transpose3d(&y, w, Some(b), 1, 0, 2, 1).unwrap()
+            };
+        }
+        assert_eq!(y.dims(), &[10, 1, 32, 32, 32]);
+        y
+    };
+    g.bench_function("voxel_decoder_49_32_16_1/autodiff", |bn| {
+        bn.iter(|| decode(false))
+    });
+    g.bench_function("voxel_decoder_49_32_16_1/eval", |bn| {
+        bn.iter(|| decode(true))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, encoder, decoder, roi, upsample, eval_heads);
 criterion_main!(benches);

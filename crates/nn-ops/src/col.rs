@@ -112,9 +112,6 @@ fn in_index(o: usize, s: usize, p: usize, off: usize, len: usize) -> Option<usiz
 
 fn vol2col_cpu<T: Copy + Default + Send + Sync>(src: &[T], n: usize, g: &ColGeom) -> Vec<T> {
     let (kv, l, iv) = (g.kvol(), g.lvol(), g.ivol());
-    let [_, ih_len, iw_len] = g.inp;
-    let [kd, kh, kw] = g.k;
-    let [od_len, oh_len, ow_len] = g.out;
     let mut dst = vec![T::default(); n * g.c * kv * l];
     if dst.is_empty() {
         return dst;
@@ -123,37 +120,45 @@ fn vol2col_cpu<T: Copy + Default + Send + Sync>(src: &[T], n: usize, g: &ColGeom
         .enumerate()
         .for_each(|(row_idx, row)| {
             let nc = row_idx / kv;
-            let tap = row_idx % kv;
-            let (a, b, e) = (tap / (kh * kw), (tap / kw) % kh, tap % kw);
-            debug_assert!(a < kd);
-            let plane = &src[nc * iv..(nc + 1) * iv];
-            let (off_d, off_h, off_w) = (a * g.dil[0], b * g.dil[1], e * g.dil[2]);
-            let (wlo, whi) = valid_range(ow_len, g.stride[2], g.pad[2], off_w, iw_len);
-            if wlo >= whi {
-                return;
-            }
-            let sw = g.stride[2];
-            for od in 0..od_len {
-                let Some(id) = in_index(od, g.stride[0], g.pad[0], off_d, g.inp[0]) else {
-                    continue;
-                };
-                for oh in 0..oh_len {
-                    let Some(ih) = in_index(oh, g.stride[1], g.pad[1], off_h, ih_len) else {
-                        continue;
-                    };
-                    let seg = &mut row[(od * oh_len + oh) * ow_len..][..ow_len];
-                    let base = (id * ih_len + ih) * iw_len + wlo * sw + off_w - g.pad[2];
-                    if sw == 1 {
-                        seg[wlo..whi].copy_from_slice(&plane[base..base + (whi - wlo)]);
-                    } else {
-                        for (j, v) in seg[wlo..whi].iter_mut().enumerate() {
-                            *v = plane[base + j * sw];
-                        }
-                    }
-                }
-            }
+            vol2col_row(row, &src[nc * iv..(nc + 1) * iv], row_idx % kv, g);
         });
     dst
+}
+
+/// One row of the columns: the samples of one channel's volume `plane`
+/// under kernel tap `tap`, for every output position. Writes the in-range
+/// positions only: `row` must hold zeros (the padding) on entry.
+pub(crate) fn vol2col_row<T: Copy>(row: &mut [T], plane: &[T], tap: usize, g: &ColGeom) {
+    let [_, ih_len, iw_len] = g.inp;
+    let [kd, kh, kw] = g.k;
+    let [od_len, oh_len, ow_len] = g.out;
+    let (a, b, e) = (tap / (kh * kw), (tap / kw) % kh, tap % kw);
+    debug_assert!(a < kd);
+    let (off_d, off_h, off_w) = (a * g.dil[0], b * g.dil[1], e * g.dil[2]);
+    let (wlo, whi) = valid_range(ow_len, g.stride[2], g.pad[2], off_w, iw_len);
+    if wlo >= whi {
+        return;
+    }
+    let sw = g.stride[2];
+    for od in 0..od_len {
+        let Some(id) = in_index(od, g.stride[0], g.pad[0], off_d, g.inp[0]) else {
+            continue;
+        };
+        for oh in 0..oh_len {
+            let Some(ih) = in_index(oh, g.stride[1], g.pad[1], off_h, ih_len) else {
+                continue;
+            };
+            let seg = &mut row[(od * oh_len + oh) * ow_len..][..ow_len];
+            let base = (id * ih_len + ih) * iw_len + wlo * sw + off_w - g.pad[2];
+            if sw == 1 {
+                seg[wlo..whi].copy_from_slice(&plane[base..base + (whi - wlo)]);
+            } else {
+                for (j, v) in seg[wlo..whi].iter_mut().enumerate() {
+                    *v = plane[base + j * sw];
+                }
+            }
+        }
+    }
 }
 
 fn col2vol_cpu<T>(src: &[T], n: usize, g: &ColGeom) -> Vec<T>
@@ -161,66 +166,73 @@ where
     T: Copy + Default + Send + Sync + std::ops::AddAssign,
 {
     let (kv, l) = (g.kvol(), g.lvol());
-    let [id_len, ih_len, iw_len] = g.inp;
-    let [kd, kh, kw] = g.k;
-    let [od_len, oh_len, ow_len] = g.out;
-    let slab = ih_len * iw_len;
+    let id_len = g.inp[0];
+    let slab = g.inp[1] * g.inp[2];
     let mut dst = vec![T::default(); n * g.c * id_len * slab];
     if dst.is_empty() {
         return dst;
     }
-    let sw = g.stride[2];
     dst.par_chunks_mut(slab)
         .enumerate()
         .for_each(|(slab_idx, out)| {
             let nc = slab_idx / id_len;
-            let id = slab_idx % id_len;
             let block = &src[nc * kv * l..(nc + 1) * kv * l];
-            for a in 0..kd {
-                // Output depth od with od·sd + a·dd − pd = id.
-                let Some(t) = (id + g.pad[0]).checked_sub(a * g.dil[0]) else {
-                    continue;
-                };
-                if t % g.stride[0] != 0 || t / g.stride[0] >= od_len {
-                    continue;
-                }
-                let od = t / g.stride[0];
-                for b in 0..kh {
-                    let off_h = b * g.dil[1];
-                    for e in 0..kw {
-                        let off_w = e * g.dil[2];
-                        let (wlo, whi) = valid_range(ow_len, sw, g.pad[2], off_w, iw_len);
-                        if wlo >= whi {
-                            continue;
-                        }
-                        let row = &block[((a * kh + b) * kw + e) * l..][..l];
-                        for oh in 0..oh_len {
-                            let Some(ih) = in_index(oh, g.stride[1], g.pad[1], off_h, ih_len)
-                            else {
-                                continue;
-                            };
-                            let seg = &row[(od * oh_len + oh) * ow_len..][..ow_len];
-                            let base = ih * iw_len + wlo * sw + off_w - g.pad[2];
-                            if sw == 1 {
-                                for (d, s) in
-                                    out[base..base + (whi - wlo)].iter_mut().zip(&seg[wlo..whi])
-                                {
-                                    *d += *s;
-                                }
-                            } else {
-                                for (j, s) in seg[wlo..whi].iter().enumerate() {
-                                    out[base + j * sw] += *s;
-                                }
-                            }
-                        }
-                    }
-                }
-            }
+            col2vol_slab(out, block, slab_idx % id_len, g);
         });
     dst
 }
 
-fn contiguous_slice<'a, T>(op: &'static str, v: &'a [T], l: &Layout) -> Result<&'a [T]> {
+/// Adds into `out`, the depth slice `id` of one channel's volume, every
+/// column entry of `block` (that channel's `K × L` columns) that lands on it.
+pub(crate) fn col2vol_slab<T>(out: &mut [T], block: &[T], id: usize, g: &ColGeom)
+where
+    T: Copy + std::ops::AddAssign,
+{
+    let l = g.lvol();
+    let [_, ih_len, iw_len] = g.inp;
+    let [kd, kh, kw] = g.k;
+    let [od_len, oh_len, ow_len] = g.out;
+    let sw = g.stride[2];
+    for a in 0..kd {
+        // Output depth od with od·sd + a·dd − pd = id.
+        let Some(t) = (id + g.pad[0]).checked_sub(a * g.dil[0]) else {
+            continue;
+        };
+        if t % g.stride[0] != 0 || t / g.stride[0] >= od_len {
+            continue;
+        }
+        let od = t / g.stride[0];
+        for b in 0..kh {
+            let off_h = b * g.dil[1];
+            for e in 0..kw {
+                let off_w = e * g.dil[2];
+                let (wlo, whi) = valid_range(ow_len, sw, g.pad[2], off_w, iw_len);
+                if wlo >= whi {
+                    continue;
+                }
+                let row = &block[((a * kh + b) * kw + e) * l..][..l];
+                for oh in 0..oh_len {
+                    let Some(ih) = in_index(oh, g.stride[1], g.pad[1], off_h, ih_len) else {
+                        continue;
+                    };
+                    let seg = &row[(od * oh_len + oh) * ow_len..][..ow_len];
+                    let base = ih * iw_len + wlo * sw + off_w - g.pad[2];
+                    if sw == 1 {
+                        for (d, s) in out[base..base + (whi - wlo)].iter_mut().zip(&seg[wlo..whi]) {
+                            *d += *s;
+                        }
+                    } else {
+                        for (j, s) in seg[wlo..whi].iter().enumerate() {
+                            out[base + j * sw] += *s;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+pub(crate) fn contiguous_slice<'a, T>(op: &'static str, v: &'a [T], l: &Layout) -> Result<&'a [T]> {
     match l.contiguous_offsets() {
         Some((start, end)) => Ok(&v[start..end]),
         None => bail_shape!(op, "expects a contiguous input, got layout {l:?}"),

@@ -124,9 +124,31 @@ pub fn conv_transpose3d(
     dilation: usize,
 ) -> Result<Tensor> {
     const OP: &str = "conv_transpose3d";
+    let (n, c, g) = transposed3d_geom(OP, x, w, padding, output_padding, stride, dilation)?;
+    let (co, [d, h, wd]) = (g.c, g.out);
+    // cols (N, C_out·K, L) = W2ᵀ (C_out·K, C_in) · x (N, C_in, L)
+    let w2t = w.reshape((c, co * g.kvol()))?.t()?;
+    let xs = x.reshape((n, c, d * h * wd))?;
+    let cols = weight_matmul(&w2t, &xs)?;
+    let y = col2vol(&cols, &g)?;
+    add_channel_bias(OP, &y, bias)
+}
+
+/// Batch size, input channels and geometry (`g.c` = C_out) of a 3D
+/// transposed convolution of `x` `(N, C_in, D, H, W)` by `w`
+/// `(C_in, C_out, kD, kH, kW)`.
+pub(crate) fn transposed3d_geom(
+    op: &'static str,
+    x: &Tensor,
+    w: &Tensor,
+    padding: usize,
+    output_padding: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<(usize, usize, ColGeom)> {
     let (Ok((n, c, d, h, wd)), Ok((ci, co, kd, kh, kw))) = (x.dims5(), w.dims5()) else {
         bail_shape!(
-            OP,
+            op,
             "expects input (N, C_in, D, H, W) and weight (C_in, C_out, kD, kH, kW), got {:?} and {:?}",
             x.shape(),
             w.shape()
@@ -134,63 +156,87 @@ pub fn conv_transpose3d(
     };
     if ci != c {
         bail_shape!(
-            OP,
+            op,
             "input {:?} has {c} channels but weight {:?} expects {ci}",
             x.shape(),
             w.shape()
         );
     }
-    if stride == 0 || dilation == 0 {
-        bail_shape!(
-            OP,
-            "stride {stride} and dilation {dilation} must be positive"
-        );
-    }
-    if output_padding >= stride {
-        bail_shape!(
-            OP,
-            "output_padding {output_padding} must be smaller than stride {stride}"
-        );
-    }
-    let k = [kd, kh, kw];
-    let inp_dims = [d, h, wd];
+    let g = transposed_geom(
+        op,
+        x,
+        w,
+        co,
+        [d, h, wd],
+        [kd, kh, kw],
+        [stride; 3],
+        [padding; 3],
+        [dilation; 3],
+        [output_padding; 3],
+    )?;
+    Ok((n, c, g))
+}
+
+/// The geometry of a transposed convolution of `x` `(N, C_in, inp)` by `w`
+/// `(C_in, co, k)`: the convolution of the `(·, co, out)` volume it is the
+/// adjoint of. Errors name `op` and both shapes.
+#[allow(clippy::too_many_arguments)]
+fn transposed_geom(
+    op: &'static str,
+    x: &Tensor,
+    w: &Tensor,
+    co: usize,
+    inp: [usize; 3],
+    k: [usize; 3],
+    stride: [usize; 3],
+    padding: [usize; 3],
+    dilation: [usize; 3],
+    output_padding: [usize; 3],
+) -> Result<ColGeom> {
     let mut vol = [0; 3];
     for ax in 0..3 {
-        if inp_dims[ax] == 0 || k[ax] == 0 {
+        if stride[ax] == 0 || dilation[ax] == 0 {
             bail_shape!(
-                OP,
+                op,
+                "stride {stride:?} and dilation {dilation:?} must be positive"
+            );
+        }
+        if output_padding[ax] >= stride[ax] {
+            bail_shape!(
+                op,
+                "output_padding {output_padding:?} must be smaller than stride {stride:?}"
+            );
+        }
+        if inp[ax] == 0 || k[ax] == 0 {
+            bail_shape!(
+                op,
                 "input {:?} and weight {:?} must have non-empty spatial dims",
                 x.shape(),
                 w.shape()
             );
         }
-        let full = (inp_dims[ax] - 1) * stride + dilation * (k[ax] - 1) + output_padding + 1;
-        if full <= 2 * padding {
+        let full = (inp[ax] - 1) * stride[ax] + dilation[ax] * (k[ax] - 1) + output_padding[ax] + 1;
+        if full <= 2 * padding[ax] {
             bail_shape!(
-                OP,
-                "input {:?} with weight {:?}, stride {stride}, padding {padding} gives an empty output",
+                op,
+                "input {:?} with weight {:?}, stride {stride:?}, padding {padding:?} gives an empty output",
                 x.shape(),
                 w.shape()
             );
         }
-        vol[ax] = full - 2 * padding;
+        vol[ax] = full - 2 * padding[ax];
     }
-    let g = ColGeom::new(OP, co, vol, k, [stride; 3], [padding; 3], [dilation; 3])?;
-    if g.out != inp_dims {
+    let g = ColGeom::new(op, co, vol, k, stride, padding, dilation)?;
+    if g.out != inp {
         bail_shape!(
-            OP,
-            "input {:?} and weight {:?} (stride {stride}, padding {padding}, output_padding \
-             {output_padding}) are not the adjoint of a convolution",
+            op,
+            "input {:?} and weight {:?} (stride {stride:?}, padding {padding:?}, output_padding \
+             {output_padding:?}) are not the adjoint of a convolution",
             x.shape(),
             w.shape()
         );
     }
-    // cols (N, C_out·K, L) = W2ᵀ (C_out·K, C_in) · x (N, C_in, L)
-    let w2t = w.reshape((c, co * g.kvol()))?.t()?;
-    let xs = x.reshape((n, c, d * h * wd))?;
-    let cols = weight_matmul(&w2t, &xs)?;
-    let y = col2vol(&cols, &g)?;
-    add_channel_bias(OP, &y, bias)
+    Ok(g)
 }
 
 /// The dims of a 2D (transposed) convolution's input `(N, C_in, H, W)` and
@@ -225,6 +271,58 @@ fn dims_2d(
     Ok((xd, wd))
 }
 
+/// Batch size, output channels and geometry (depth 1) of a 2D convolution
+/// of `x` `(N, C_in, H, W)` by `w` `(C_out, C_in, kH, kW)`.
+pub(crate) fn conv2d_geom(
+    op: &'static str,
+    x: &Tensor,
+    w: &Tensor,
+    padding: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<(usize, usize, ColGeom)> {
+    let ([n, c, h, wd], [co, _, kh, kw]) = dims_2d(op, x, w, 1)?;
+    let g = ColGeom::new(
+        op,
+        c,
+        [1, h, wd],
+        [1, kh, kw],
+        [1, stride, stride],
+        [0, padding, padding],
+        [1, dilation, dilation],
+    )
+    .map_err(|e| e.context(format!("input {:?}, weight {:?}", x.shape(), w.shape())))?;
+    Ok((n, co, g))
+}
+
+/// Batch size, input channels and geometry (depth 1, `g.c` = C_out) of a
+/// 2D transposed convolution of `x` `(N, C_in, H, W)` by `w`
+/// `(C_in, C_out, kH, kW)`.
+pub(crate) fn transposed2d_geom(
+    op: &'static str,
+    x: &Tensor,
+    w: &Tensor,
+    padding: usize,
+    output_padding: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<(usize, usize, ColGeom)> {
+    let ([n, c, h, wd], [_, co, kh, kw]) = dims_2d(op, x, w, 0)?;
+    let g = transposed_geom(
+        op,
+        x,
+        w,
+        co,
+        [1, h, wd],
+        [1, kh, kw],
+        [1, stride, stride],
+        [0, padding, padding],
+        [1, dilation, dilation],
+        [0, output_padding, output_padding],
+    )?;
+    Ok((n, c, g))
+}
+
 /// 2D convolution as one full im2col and one gemm per layer.
 ///
 /// Same semantics as candle's `Tensor::conv2d` with groups = 1 (and agrees
@@ -242,17 +340,8 @@ pub fn conv2d_im2col(
     dilation: usize,
 ) -> Result<Tensor> {
     const OP: &str = "conv2d";
-    let ([n, c, h, wd], [co, _, kh, kw]) = dims_2d(OP, x, w, 1)?;
-    let g = ColGeom::new(
-        OP,
-        c,
-        [1, h, wd],
-        [1, kh, kw],
-        [1, stride, stride],
-        [0, padding, padding],
-        [1, dilation, dilation],
-    )
-    .map_err(|e| e.context(format!("input {:?}, weight {:?}", x.shape(), w.shape())))?;
+    let (n, co, g) = conv2d_geom(OP, x, w, padding, stride, dilation)?;
+    let (c, [_, h, wd]) = (g.c, g.inp);
     let x5 = x.reshape((n, c, 1, h, wd))?;
     let cols = pointwise_cols(&x5, &g)?.map_or_else(|| vol2col(&x5, &g), Ok)?;
     let w2 = w.reshape((co, c * g.kvol()))?;
@@ -534,6 +623,22 @@ impl Module for ConvTranspose3d {
     }
 }
 
+impl ConvTranspose3d {
+    /// The same map as `forward` through [`crate::conv_transpose3d_eval`]: one sample per
+    /// task, for inference on batches of small inputs. Records no gradient.
+    pub fn forward_eval(&self, xs: &Tensor) -> Result<Tensor> {
+        crate::conv_transpose3d_eval(
+            xs,
+            &self.weight,
+            self.bias.as_ref(),
+            self.cfg.padding,
+            self.cfg.output_padding,
+            self.cfg.stride,
+            self.cfg.dilation,
+        )
+    }
+}
+
 /// A 2D transposed convolution layer ([`conv_transpose2d`]), a drop-in for
 /// `candle_nn::ConvTranspose2d` (groups = 1) with the same checkpoint keys:
 /// `weight` `(in, out, k, k)` and `bias` `(out)`.
@@ -580,6 +685,22 @@ impl ConvTranspose2d {
 impl Module for ConvTranspose2d {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
         conv_transpose2d(
+            xs,
+            &self.weight,
+            self.bias.as_ref(),
+            self.cfg.padding,
+            self.cfg.output_padding,
+            self.cfg.stride,
+            self.cfg.dilation,
+        )
+    }
+}
+
+impl ConvTranspose2d {
+    /// The same map as `forward` through [`crate::conv_transpose2d_eval`]: one sample per
+    /// task, for inference on batches of small inputs. Records no gradient.
+    pub fn forward_eval(&self, xs: &Tensor) -> Result<Tensor> {
+        crate::conv_transpose2d_eval(
             xs,
             &self.weight,
             self.bias.as_ref(),
@@ -658,6 +779,21 @@ impl Module for Conv2d {
             self.cfg.stride,
             self.cfg.dilation,
             self.algo,
+        )
+    }
+}
+
+impl Conv2d {
+    /// The same map as `forward` through [`crate::conv2d_eval`]: one sample per
+    /// task, for inference on batches of small inputs. Records no gradient.
+    pub fn forward_eval(&self, xs: &Tensor) -> Result<Tensor> {
+        crate::conv2d_eval(
+            xs,
+            &self.weight,
+            self.bias.as_ref(),
+            self.cfg.padding,
+            self.cfg.stride,
+            self.cfg.dilation,
         )
     }
 }

@@ -4,5 +4,6 @@
 mod boxes;
 mod common;
 mod conv;
+mod eval;
 mod norm;
 mod roi;

@@ -1,0 +1,282 @@
+//! Inference-only CPU kernels for batches of small inputs (the per-RoI
+//! heads): 2D convolution, 2D and 3D transposed convolution.
+//!
+//! The autodiff versions ([`conv2d`](crate::conv2d),
+//! [`conv_transpose3d`](crate::conv_transpose3d), …) build the columns of
+//! the whole batch and call one candle matmul per sample, each split over
+//! the threads. On a batch of RoIs every such gemm is small (14×14 or 8³
+//! positions), so the threads synchronise more than they compute, and the
+//! batch's columns (tens of MB for the voxel head) go through memory
+//! twice. Here each rayon task takes whole samples: it builds one sample's
+//! columns in a buffer it reuses (a few hundred kB, cache-resident), runs a
+//! single-threaded gemm (the `gemm` crate, AVX-512 where the CPU has it)
+//! and scatters or copies the result into the output.
+//!
+//! Same functions as the autodiff versions (to float rounding: the sums
+//! are taken in another order), but **no gradient** is recorded: the output
+//! is a fresh tensor. Each output element is computed by one task in a fixed
+//! order, so the result does not depend on the thread count. Inputs that
+//! are not f32 on the CPU go to the autodiff version, detached.
+
+use candle_core::{CpuStorage, DType, Result, Storage, Tensor};
+use rayon::prelude::*;
+
+use crate::col::{col2vol_slab, contiguous_slice, vol2col_row, ColGeom};
+use crate::conv::{
+    conv2d_geom, conv2d_im2col, conv_transpose2d, conv_transpose3d, transposed2d_geom,
+    transposed3d_geom,
+};
+use crate::error::bail_shape;
+
+/// `c (m×n, row-major) = a · b` on the calling thread, where `a` is `m×k`
+/// with row stride `a_rs` and column stride `a_cs`, and `b` is `k×n`
+/// row-major.
+#[allow(clippy::too_many_arguments)]
+fn sgemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    a_rs: usize,
+    a_cs: usize,
+    b: &[f32],
+    c: &mut [f32],
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        c[..m * n].fill(0.0);
+        return;
+    }
+    // The bounds that the raw call below relies on.
+    assert!(c.len() >= m * n, "sgemm: c holds {} < {m}×{n}", c.len());
+    assert!(b.len() >= k * n, "sgemm: b holds {} < {k}×{n}", b.len());
+    assert!(
+        (m - 1) * a_rs + (k - 1) * a_cs < a.len(),
+        "sgemm: a holds {} values, too few for {m}×{k} with strides {a_rs}, {a_cs}",
+        a.len()
+    );
+    let isize_of = |v: usize| isize::try_from(v).expect("stride fits isize");
+    #[allow(unsafe_code)]
+    // SAFETY: every element gemm reads is a[i·a_rs + j·a_cs] (i < m, j < k),
+    // b[j·n + l] (l < n) or writes c[i·n + l]; the asserts above keep all of
+    // them inside the slices, and `c` is borrowed mutably, so it aliases
+    // neither input. With `read_dst = false` the prior contents of `c` are
+    // not read.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            isize_of(n),
+            false,
+            a.as_ptr(),
+            isize_of(a_cs),
+            isize_of(a_rs),
+            b.as_ptr(),
+            1,
+            isize_of(n),
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// The f32 CPU data of `x` and `w` (made contiguous), handed to `f`.
+fn with_f32_pair<R>(
+    op: &'static str,
+    x: &Tensor,
+    w: &Tensor,
+    f: impl FnOnce(&[f32], &[f32]) -> R,
+) -> Result<R> {
+    let (x, w) = (x.contiguous()?, w.contiguous()?);
+    let (xs, xl) = x.storage_and_layout();
+    let (ws, wl) = w.storage_and_layout();
+    match (&*xs, &*ws) {
+        (Storage::Cpu(CpuStorage::F32(xv)), Storage::Cpu(CpuStorage::F32(wv))) => Ok(f(
+            contiguous_slice(op, xv, xl)?,
+            contiguous_slice(op, wv, wl)?,
+        )),
+        _ => bail_shape!(op, "expects f32 CPU tensors"),
+    }
+}
+
+/// Whether every operand is f32 on the CPU.
+fn cpu_f32(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> bool {
+    [Some(x), Some(w), bias]
+        .into_iter()
+        .flatten()
+        .all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
+}
+
+/// The bias values, checked against `c` output channels (zeros if none).
+fn bias_values(op: &'static str, bias: Option<&Tensor>, c: usize) -> Result<Vec<f32>> {
+    match bias {
+        None => Ok(vec![0.0; c]),
+        Some(b) if b.dims() == [c] => b.to_vec1(),
+        Some(b) => bail_shape!(
+            op,
+            "bias shape {:?} does not match the {c} output channels",
+            b.shape()
+        ),
+    }
+}
+
+/// Adds `bias[ch]` to each of the `bias.len()` channel blocks of `y`.
+fn add_bias(y: &mut [f32], bias: &[f32]) {
+    let per = y.len() / bias.len().max(1);
+    for (block, &b) in y.chunks_mut(per.max(1)).zip(bias) {
+        if b != 0.0 {
+            block.iter_mut().for_each(|v| *v += b);
+        }
+    }
+}
+
+/// Convolution of `n` samples `x` `(n, g.c, inp)` by `w` `(co, g.c·K)`.
+fn conv_cpu(x: &[f32], n: usize, w: &[f32], co: usize, bias: &[f32], g: &ColGeom) -> Vec<f32> {
+    let (kv, l, iv) = (g.kvol(), g.lvol(), g.ivol());
+    let ck = g.c * kv;
+    let pointwise = g.k == [1; 3] && g.stride == [1; 3] && g.pad == [0; 3];
+    let mut y = vec![0f32; n * co * l];
+    if y.is_empty() {
+        return y;
+    }
+    y.par_chunks_mut(co * l)
+        .zip(x.par_chunks(g.c * iv))
+        .for_each_init(Vec::new, |cols: &mut Vec<f32>, (yn, xn)| {
+            if pointwise {
+                sgemm(co, l, ck, w, ck, 1, xn, yn);
+            } else {
+                cols.clear();
+                cols.resize(ck * l, 0.0);
+                for (r, row) in cols.chunks_mut(l).enumerate() {
+                    vol2col_row(row, &xn[(r / kv) * iv..][..iv], r % kv, g);
+                }
+                sgemm(co, l, ck, w, ck, 1, cols, yn);
+            }
+            add_bias(yn, bias);
+        });
+    y
+}
+
+/// Transposed convolution of `n` samples `x` `(n, ci, L)` by `w`
+/// `(ci, g.c·K)` into `(n, g.c, inp)`.
+fn conv_transpose_cpu(
+    x: &[f32],
+    n: usize,
+    ci: usize,
+    w: &[f32],
+    bias: &[f32],
+    g: &ColGeom,
+) -> Vec<f32> {
+    let (kv, l, iv) = (g.kvol(), g.lvol(), g.ivol());
+    let cok = g.c * kv;
+    let slab = g.inp[1] * g.inp[2];
+    let mut y = vec![0f32; n * g.c * iv];
+    if y.is_empty() || slab == 0 {
+        return y;
+    }
+    y.par_chunks_mut(g.c * iv)
+        .zip(x.par_chunks(ci * l))
+        .for_each_init(Vec::new, |cols: &mut Vec<f32>, (yn, xn)| {
+            cols.resize(kv * l, 0.0);
+            // One output channel at a time, so that its columns stay in
+            // cache: cols (K, L) = W2ᵀ[ch·K .., :] · x_n, W2 = w read as
+            // (ci, C_out·K).
+            for (ch, out) in yn.chunks_mut(g.inp[0] * slab).enumerate() {
+                sgemm(kv, l, ci, &w[ch * kv..], 1, cok, xn, cols);
+                for (id, out) in out.chunks_mut(slab).enumerate() {
+                    col2vol_slab(out, cols, id, g);
+                }
+            }
+            add_bias(yn, bias);
+        });
+    y
+}
+
+/// [`conv2d_im2col`] without autograd, one sample per task.
+///
+/// # Shapes
+/// `x`: `(N, C_in, H, W)`, `w`: `(C_out, C_in, kH, kW)`, `bias`: `(C_out)`;
+/// output `(N, C_out, H_o, W_o)`.
+pub fn conv2d_eval(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<Tensor> {
+    const OP: &str = "conv2d_eval";
+    let (n, co, g) = conv2d_geom(OP, x, w, padding, stride, dilation)?;
+    if !cpu_f32(x, w, bias) {
+        return Ok(conv2d_im2col(x, w, bias, padding, stride, dilation)?.detach());
+    }
+    let b = bias_values(OP, bias, co)?;
+    let y = with_f32_pair(OP, x, w, |xv, wv| conv_cpu(xv, n, wv, co, &b, &g))?;
+    let [_, oh, ow] = g.out;
+    Tensor::from_vec(y, (n, co, oh, ow), x.device())
+}
+
+/// [`conv_transpose2d`] without autograd, one sample per task.
+///
+/// # Shapes
+/// `x`: `(N, C_in, H, W)`, `w`: `(C_in, C_out, kH, kW)`, `bias`: `(C_out)`;
+/// output as [`conv_transpose2d`].
+#[allow(clippy::too_many_arguments)]
+pub fn conv_transpose2d_eval(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    output_padding: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<Tensor> {
+    const OP: &str = "conv_transpose2d_eval";
+    let (n, ci, g) = transposed2d_geom(OP, x, w, padding, output_padding, stride, dilation)?;
+    if !cpu_f32(x, w, bias) {
+        return Ok(
+            conv_transpose2d(x, w, bias, padding, output_padding, stride, dilation)?.detach(),
+        );
+    }
+    let b = bias_values(OP, bias, g.c)?;
+    let y = with_f32_pair(OP, x, w, |xv, wv| conv_transpose_cpu(xv, n, ci, wv, &b, &g))?;
+    let [_, h, wd] = g.inp;
+    Tensor::from_vec(y, (n, g.c, h, wd), x.device())
+}
+
+/// [`conv_transpose3d`] without autograd, one sample per task.
+///
+/// # Shapes
+/// `x`: `(N, C_in, D, H, W)`, `w`: `(C_in, C_out, kD, kH, kW)`, `bias`:
+/// `(C_out)`; output as [`conv_transpose3d`].
+#[allow(clippy::too_many_arguments)]
+pub fn conv_transpose3d_eval(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    output_padding: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<Tensor> {
+    const OP: &str = "conv_transpose3d_eval";
+    let (n, ci, g) = transposed3d_geom(OP, x, w, padding, output_padding, stride, dilation)?;
+    if !cpu_f32(x, w, bias) {
+        return Ok(
+            conv_transpose3d(x, w, bias, padding, output_padding, stride, dilation)?.detach(),
+        );
+    }
+    let b = bias_values(OP, bias, g.c)?;
+    let y = with_f32_pair(OP, x, w, |xv, wv| conv_transpose_cpu(xv, n, ci, wv, &b, &g))?;
+    let [d, h, wd] = g.inp;
+    Tensor::from_vec(y, (n, g.c, d, h, wd), x.device())
+}
