@@ -242,15 +242,15 @@ pub fn conv_transpose2d_eval(
 ) -> Result<Tensor> {
     const OP: &str = "conv_transpose2d_eval";
     let (n, ci, g) = transposed2d_geom(OP, x, w, padding, output_padding, stride, dilation)?;
-    if !cpu_f32(x, w, bias) {
-        return Ok(
-            conv_transpose2d(x, w, bias, padding, output_padding, stride, dilation)?.detach(),
-        );
+    match transposed_values(OP, x, w, bias, n, ci, &g)? {
+        Some(y) => {
+            let [_, h, wd] = g.inp;
+            Tensor::from_vec(y, (n, g.c, h, wd), x.device())
+        }
+        None => {
+            Ok(conv_transpose2d(x, w, bias, padding, output_padding, stride, dilation)?.detach())
+        }
     }
-    let b = bias_values(OP, bias, g.c)?;
-    let y = with_f32_pair(OP, x, w, |xv, wv| conv_transpose_cpu(xv, n, ci, wv, &b, &g))?;
-    let [_, h, wd] = g.inp;
-    Tensor::from_vec(y, (n, g.c, h, wd), x.device())
 }
 
 /// [`conv_transpose3d`] without autograd, one sample per task.
@@ -270,13 +270,31 @@ pub fn conv_transpose3d_eval(
 ) -> Result<Tensor> {
     const OP: &str = "conv_transpose3d_eval";
     let (n, ci, g) = transposed3d_geom(OP, x, w, padding, output_padding, stride, dilation)?;
-    if !cpu_f32(x, w, bias) {
-        return Ok(
-            conv_transpose3d(x, w, bias, padding, output_padding, stride, dilation)?.detach(),
-        );
+    match transposed_values(OP, x, w, bias, n, ci, &g)? {
+        Some(y) => {
+            let [d, h, wd] = g.inp;
+            Tensor::from_vec(y, (n, g.c, d, h, wd), x.device())
+        }
+        None => {
+            Ok(conv_transpose3d(x, w, bias, padding, output_padding, stride, dilation)?.detach())
+        }
     }
-    let b = bias_values(OP, bias, g.c)?;
-    let y = with_f32_pair(OP, x, w, |xv, wv| conv_transpose_cpu(xv, n, ci, wv, &b, &g))?;
-    let [d, h, wd] = g.inp;
-    Tensor::from_vec(y, (n, g.c, d, h, wd), x.device())
+}
+
+/// The output values of a transposed eval kernel, or `None` when an operand
+/// is not f32 on the CPU (the caller then falls back to the autodiff op).
+fn transposed_values(
+    op: &'static str,
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    n: usize,
+    ci: usize,
+    g: &ColGeom,
+) -> Result<Option<Vec<f32>>> {
+    if !cpu_f32(x, w, bias) {
+        return Ok(None);
+    }
+    let b = bias_values(op, bias, g.c)?;
+    with_f32_pair(op, x, w, |xv, wv| conv_transpose_cpu(xv, n, ci, wv, &b, g)).map(Some)
 }
