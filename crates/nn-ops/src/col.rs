@@ -90,6 +90,12 @@ impl ColGeom {
     pub fn ivol(&self) -> usize {
         self.inp.iter().product()
     }
+
+    /// Whether the columns are the volume itself (a 1×1×1 kernel, stride 1,
+    /// no padding): `C·K = C` rows and `L` = the volume's voxels.
+    pub fn is_pointwise(&self) -> bool {
+        self.k == [1; 3] && self.stride == [1; 3] && self.pad == [0; 3]
+    }
 }
 
 /// Output indices `o` in `lo..hi` whose input index `o·s + off − p` lies in

@@ -21,7 +21,7 @@ fn weight_matmul(w2: &Tensor, cols: &Tensor) -> Result<Tensor> {
 /// For a 1×1×1 kernel with stride 1 and no padding the columns are the
 /// input itself: `(N, C, L)` without a copy.
 fn pointwise_cols(x: &Tensor, g: &ColGeom) -> Result<Option<Tensor>> {
-    if g.k == [1; 3] && g.stride == [1; 3] && g.pad == [0; 3] {
+    if g.is_pointwise() {
         let n = x.dim(0)?;
         Ok(Some(x.reshape((n, g.c, g.lvol()))?))
     } else {

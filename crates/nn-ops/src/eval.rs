@@ -143,7 +143,7 @@ fn add_bias(y: &mut [f32], bias: &[f32]) {
 fn conv_cpu(x: &[f32], n: usize, w: &[f32], co: usize, bias: &[f32], g: &ColGeom) -> Vec<f32> {
     let (kv, l, iv) = (g.kvol(), g.lvol(), g.ivol());
     let ck = g.c * kv;
-    let pointwise = g.k == [1; 3] && g.stride == [1; 3] && g.pad == [0; 3];
+    let pointwise = g.is_pointwise();
     let mut y = vec![0f32; n * co * l];
     if y.is_empty() {
         return y;
