@@ -228,8 +228,10 @@ impl Config {
                 positive_fraction: 0.5,
                 pre_nms_train: 1000,
                 post_nms_train: 300,
-                pre_nms_test: 300,
-                post_nms_test: 100,
+                // 200 since 2026-12-14 (was 100): the smallest count that
+                // reached recall 0.8 on validation (docs/detector.md).
+                pre_nms_test: 600,
+                post_nms_test: 200,
                 nms_iou: 0.7,
             },
             roi: RoiConfig {

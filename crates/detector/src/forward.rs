@@ -364,6 +364,12 @@ pub struct DetectOptions {
     pub max_detections: usize,
     /// Mask probability threshold. Default 0.5.
     pub mask_threshold: f32,
+    /// Test-time RPN proposals, `(top anchors per FPN level before the
+    /// proposal NMS, proposals kept after it)`, in place of the model
+    /// config's `rpn.pre_nms_test` / `rpn.post_nms_test`. `None` (default)
+    /// uses the config's. Fewer proposals give fewer detections and lower
+    /// recall (docs/detector.md).
+    pub rpn_proposals: Option<(usize, usize)>,
 }
 
 impl Default for DetectOptions {
@@ -374,6 +380,7 @@ impl Default for DetectOptions {
             cross_class_nms_iou: 1.0,
             max_detections: 20,
             mask_threshold: 0.5,
+            rpn_proposals: None,
         }
     }
 }
@@ -420,6 +427,9 @@ pub fn infer(
     let (anchors, counts) = anchors_for(cfg, &feats)?;
     let anchors_t = boxes_tensor(&anchors, &dev)?;
     let (obj, del) = rpn_outputs(net, &feats)?;
+    let (pre_nms, post_nms) = opts
+        .rpn_proposals
+        .unwrap_or((cfg.rpn.pre_nms_test, cfg.rpn.post_nms_test));
     let mut rows: Vec<(usize, Box4)> = Vec::new();
     for i in 0..n {
         let p = proposals(
@@ -429,8 +439,8 @@ pub fn infer(
             &counts,
             i,
             (w as f32, h as f32),
-            cfg.rpn.pre_nms_test,
-            cfg.rpn.post_nms_test,
+            pre_nms,
+            post_nms,
             cfg.rpn.nms_iou,
         )?;
         rows.extend(p.into_iter().map(|(b, _)| (i, b)));

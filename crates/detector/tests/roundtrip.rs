@@ -75,6 +75,27 @@ fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
 }
 
 #[test]
+fn rpn_proposals_override_the_config() -> anyhow::Result<()> {
+    let a = crate::common::synthetic_frame();
+    let mut det = tiny_keeping_all(5)?;
+    let all = outputs(&det, &a.images.rgb)?;
+    // The config's own counts, given explicitly, change nothing.
+    let rpn = det.config().rpn.clone();
+    det.options.rpn_proposals = Some((rpn.pre_nms_test, rpn.post_nms_test));
+    assert_eq!(outputs(&det, &a.images.rgb)?, all);
+    // One proposal: at most one detection per class, all from it.
+    det.options.rpn_proposals = Some((rpn.pre_nms_test, 1));
+    let one = outputs(&det, &a.images.rgb)?;
+    assert!(!one.is_empty() && one.len() <= motfront::Class::ALL.len());
+    assert!(one.len() < all.len(), "{} vs {}", one.len(), all.len());
+    let mut classes: Vec<usize> = one.iter().map(|d| d.class as usize).collect();
+    classes.sort_unstable();
+    classes.dedup();
+    assert_eq!(classes.len(), one.len());
+    Ok(())
+}
+
+#[test]
 fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
     use motfront::{Class, VoxelGrid};
     let a = crate::common::synthetic_frame();

@@ -37,6 +37,12 @@ pub struct Args {
     /// Score threshold ν [default: the model's, 0.35].
     #[arg(long)]
     pub score_threshold: Option<f32>,
+    /// RPN proposals kept per frame after the proposal NMS, from the 3·N
+    /// best anchors per FPN level before it [default: the model's
+    /// `rpn.post_nms_test` / `rpn.pre_nms_test`, 200 / 600 for the shipped
+    /// one; `mot track` uses 100].
+    #[arg(long, value_name = "N")]
+    pub proposals: Option<usize>,
     /// Skip the pose fits (RANSAC per true positive): faster, and the pose
     /// figures are left out.
     #[arg(long)]
@@ -60,6 +66,8 @@ struct Report<'a> {
     model: &'a str,
     rescorer: bool,
     score_threshold: f32,
+    /// `(pre-NMS per level, post-NMS)` RPN proposals.
+    proposals: (usize, usize),
     frame_stride: usize,
     paper_kappa_filter: Option<f32>,
     metrics: &'a ValMetrics,
@@ -78,6 +86,9 @@ impl Args {
             if !(t.is_finite() && (0.0..1.0).contains(&t)) {
                 bail!("--score-threshold {t}: expected a score in [0, 1)");
             }
+        }
+        if let Some(n) = self.proposals {
+            crate::track::proposal_counts("--proposals", n)?;
         }
         if let Some(k) = self.paper_kappa_filter {
             if !(k.is_finite() && k > 0.0 && k <= 1.0) {
@@ -152,6 +163,14 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if let Some(t) = a.score_threshold {
         det.options.score_threshold = t;
     }
+    if let Some(n) = a.proposals {
+        det.options.rpn_proposals = Some(crate::track::proposal_counts("--proposals", n)?);
+    }
+    let rpn = &det.config().rpn;
+    let proposals = det
+        .options
+        .rpn_proposals
+        .unwrap_or((rpn.pre_nms_test, rpn.post_nms_test));
     let model = match &a.detector_model {
         Some(p) => p.display().to_string(),
         None => detector::default_model_dir()
@@ -159,11 +178,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     };
     let rescorer = det.rescorer().is_some();
     println!(
-        "mot eval-detector: {} scene(s) of {}, model {model} (class rescorer {}), ν {}, every {} frame(s){}",
+        "mot eval-detector: {} scene(s) of {}, model {model} (class rescorer {}), ν {}, {} proposals, every {} frame(s){}",
         dirs.len(),
         a.data.display(),
         if rescorer { "on" } else { "off" },
         det.options.score_threshold,
+        proposals.1,
         cfg.frame_stride,
         match cfg.gt_iou_filter {
             Some(k) => format!(", the paper's κ filter at {k} (reads ground truth)"),
@@ -182,6 +202,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             model: &model,
             rescorer,
             score_threshold: det.options.score_threshold,
+            proposals,
             frame_stride: cfg.frame_stride,
             paper_kappa_filter: cfg.gt_iou_filter,
             metrics: &m,
@@ -238,6 +259,7 @@ mod tests {
             &["--score-threshold", "NaN"],
             &["--paper-kappa-filter", "0"],
             &["--paper-kappa-filter", "2"],
+            &["--proposals", "0"],
         ] {
             let err = parse(bad)?.to_config().expect_err("rejected");
             assert!(err.to_string().contains(bad[0]), "{err}");

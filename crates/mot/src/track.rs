@@ -87,6 +87,15 @@ pub struct SourceSettings {
     /// (1: per-class NMS only, as Mask R-CNN).
     #[arg(long, default_value_t = 1.0)]
     pub detector_cross_class_nms: f32,
+    /// With `--detections model`, the RPN proposals the detector keeps per
+    /// frame after the proposal NMS (from the 3·N best anchors per FPN
+    /// level before it). Default 100: the operating point the shipped
+    /// tracker was trained on. The detector's own default (its
+    /// `config.json`, what `mot eval-detector` scores) keeps 200, for 2D
+    /// recall; for tracking their extra detections are mostly false
+    /// positives (docs/detector.md).
+    #[arg(long, default_value_t = 100)]
+    pub detector_proposals: usize,
     /// With `--detections model`, keep the detector's class rescorer. Off
     /// by default for tracking: it raises 2D recall, but its extra
     /// detections are false positives to the class-agnostic 3D matching
@@ -125,6 +134,16 @@ pub enum SceneSource {
     },
 }
 
+/// The detector's `(pre-NMS per level, post-NMS)` proposal counts for
+/// `N` proposals given with `flag`: `(3·N, N)`, the ratio of both shipped
+/// settings.
+pub fn proposal_counts(flag: &str, n: usize) -> anyhow::Result<(usize, usize)> {
+    if n == 0 || n > 10_000 {
+        bail!("{flag} {n}: expected 1 to 10000 proposals per frame");
+    }
+    Ok((3 * n, n))
+}
+
 impl DetectionArgs {
     fn detector(&self) -> anyhow::Result<detector::Detector> {
         let mut det = crate::detect::load_detector(self.settings.detector_model.as_deref())?;
@@ -139,6 +158,10 @@ impl DetectionArgs {
             bail!("--detector-cross-class-nms {c}: expected a box IoU in (0, 1]");
         }
         det.options.cross_class_nms_iou = c;
+        det.options.rpn_proposals = Some(proposal_counts(
+            "--detector-proposals",
+            self.settings.detector_proposals,
+        )?);
         if !self.settings.detector_rescorer {
             det.set_rescorer(None);
         }
@@ -492,6 +515,20 @@ mod tests {
         assert_eq!(cc.options.cross_class_nms_iou, 0.7);
         let bad = Wrap::try_parse_from(base.iter().chain(&["--detector-cross-class-nms", "0"]))?;
         assert!(bad.det.detector().is_err());
+        // Tracking pins the proposals at 100 (3 × 100 before the NMS),
+        // whatever the model's config says, unless told otherwise.
+        assert_eq!(plain.options.rpn_proposals, Some((300, 100)));
+        let more = Wrap::try_parse_from(base.iter().chain(&["--detector-proposals", "200"]))?
+            .det
+            .detector()?;
+        assert_eq!(more.options.rpn_proposals, Some((600, 200)));
+        let none = Wrap::try_parse_from(base.iter().chain(&["--detector-proposals", "0"]))?;
+        let err = none.det.detector().err().map(|e| e.to_string());
+        assert!(
+            err.as_deref()
+                .is_some_and(|e| e.contains("--detector-proposals")),
+            "{err:?}"
+        );
         Ok(())
     }
 
