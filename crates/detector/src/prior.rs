@@ -49,6 +49,9 @@ pub struct ShapePrior {
     /// Per class, the extents of each library shape (derived from
     /// `library`, not stored).
     extents: Vec<Vec<[u8; 3]>>,
+    /// Per class, the number of occupied cells of each library shape (derived from
+    /// `library`, not stored), so that a union costs one popcount less.
+    ones: Vec<Vec<u64>>,
     /// The extent regressor of extent-guided retrieval, once fitted.
     regressor: Option<ExtentRegressor>,
 }
@@ -65,14 +68,68 @@ fn library_extents(library: &[Vec<u64>]) -> Vec<Vec<[u8; 3]>> {
         .collect()
 }
 
-/// Intersection and union (at least 1) of two packed grids, in cells.
-fn overlap(shape: &[u64], query: &[u64]) -> (u64, u64) {
-    let (mut inter, mut union) = (0u64, 0u64);
-    for (a, b) in shape.iter().zip(query) {
-        inter += u64::from((a & b).count_ones());
-        union += u64::from((a | b).count_ones());
+/// The number of occupied cells of every shape of a library (per class, in order).
+fn library_ones(library: &[Vec<u64>]) -> Vec<Vec<u64>> {
+    library
+        .iter()
+        .map(|lib| lib.chunks_exact(WORDS).map(ones).collect())
+        .collect()
+}
+
+/// Set bits of a packed grid.
+fn ones(bits: &[u64]) -> u64 {
+    bits.iter().map(|w| u64::from(w.count_ones())).sum()
+}
+
+/// Intersection and union (at least 1) of two packed grids, in cells,
+/// given the set bits of each: `|a ∪ b| = |a| + |b| − |a ∩ b|`.
+fn overlap(shape: &[u64], shape_ones: u64, query: &[u64], query_ones: u64) -> (u64, u64) {
+    let inter: u64 = shape
+        .iter()
+        .zip(query)
+        .map(|(a, b)| u64::from((a & b).count_ones()))
+        .sum();
+    (inter, (shape_ones + query_ones - inter).max(1))
+}
+
+/// Writes into `counts` (one per cell) how many of the packed shapes
+/// `indices` of `lib` occupy each cell.
+///
+/// Bit-sliced: per 64-cell word, the shapes' words are added into a
+/// binary counter held as bit planes (plane `j` holds bit `j` of all 64
+/// counts; adding a word is a ripple of ANDs and XORs), and the planes are
+/// expanded into the counts once per word. This replaces one increment per
+/// occupied cell and shape (about 13,000 per shape) with a few word
+/// operations, and gives the same integers.
+fn count_bits(lib: &[u64], indices: &[u32], counts: &mut [u32]) {
+    debug_assert_eq!(counts.len(), WORDS * 64);
+    // Planes needed to count to indices.len().
+    let planes = (usize::BITS - indices.len().leading_zeros()) as usize;
+    let mut acc = [0u64; usize::BITS as usize];
+    let acc = &mut acc[..planes];
+    for (w, cells) in counts.chunks_exact_mut(64).enumerate() {
+        acc.fill(0);
+        for &i in indices {
+            let mut carry = lib[i as usize * WORDS + w];
+            for plane in acc.iter_mut() {
+                if carry == 0 {
+                    break;
+                }
+                let both = *plane & carry;
+                *plane ^= carry;
+                carry = both;
+            }
+        }
+        cells.fill(0);
+        for (j, &plane) in acc.iter().enumerate() {
+            if plane == 0 {
+                continue;
+            }
+            for (b, c) in cells.iter_mut().enumerate() {
+                *c |= (((plane >> b) & 1) as u32) << j;
+            }
+        }
     }
-    (inter, union.max(1))
 }
 
 /// Packs a cell-by-cell occupancy (`p ≥ 0.5`, a grid's nonzero cells)
@@ -109,6 +166,7 @@ impl ShapePrior {
             mean,
             counts,
             extents: library_extents(&library),
+            ones: library_ones(&library),
             library,
             regressor: None,
         }
@@ -157,9 +215,11 @@ impl ShapePrior {
     /// Intersection and union with the packed query of every library shape
     /// of `class`, in library order.
     fn overlaps(&self, class: Class, query: &[u64]) -> Vec<(u64, u64)> {
+        let q = ones(query);
         self.library[class.index()]
             .chunks_exact(WORDS)
-            .map(|shape| overlap(shape, query))
+            .zip(&self.ones[class.index()])
+            .map(|(shape, &n)| overlap(shape, n, query, q))
             .collect()
     }
 
@@ -200,17 +260,7 @@ impl ShapePrior {
     /// counting occupied cells in `counts` (overwritten).
     fn mean_of(&self, class: Class, indices: &[u32], counts: &mut [u32], out: &mut [f32]) {
         let lib = &self.library[class.index()];
-        counts.fill(0);
-        for &i in indices {
-            let shape = &lib[i as usize * WORDS..(i as usize + 1) * WORDS];
-            for (w, &word) in shape.iter().enumerate() {
-                let mut bits = word;
-                while bits != 0 {
-                    counts[w * 64 + bits.trailing_zeros() as usize] += 1;
-                    bits &= bits - 1;
-                }
-            }
-        }
+        count_bits(lib, indices, counts);
         let n = indices.len().max(1) as f32;
         for (o, &c) in out.iter_mut().zip(counts.iter()) {
             *o = c as f32 / n;
@@ -432,6 +482,7 @@ impl ShapePrior {
             mean,
             counts,
             extents: library_extents(&library),
+            ones: library_ones(&library),
             library,
             regressor,
         })
@@ -724,6 +775,48 @@ mod tests {
         VoxelGrid {
             data: (0..CELLS).map(|i| u8::from(f(i))).collect(),
         }
+    }
+
+    #[test]
+    fn bit_sliced_counts_and_unions_equal_counting_each_bit() {
+        // Seeded pseudo-random shapes of varied density, and index sets of
+        // 0, 1, 63, 64 (a new plane) and 200 entries with repeats.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let shapes = 70;
+        let lib: Vec<u64> = (0..shapes * WORDS)
+            .map(|k| match k / WORDS % 3 {
+                0 => next() & next(),
+                1 => next(),
+                _ => next() | next(),
+            })
+            .collect();
+        for len in [0usize, 1, 63, 64, 200] {
+            let indices: Vec<u32> = (0..len).map(|_| (next() % shapes as u64) as u32).collect();
+            let mut want = vec![0u32; CELLS];
+            for &i in &indices {
+                for cell in 0..CELLS {
+                    want[cell] += ((lib[i as usize * WORDS + cell / 64] >> (cell % 64)) & 1) as u32;
+                }
+            }
+            let mut got = vec![7u32; CELLS];
+            count_bits(&lib, &indices, &mut got);
+            assert_eq!(got, want, "{len} shapes");
+        }
+        // The union from the set bits equals the union counted directly.
+        for (a, b) in lib.chunks_exact(WORDS).zip(lib.chunks_exact(WORDS).skip(1)) {
+            let inter: u32 = a.iter().zip(b).map(|(x, y)| (x & y).count_ones()).sum();
+            let union: u32 = a.iter().zip(b).map(|(x, y)| (x | y).count_ones()).sum();
+            let want = (u64::from(inter), u64::from(union).max(1));
+            assert_eq!(overlap(a, ones(a), b, ones(b)), want);
+        }
+        let empty = [0u64; WORDS];
+        assert_eq!(overlap(&empty, 0, &empty, 0), (0, 1));
     }
 
     #[test]
