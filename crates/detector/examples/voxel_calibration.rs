@@ -6,8 +6,11 @@
 //! positives for every triple of the grid; with `--write`, the best triple
 //! (and the prior, computed from DATA_ROOT's train split if the model has
 //! none or one without its shape library) is saved into the model folder.
+//! With `--per-class`, each class also gets its own neighbours, extent
+//! weight and prior weight: the grid point best on that class's true
+//! positives at the best shift (`detector::prior::per_class_settings`).
 //!
-//! `cargo run --release -p detector --example voxel_calibration -- MODEL_DIR DATA_ROOT SPLIT [MAX_FRAMES] [--write]`
+//! `cargo run --release -p detector --example voxel_calibration -- MODEL_DIR DATA_ROOT SPLIT [MAX_FRAMES] [--per-class] [--write]`
 //!
 //! Use the validation split, never the test split.
 
@@ -16,13 +19,16 @@ use std::path::PathBuf;
 use candle_core::Device;
 use detector::data::{split_dirs, OpenScene};
 use detector::eval::EvalConfig;
-use detector::prior::calibrate;
+use detector::prior::{calibrate, per_class_settings};
 use detector::{Detector, ShapePrior};
+use motfront::Class;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let (Some(model), Some(data), Some(split)) = (args.get(1), args.get(2), args.get(3)) else {
-        anyhow::bail!("usage: voxel_calibration MODEL_DIR DATA_ROOT SPLIT [MAX_FRAMES] [--write]");
+        anyhow::bail!(
+            "usage: voxel_calibration MODEL_DIR DATA_ROOT SPLIT [MAX_FRAMES] [--per-class] [--write]"
+        );
     };
     let max_frames: usize = args
         .get(4)
@@ -31,6 +37,7 @@ fn main() -> anyhow::Result<()> {
         .transpose()?
         .unwrap_or(40);
     let write = args.iter().any(|a| a == "--write");
+    let per_class = args.iter().any(|a| a == "--per-class");
     let root = PathBuf::from(data);
     let mut det = Detector::load(&PathBuf::from(model), &Device::Cpu)?;
     if !det.voxel_prior().is_some_and(ShapePrior::has_library) {
@@ -96,11 +103,49 @@ fn main() -> anyhow::Result<()> {
          (voxel IoU {:.4} on {split})",
         best.shift, best.neighbours, best.extent_weight, best.weight, best.iou
     );
+    let entries = if per_class {
+        let entries = per_class_settings(&grid, best.shift, &best);
+        let (mut sum, mut n) = (0f64, 0usize);
+        for (c, e) in Class::ALL.iter().zip(&entries) {
+            let point = grid.iter().find(|p| {
+                p.shift == best.shift
+                    && p.neighbours == e.neighbours
+                    && p.extent_weight == e.extent_weight
+                    && p.weight == e.weight
+            });
+            let own = point.and_then(|p| p.per_class[c.index()]);
+            let shared = best.per_class[c.index()];
+            println!(
+                "  {}: neighbours {}, extent weight {:.2}, prior weight {:.1}: IoU {} (shared settings {})",
+                c.name(),
+                e.neighbours,
+                e.extent_weight,
+                e.weight,
+                own.map_or("-".into(), |v| format!("{v:.4}")),
+                shared.map_or("-".into(), |v| format!("{v:.4}")),
+            );
+            // Weighted by the class's true positives, as the overall IoU is.
+            let count = point.map_or(0, |p| p.per_class_tps[c.index()]);
+            if let Some(v) = own {
+                sum += v * count as f64;
+                n += count;
+            }
+        }
+        println!(
+            "per-class settings: voxel IoU {:.4} on {split} (shared {:.4})",
+            sum / n.max(1) as f64,
+            best.iou
+        );
+        entries
+    } else {
+        Vec::new()
+    };
     if write {
         det.set_voxel_logit_shift(best.shift);
         det.set_voxel_prior_weight(best.weight)?;
         det.set_voxel_prior_neighbours(best.neighbours)?;
         det.set_voxel_prior_extent_weight(best.extent_weight)?;
+        det.set_voxel_prior_per_class(entries)?;
         det.save(&PathBuf::from(model))?;
         println!("saved into {model}");
     }

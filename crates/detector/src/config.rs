@@ -148,6 +148,59 @@ pub struct RoiConfig {
     /// needs the regressor. Chosen on the validation split with the rest.
     #[serde(default)]
     pub voxel_prior_extent_weight: f32,
+    /// Per-class values of the three settings above, in
+    /// [`motfront::Class::ALL`] order: empty (default: every class uses
+    /// them) or 7 entries, which replace them. Chosen per class on the
+    /// validation split (`examples/voxel_calibration.rs --per-class`);
+    /// the same requirements apply to every entry.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub voxel_prior_per_class: Vec<PriorSettings>,
+}
+
+/// The shape prior's settings for one class (see [`RoiConfig`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PriorSettings {
+    /// Prior weight `w` ([`RoiConfig::voxel_prior_weight`]).
+    pub weight: f32,
+    /// Nearest training shapes `k` ([`RoiConfig::voxel_prior_neighbours`]).
+    pub neighbours: usize,
+    /// Extent weight `α` ([`RoiConfig::voxel_prior_extent_weight`]).
+    pub extent_weight: f32,
+}
+
+impl RoiConfig {
+    /// The prior settings a detection of `class` uses: its entry of
+    /// [`RoiConfig::voxel_prior_per_class`], else the shared ones.
+    pub fn prior_settings(&self, class: motfront::Class) -> PriorSettings {
+        self.voxel_prior_per_class
+            .get(class.index())
+            .copied()
+            .unwrap_or(PriorSettings {
+                weight: self.voxel_prior_weight,
+                neighbours: self.voxel_prior_neighbours,
+                extent_weight: self.voxel_prior_extent_weight,
+            })
+    }
+
+    /// The largest prior weight, neighbour count and extent weight any
+    /// class uses (what the prior file must support).
+    pub fn prior_needs(&self) -> PriorSettings {
+        motfront::Class::ALL
+            .iter()
+            .map(|&c| self.prior_settings(c))
+            .fold(
+                PriorSettings {
+                    weight: 0.0,
+                    neighbours: 0,
+                    extent_weight: 0.0,
+                },
+                |a, b| PriorSettings {
+                    weight: a.weight.max(b.weight),
+                    neighbours: a.neighbours.max(b.neighbours),
+                    extent_weight: a.extent_weight.max(b.extent_weight),
+                },
+            )
+    }
 }
 
 /// Loss weights.
@@ -248,6 +301,7 @@ impl Config {
                 voxel_prior_weight: 0.0,
                 voxel_prior_neighbours: 0,
                 voxel_prior_extent_weight: 0.0,
+                voxel_prior_per_class: Vec::new(),
             },
             loss: LossWeights::default(),
         }
@@ -360,8 +414,12 @@ impl Config {
         if !self.roi.voxel_logit_shift.is_finite() {
             return Err(Error::config("roi.voxel_logit_shift", "must be finite"));
         }
-        check_prior_weight(self.roi.voxel_prior_weight)?;
-        check_extent_weight(self.roi.voxel_prior_extent_weight)?;
+        check_prior_weight("roi.voxel_prior_weight", self.roi.voxel_prior_weight)?;
+        check_extent_weight(
+            "roi.voxel_prior_extent_weight",
+            self.roi.voxel_prior_extent_weight,
+        )?;
+        check_per_class(&self.roi.voxel_prior_per_class)?;
         if self.rpn.aspect_ratios.is_empty()
             || self
                 .rpn
@@ -390,28 +448,47 @@ impl Config {
     }
 }
 
-/// `roi.voxel_prior_weight` must lie in [0, 1].
-pub(crate) fn check_prior_weight(w: f32) -> Result<()> {
+/// A prior weight (`field`) must lie in [0, 1].
+pub(crate) fn check_prior_weight(field: &str, w: f32) -> Result<()> {
     if (0.0..=1.0).contains(&w) {
         Ok(())
     } else {
-        Err(Error::config(
-            "roi.voxel_prior_weight",
-            format!("{w} is not in [0, 1]"),
-        ))
+        Err(Error::config(field, format!("{w} is not in [0, 1]")))
     }
 }
 
-/// `roi.voxel_prior_extent_weight` must be finite and ≥ 0.
-pub(crate) fn check_extent_weight(a: f32) -> Result<()> {
+/// An extent weight (`field`) must be finite and ≥ 0.
+pub(crate) fn check_extent_weight(field: &str, a: f32) -> Result<()> {
     if a.is_finite() && a >= 0.0 {
         Ok(())
     } else {
         Err(Error::config(
-            "roi.voxel_prior_extent_weight",
+            field,
             format!("{a} is not a finite weight ≥ 0"),
         ))
     }
+}
+
+/// `roi.voxel_prior_per_class`: empty or one valid entry per class.
+pub(crate) fn check_per_class(entries: &[PriorSettings]) -> Result<()> {
+    let n = motfront::Class::ALL.len();
+    if !entries.is_empty() && entries.len() != n {
+        return Err(Error::config(
+            "roi.voxel_prior_per_class",
+            format!(
+                "{} entries, expected none or {n} (one per class)",
+                entries.len()
+            ),
+        ));
+    }
+    for (i, e) in entries.iter().enumerate() {
+        check_prior_weight(&format!("roi.voxel_prior_per_class[{i}].weight"), e.weight)?;
+        check_extent_weight(
+            &format!("roi.voxel_prior_per_class[{i}].extent_weight"),
+            e.extent_weight,
+        )?;
+    }
+    Ok(())
 }
 
 impl Default for Config {

@@ -140,41 +140,43 @@ impl Detector {
             message: e.to_string(),
         })?;
         let prior_path = dir.join(PRIOR_FILE);
+        // The largest settings of any class (the shared ones, or the
+        // per-class entries that replace them).
+        let needs = cfg.roi.prior_needs();
+        let fields = if cfg.roi.voxel_prior_per_class.is_empty() {
+            ""
+        } else {
+            " (largest of roi.voxel_prior_per_class)"
+        };
         let prior = if prior_path.is_file() {
             let prior = ShapePrior::load(&prior_path)?;
-            if cfg.roi.voxel_prior_neighbours > 0 && !prior.has_library() {
+            if needs.neighbours > 0 && !prior.has_library() {
                 return Err(Error::Model {
                     path: prior_path,
                     message: format!(
-                        "holds no shape library, but {} sets roi.voxel_prior_neighbours = {}",
-                        CONFIG_FILE, cfg.roi.voxel_prior_neighbours
+                        "holds no shape library, but {} sets roi.voxel_prior_neighbours = {}{fields}",
+                        CONFIG_FILE, needs.neighbours
                     ),
                 });
             }
-            if cfg.roi.voxel_prior_extent_weight > 0.0 && !prior.has_extent_regressor() {
+            if needs.extent_weight > 0.0 && !prior.has_extent_regressor() {
                 return Err(Error::Model {
                     path: prior_path,
                     message: format!(
                         "holds no extent regressor, but {} sets \
-                         roi.voxel_prior_extent_weight = {}",
-                        CONFIG_FILE, cfg.roi.voxel_prior_extent_weight
+                         roi.voxel_prior_extent_weight = {}{fields}",
+                        CONFIG_FILE, needs.extent_weight
                     ),
                 });
             }
             Some(prior)
-        } else if cfg.roi.voxel_prior_weight > 0.0
-            || cfg.roi.voxel_prior_neighbours > 0
-            || cfg.roi.voxel_prior_extent_weight > 0.0
-        {
+        } else if needs.weight > 0.0 || needs.neighbours > 0 || needs.extent_weight > 0.0 {
             return Err(Error::Model {
                 path: prior_path,
                 message: format!(
                     "missing, but {} sets roi.voxel_prior_weight = {}, \
-                     roi.voxel_prior_neighbours = {} and roi.voxel_prior_extent_weight = {}",
-                    CONFIG_FILE,
-                    cfg.roi.voxel_prior_weight,
-                    cfg.roi.voxel_prior_neighbours,
-                    cfg.roi.voxel_prior_extent_weight
+                     roi.voxel_prior_neighbours = {} and roi.voxel_prior_extent_weight = {}{fields}",
+                    CONFIG_FILE, needs.weight, needs.neighbours, needs.extent_weight
                 ),
             });
         } else {
@@ -285,15 +287,14 @@ impl Detector {
             source,
         })?;
         // Checked before anything is written.
-        if self.cfg.roi.voxel_prior_neighbours > 0
-            && !self.prior.as_ref().is_some_and(ShapePrior::has_library)
-        {
+        let needs = self.cfg.roi.prior_needs();
+        if needs.neighbours > 0 && !self.prior.as_ref().is_some_and(ShapePrior::has_library) {
             return Err(Error::config(
                 "roi.voxel_prior_neighbours",
                 "is above 0 but the model has no shape prior with a library",
             ));
         }
-        if self.cfg.roi.voxel_prior_extent_weight > 0.0 && !self.has_extent_regressor() {
+        if needs.extent_weight > 0.0 && !self.has_extent_regressor() {
             return Err(Error::config(
                 "roi.voxel_prior_extent_weight",
                 "is above 0 but the model has no shape prior with an extent regressor",
@@ -301,7 +302,7 @@ impl Detector {
         }
         match &self.prior {
             Some(p) => p.save(&dir.join(PRIOR_FILE))?,
-            None if self.cfg.roi.voxel_prior_weight > 0.0 => {
+            None if needs.weight > 0.0 => {
                 return Err(Error::config(
                     "roi.voxel_prior_weight",
                     "is above 0 but the model has no shape prior",
@@ -371,7 +372,7 @@ impl Detector {
     /// ([`crate::config::RoiConfig::voxel_prior_weight`]); saved with the
     /// model. Outside [0, 1] is an error.
     pub fn set_voxel_prior_weight(&mut self, weight: f32) -> Result<()> {
-        crate::config::check_prior_weight(weight)?;
+        crate::config::check_prior_weight("roi.voxel_prior_weight", weight)?;
         self.cfg.roi.voxel_prior_weight = weight;
         Ok(())
     }
@@ -396,7 +397,7 @@ impl Detector {
     /// with the model. Above 0 needs a prior with its extent regressor;
     /// negative or not finite is an error.
     pub fn set_voxel_prior_extent_weight(&mut self, alpha: f32) -> Result<()> {
-        crate::config::check_extent_weight(alpha)?;
+        crate::config::check_extent_weight("roi.voxel_prior_extent_weight", alpha)?;
         if alpha > 0.0 && !self.has_extent_regressor() {
             return Err(Error::config(
                 "roi.voxel_prior_extent_weight",
@@ -405,6 +406,48 @@ impl Detector {
         }
         self.cfg.roi.voxel_prior_extent_weight = alpha;
         Ok(())
+    }
+
+    /// Sets per-class prior settings
+    /// ([`crate::config::RoiConfig::voxel_prior_per_class`], in
+    /// [`motfront::Class::ALL`] order; empty = the shared settings for
+    /// every class); saved with the model. Other than 0 or 7 entries, a
+    /// weight outside [0, 1], a negative or non-finite extent weight, or an
+    /// entry the prior cannot serve (neighbours without the library, an
+    /// extent weight without the regressor) is an error.
+    pub fn set_voxel_prior_per_class(
+        &mut self,
+        entries: Vec<crate::config::PriorSettings>,
+    ) -> Result<()> {
+        crate::config::check_per_class(&entries)?;
+        for (i, e) in entries.iter().enumerate() {
+            if e.neighbours > 0 && !self.prior.as_ref().is_some_and(ShapePrior::has_library) {
+                return Err(Error::config(
+                    format!("roi.voxel_prior_per_class[{i}].neighbours"),
+                    format!("{} needs a shape prior with its library", e.neighbours),
+                ));
+            }
+            if e.extent_weight > 0.0 && !self.has_extent_regressor() {
+                return Err(Error::config(
+                    format!("roi.voxel_prior_per_class[{i}].extent_weight"),
+                    format!(
+                        "{} needs a shape prior with its extent regressor",
+                        e.extent_weight
+                    ),
+                ));
+            }
+        }
+        self.cfg.roi.voxel_prior_per_class = entries;
+        Ok(())
+    }
+
+    /// Puts back per-class prior settings this crate took out (unchecked:
+    /// they were the detector's own, whatever prior it holds now).
+    pub(crate) fn restore_voxel_prior_per_class(
+        &mut self,
+        entries: Vec<crate::config::PriorSettings>,
+    ) {
+        self.cfg.roi.voxel_prior_per_class = entries;
     }
 
     /// The network.
@@ -525,12 +568,13 @@ impl Detector {
                         let embedding = std::mem::take(&mut d.embedding);
                         let mut det = to_detection(d, f.frame, w, h, mask_threshold)?;
                         if let (Some(v), Some(p)) = (det.voxels.as_mut(), prior) {
+                            let s = roi.prior_settings(det.class);
                             p.guided_blend(
                                 det.class,
                                 v,
-                                roi.voxel_prior_weight,
-                                roi.voxel_prior_neighbours,
-                                roi.voxel_prior_extent_weight,
+                                s.weight,
+                                s.neighbours,
+                                s.extent_weight,
                                 roi.voxel_logit_shift,
                             );
                         }
@@ -606,6 +650,7 @@ fn reset_calibration(roi: &mut crate::config::RoiConfig) {
     roi.voxel_prior_weight = 0.0;
     roi.voxel_prior_neighbours = 0;
     roi.voxel_prior_extent_weight = 0.0;
+    roi.voxel_prior_per_class.clear();
 }
 
 /// Runs `f` on a worker thread of rayon's global pool, the calling thread

@@ -32,7 +32,8 @@ pub mod train;
 pub mod voxel_stage;
 
 pub use config::{
-    BackboneConfig, BlockKind, Config, InputKind, LossWeights, RoiConfig, RpnConfig, NUM_CLASSES,
+    BackboneConfig, BlockKind, Config, InputKind, LossWeights, PriorSettings, RoiConfig, RpnConfig,
+    NUM_CLASSES,
 };
 pub use detector::{
     default_model_dir, evaluation_only_gt_iou_filter, on_pool, save_varmap_atomic, seeded_init,

@@ -550,6 +550,11 @@ pub struct CalibrationPoint {
     pub weight: f32,
     /// Mean voxel IoU (probability ≥ 0.5) of the true positives.
     pub iou: f64,
+    /// The same per predicted class ([`Class::ALL`] order), `None` for a
+    /// class without true positives.
+    pub per_class: [Option<f64>; CLASSES],
+    /// The true positives of each class in those means.
+    pub per_class_tps: [usize; CLASSES],
 }
 
 /// A true positive's class, head probabilities and object grid.
@@ -566,9 +571,11 @@ fn head_true_positives(
     let saved = (
         detector.config().roi.voxel_logit_shift,
         detector.config().roi.voxel_prior_weight,
+        detector.config().roi.voxel_prior_per_class.clone(),
     );
     detector.set_voxel_logit_shift(0.0);
     detector.set_voxel_prior_weight(0.0)?;
+    detector.restore_voxel_prior_per_class(Vec::new());
     let cfg = EvalConfig {
         pose: false,
         ..cfg.clone()
@@ -581,6 +588,7 @@ fn head_true_positives(
     });
     detector.set_voxel_logit_shift(saved.0);
     detector.set_voxel_prior_weight(saved.1)?;
+    detector.restore_voxel_prior_per_class(saved.2);
     run?;
     Ok(pairs)
 }
@@ -683,8 +691,8 @@ pub fn calibrate(
     let pairs = head_true_positives(detector, dirs, cfg)?;
     let prior = detector.voxel_prior();
     let (nk, na, nw) = (neighbours.len(), extent_weights.len(), weights.len());
-    // Per point: the IoU sum and count.
-    let mut acc = vec![(0f64, 0usize); shifts.len() * nk * na * nw];
+    // Per point and class: the IoU sum and count.
+    let mut acc = vec![[(0f64, 0usize); CLASSES]; shifts.len() * nk * na * nw];
     let mut shifted = vec![0f32; CELLS];
     let mut q = vec![0f32; CELLS];
     let mut p = vec![0f32; CELLS];
@@ -720,7 +728,7 @@ pub fn calibrate(
                         p.copy_from_slice(&shifted);
                         blend_prior(&mut p, has_prior.then_some(q.as_slice()), weight);
                         if let Some(iou) = voxel_iou(&p, gt) {
-                            let a = &mut acc[((si * nk + ki) * na + ai) * nw + wi];
+                            let a = &mut acc[((si * nk + ki) * na + ai) * nw + wi][class.index()];
                             a.0 += iou;
                             a.1 += 1;
                         }
@@ -734,19 +742,54 @@ pub fn calibrate(
         for (ki, &k) in neighbours.iter().enumerate() {
             for (ai, &extent_weight) in extent_weights.iter().enumerate() {
                 for (wi, &weight) in weights.iter().enumerate() {
-                    let (sum, n) = acc[((si * nk + ki) * na + ai) * nw + wi];
+                    let per = &acc[((si * nk + ki) * na + ai) * nw + wi];
+                    let (sum, n) = per
+                        .iter()
+                        .fold((0f64, 0usize), |(s, c), &(a, b)| (s + a, c + b));
                     out.push(CalibrationPoint {
                         shift,
                         neighbours: k,
                         extent_weight,
                         weight,
                         iou: if n > 0 { sum / n as f64 } else { f64::NAN },
+                        per_class: per.map(|(s, c)| (c > 0).then(|| s / c as f64)),
+                        per_class_tps: per.map(|(_, c)| c),
                     });
                 }
             }
         }
     }
     Ok((out, pairs.len()))
+}
+
+/// Per-class prior settings from a [`calibrate`] grid: for each class, in
+/// [`Class::ALL`] order, the point with the grid's `shift` whose IoU on
+/// that class's true positives is highest (the first in grid order on a
+/// tie), or `fallback`'s settings for a class without true positives. The
+/// logit shift stays shared: it corrects the head, not a class.
+pub fn per_class_settings(
+    grid: &[CalibrationPoint],
+    shift: f32,
+    fallback: &CalibrationPoint,
+) -> Vec<crate::config::PriorSettings> {
+    let settings = |p: &CalibrationPoint| crate::config::PriorSettings {
+        weight: p.weight,
+        neighbours: p.neighbours,
+        extent_weight: p.extent_weight,
+    };
+    (0..CLASSES)
+        .map(|c| {
+            let mut best: Option<(&CalibrationPoint, f64)> = None;
+            for p in grid.iter().filter(|p| p.shift == shift) {
+                if let Some(v) = p.per_class[c] {
+                    if best.is_none_or(|(_, b)| v > b) {
+                        best = Some((p, v));
+                    }
+                }
+            }
+            settings(best.map_or(fallback, |(p, _)| p))
+        })
+        .collect()
 }
 
 /// IoU of `p ≥ 0.5` against the grid, `None` when both are empty.

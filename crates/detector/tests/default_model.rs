@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use detector::data::OpenScene;
 use detector::eval::{evaluate, EvalConfig};
-use detector::prior::{calibrate, fit_extents};
+use detector::prior::{calibrate, fit_extents, per_class_settings};
 use detector::{Detector, Image, ShapePrior};
 use motfront::io::SceneDir;
 use motfront::{Class, VoxelGrid};
@@ -158,6 +158,9 @@ fn voxel_calibration_predicts_the_configured_detector() -> anyhow::Result<()> {
         ),
         (0.0, 1, 0.0, 0.5)
     );
+    // The shared settings first: the shipped per-class ones would
+    // override them.
+    det.set_voxel_prior_per_class(Vec::new())?;
     for p in [grid[0], grid[7], grid[11], grid[17], grid[29], grid[35]] {
         det.set_voxel_logit_shift(p.shift);
         det.set_voxel_prior_weight(p.weight)?;
@@ -172,6 +175,46 @@ fn voxel_calibration_predicts_the_configured_detector() -> anyhow::Result<()> {
         let tol = if p.shift == 0.0 { 1e-9 } else { 2e-3 };
         assert!((iou - p.iou).abs() <= tol, "{p:?}: detector gives {iou}");
     }
+    // Per-class settings: each class takes its best point at shift 0, and
+    // the detector configured with them gives exactly those points' IoU
+    // on each class's true positives.
+    det.set_voxel_logit_shift(0.0);
+    let entries = per_class_settings(&grid, 0.0, &grid[0]);
+    assert_eq!(entries.len(), Class::ALL.len());
+    det.set_voxel_prior_per_class(entries.clone())?;
+    let m = evaluate(&det, &dirs, &cfg)?;
+    let mut checked = 0;
+    for (c, e) in Class::ALL.iter().zip(&entries) {
+        let point = grid
+            .iter()
+            .find(|p| {
+                p.shift == 0.0
+                    && p.neighbours == e.neighbours
+                    && p.extent_weight == e.extent_weight
+                    && p.weight == e.weight
+            })
+            .expect("a grid point");
+        // The class's best is at least as good as any shared setting.
+        if let Some(v) = point.per_class[c.index()] {
+            for q in grid.iter().filter(|q| q.shift == 0.0) {
+                assert!(v >= q.per_class[c.index()].unwrap_or(f64::MIN));
+            }
+            let got = m.voxel_iou_per_class[c.index()].expect("true positives of the class");
+            assert!((got - v).abs() <= 1e-9, "{c:?}: {got} against {v}");
+            checked += 1;
+        } else {
+            assert!(m.voxel_iou_per_class[c.index()].is_none());
+        }
+    }
+    assert!(checked > 0);
+    // Saved and loaded with the model; the --init reset clears them.
+    let tmp = tempfile::tempdir()?;
+    det.save(tmp.path())?;
+    let back = Detector::load(tmp.path(), &Device::Cpu)?;
+    assert_eq!(back.config().roi.voxel_prior_per_class, entries);
+    let mut reset = back;
+    reset.reset_voxel_calibration();
+    assert!(reset.config().roi.voxel_prior_per_class.is_empty());
     Ok(())
 }
 

@@ -184,6 +184,83 @@ fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
 }
 
 #[test]
+fn per_class_prior_settings_apply_per_class_and_are_checked() -> anyhow::Result<()> {
+    use detector::PriorSettings;
+    use motfront::{Class, VoxelGrid};
+    let a = crate::common::synthetic_frame();
+    let mut det = tiny_keeping_all(5)?;
+    let head = outputs(&det, &a.images.rgb)?;
+    assert!(!head.is_empty());
+    // Full and empty shapes: each class's mean is 0.5 everywhere.
+    let full = VoxelGrid {
+        data: vec![1; 32 * 32 * 32],
+    };
+    let empty = VoxelGrid::default();
+    det.set_voxel_prior(Some(detector::ShapePrior::from_grids(
+        Class::ALL.iter().flat_map(|&c| [(c, &full), (c, &empty)]),
+    )));
+    // Every class takes the class mean alone, except the first
+    // detection's class, which keeps its head (the shared weight is 0).
+    let kept = head[0].class;
+    let entries: Vec<PriorSettings> = Class::ALL
+        .iter()
+        .map(|&c| PriorSettings {
+            weight: if c == kept { 0.0 } else { 1.0 },
+            neighbours: if c == kept { 1 } else { 0 },
+            extent_weight: 0.0,
+        })
+        .collect();
+    det.set_voxel_prior_per_class(entries.clone())?;
+    let out = outputs(&det, &a.images.rgb)?;
+    assert_eq!(out.len(), head.len());
+    for (d, h) in out.iter().zip(&head) {
+        let v = d.voxels.as_ref().expect("voxels");
+        if d.class == kept {
+            assert_eq!(d.voxels, h.voxels);
+        } else {
+            assert!(v.iter().all(|&p| p == 0.5), "{:?}", d.class);
+        }
+    }
+    // Saved and loaded with the model.
+    let (dir, back) = saved_and_loaded(&det)?;
+    assert_eq!(back.config().roi.voxel_prior_per_class, entries);
+    assert_eq!(outputs(&back, &a.images.rgb)?, out);
+    // A prior without its library cannot serve the entry with k = 1: a
+    // load error naming the file and the field.
+    let err = load_error_without_prior_tensor(dir.path(), "library")?;
+    assert!(
+        err.contains(detector::PRIOR_FILE)
+            && err.contains("voxel_prior_neighbours")
+            && err.contains("voxel_prior_per_class"),
+        "{err}"
+    );
+    // Bad entries are refused, naming the field.
+    {
+        let mut e = |v: Vec<PriorSettings>| {
+            det.set_voxel_prior_per_class(v)
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default()
+        };
+        let ok = entries[0];
+        assert!(e(vec![ok; 3]).contains("roi.voxel_prior_per_class"));
+        let mut bad = entries.clone();
+        bad[1].weight = 2.0;
+        assert!(e(bad).contains("roi.voxel_prior_per_class[1].weight"));
+        let mut bad = entries.clone();
+        bad[2].extent_weight = 0.5;
+        assert!(e(bad).contains("roi.voxel_prior_per_class[2].extent_weight"));
+        let mut bad = entries;
+        bad[3].extent_weight = f32::NAN;
+        assert!(e(bad).contains("roi.voxel_prior_per_class[3].extent_weight"));
+    }
+    // Empty restores the shared settings.
+    det.set_voxel_prior_per_class(Vec::new())?;
+    assert_eq!(outputs(&det, &a.images.rgb)?, head);
+    Ok(())
+}
+
+#[test]
 fn extent_guided_priors_are_saved_and_need_the_regressor() -> anyhow::Result<()> {
     use detector::extents::{ExtentRegressor, EXTENT_FEATURES};
     use motfront::{Class, VoxelGrid};
