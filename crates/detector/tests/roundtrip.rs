@@ -26,6 +26,21 @@ fn tiny_keeping_all(seed: u64) -> anyhow::Result<Detector> {
     Ok(det)
 }
 
+/// [`tiny_keeping_all`] (seed 5) and its detections of `rgb` (some).
+fn tiny_with_head(rgb: &[u8]) -> anyhow::Result<(Detector, Vec<motfront::Detection>)> {
+    let det = tiny_keeping_all(5)?;
+    let head = outputs(&det, rgb)?;
+    assert!(!head.is_empty());
+    Ok((det, head))
+}
+
+/// A 32³ grid with every voxel occupied.
+fn full_grid() -> motfront::VoxelGrid {
+    motfront::VoxelGrid {
+        data: vec![1; 32 * 32 * 32],
+    }
+}
+
 /// The message of loading `dir`, which must fail.
 fn load_error(dir: &std::path::Path) -> String {
     Detector::load(dir, &Device::Cpu)
@@ -97,16 +112,12 @@ fn rpn_proposals_override_the_config() -> anyhow::Result<()> {
 
 #[test]
 fn shape_prior_is_saved_blended_and_required() -> anyhow::Result<()> {
-    use motfront::{Class, VoxelGrid};
+    use motfront::Class;
     let a = crate::common::synthetic_frame();
-    let mut det = tiny_keeping_all(5)?;
-    let head = outputs(&det, &a.images.rgb)?;
-    assert!(!head.is_empty());
+    let (mut det, head) = tiny_with_head(&a.images.rgb)?;
     // A prior of full grids for every class: with weight w every voxel
     // probability p becomes (1 − w)·p + w.
-    let full = VoxelGrid {
-        data: vec![1; 32 * 32 * 32],
-    };
+    let full = full_grid();
     let prior = detector::ShapePrior::from_grids(Class::ALL.iter().map(|&c| (c, &full)));
     det.set_voxel_prior(Some(prior.clone()));
     det.set_voxel_prior_weight(0.25)?;
@@ -145,9 +156,7 @@ fn nearest_shape_priors_are_saved_and_need_the_library() -> anyhow::Result<()> {
     assert!(det.set_voxel_prior_neighbours(1).is_err());
     // Two shapes per class, full and empty: with w = 1 and k = 1 every
     // detection's voxels are one of them, whichever is nearer its head.
-    let full = VoxelGrid {
-        data: vec![1; 32 * 32 * 32],
-    };
+    let full = full_grid();
     let empty = VoxelGrid::default();
     let prior = detector::ShapePrior::from_grids(
         Class::ALL.iter().flat_map(|&c| [(c, &full), (c, &empty)]),
@@ -188,13 +197,9 @@ fn per_class_prior_settings_apply_per_class_and_are_checked() -> anyhow::Result<
     use detector::PriorSettings;
     use motfront::{Class, VoxelGrid};
     let a = crate::common::synthetic_frame();
-    let mut det = tiny_keeping_all(5)?;
-    let head = outputs(&det, &a.images.rgb)?;
-    assert!(!head.is_empty());
+    let (mut det, head) = tiny_with_head(&a.images.rgb)?;
     // Full and empty shapes: each class's mean is 0.5 everywhere.
-    let full = VoxelGrid {
-        data: vec![1; 32 * 32 * 32],
-    };
+    let full = full_grid();
     let empty = VoxelGrid::default();
     det.set_voxel_prior(Some(detector::ShapePrior::from_grids(
         Class::ALL.iter().flat_map(|&c| [(c, &full), (c, &empty)]),
