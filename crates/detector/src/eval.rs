@@ -28,6 +28,10 @@ pub struct EvalConfig {
     pub min_visible_fraction: f64,
     /// Estimate poses (RANSAC per detection). Default true.
     pub pose: bool,
+    /// Fit those poses upright (`pose::PoseConfig::upright`: NOCS +Y
+    /// along the world's +Z, only the yaw free), as `mot track` does by
+    /// default, instead of the paper's free 7-DoF fit. Default false.
+    pub pose_upright: bool,
     /// Evaluation only: the paper's κ filter. `Some(κ)` drops every
     /// detection whose best 2D IoU with a ground-truth box of the frame
     /// (the objects counted in `gt_objects`) is below κ before scoring
@@ -45,6 +49,7 @@ impl Default for EvalConfig {
             min_gt_pixels: 30,
             min_visible_fraction: 0.3,
             pose: true,
+            pose_upright: false,
             gt_iou_filter: None,
         }
     }
@@ -204,7 +209,10 @@ pub fn evaluate_with(
     let (mut nocs_sum, mut nocs_n) = (0f64, 0usize);
     let (mut p5, mut p10, mut pn) = (0usize, 0usize, 0usize);
     let sym = SymmetryTable::default();
-    let pose_cfg = PoseConfig::default();
+    let pose_cfg = PoseConfig {
+        upright: cfg.pose_upright,
+        ..PoseConfig::default()
+    };
     'scenes: for dir in dirs {
         let scene = OpenScene::open(dir)?;
         for f in (0..scene.seq.num_frames).step_by(cfg.frame_stride.max(1)) {

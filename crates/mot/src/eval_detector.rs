@@ -47,6 +47,11 @@ pub struct Args {
     /// figures are left out.
     #[arg(long)]
     pub no_pose: bool,
+    /// The rotation model of the pose fits: `free`, the paper's 7-DoF
+    /// similarity, or `upright` (NOCS +Y along the world's +Z, as `mot
+    /// track` fits by default; docs/pose.md).
+    #[arg(long, value_enum, default_value = "free")]
+    pub pose_rotation: crate::track::PoseRotationArg,
     /// Evaluation only: the paper's κ filter. Drops every detection whose
     /// best 2D IoU with a ground-truth box is below KAPPA (the paper uses
     /// 0.35) before scoring. It reads ground truth, so the figures are no
@@ -70,6 +75,8 @@ struct Report<'a> {
     proposals: (usize, usize),
     frame_stride: usize,
     paper_kappa_filter: Option<f32>,
+    /// `"free"` or `"upright"` (null without the pose fits).
+    pose_rotation: Option<&'a str>,
     metrics: &'a ValMetrics,
 }
 
@@ -99,6 +106,7 @@ impl Args {
             max_frames: self.max_frames.unwrap_or(usize::MAX),
             frame_stride: self.frame_stride,
             pose: !self.no_pose,
+            pose_upright: self.pose_rotation == crate::track::PoseRotationArg::Upright,
             gt_iou_filter: self.paper_kappa_filter,
             ..Default::default()
         })
@@ -140,7 +148,12 @@ pub fn render(m: &ValMetrics, cfg: &EvalConfig) -> String {
     ));
     if cfg.pose {
         s.push_str(&format!(
-            "pose (free 7-DoF fit): within 5°/5 cm {}, within 10°/10 cm {}, fits failed {}\n",
+            "pose ({}): within 5°/5 cm {}, within 10°/10 cm {}, fits failed {}\n",
+            if cfg.pose_upright {
+                "upright fit"
+            } else {
+                "free 7-DoF fit"
+            },
             opt(m.pose_5deg_5cm),
             opt(m.pose_10deg_10cm),
             m.pose_failures
@@ -205,6 +218,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             proposals,
             frame_stride: cfg.frame_stride,
             paper_kappa_filter: cfg.gt_iou_filter,
+            pose_rotation: cfg
+                .pose
+                .then_some(if cfg.pose_upright { "upright" } else { "free" }),
             metrics: &m,
         };
         motfront::io::write_json(p, &report).with_context(|| format!("writing {}", p.display()))?;
@@ -240,6 +256,7 @@ mod tests {
             ),
             (5, usize::MAX, true, None)
         );
+        assert!(!cfg.pose_upright);
         let cfg = parse(&[
             "--paper-kappa-filter",
             "0.35",
@@ -252,6 +269,12 @@ mod tests {
             (cfg.max_frames, cfg.pose, cfg.gt_iou_filter),
             (7, false, Some(0.35))
         );
+        assert!(
+            parse(&["--pose-rotation", "upright"])?
+                .to_config()?
+                .pose_upright
+        );
+        assert!(parse(&["--pose-rotation", "sideways"]).is_err());
         for bad in [
             &["--frame-stride", "0"][..],
             &["--max-frames", "0"],
@@ -282,6 +305,12 @@ mod tests {
         assert!(s.contains("chair 0.250, table -"), "{s}");
         assert!(s.contains("within 10°/10 cm -"), "{s}");
         assert!(s.contains("at least 30 visible pixels") && s.contains("at least 30 % visible"));
+        assert!(s.contains("pose (free 7-DoF fit)"), "{s}");
+        let upright = EvalConfig {
+            pose_upright: true,
+            ..cfg.clone()
+        };
+        assert!(render(&m, &upright).contains("pose (upright fit)"));
         let no_pose = EvalConfig { pose: false, ..cfg };
         assert!(!render(&m, &no_pose).contains("pose"));
     }
