@@ -150,8 +150,9 @@ fn table(
     // (off, and on): the ablation rows share them, one row flips the
     // filling, and one gives l2 the graph model's smoothing (or the
     // default σ when it has none).
-    let graph_post =
-        load_tracker(TrackerKind::Graph, None, false, false, det.detections)?.default_post();
+    // Loaded once: the rows of the default graph model share it.
+    let graph = load_tracker(TrackerKind::Graph, None, false, false, det.detections)?;
+    let graph_post = graph.default_post();
     let graph_fill = graph_post.fill.enabled;
     let flipped = if graph_fill {
         "graph --no-fill-gaps"
@@ -231,13 +232,19 @@ fn table(
     );
     println!("{}  {:>6}", table_header(), "secs");
     for (name, kind, ng, np, fill, smooth) in rows {
-        let tracker = match load_tracker(kind, None, ng, np, det.detections) {
-            Ok(t) => t,
-            Err(e) if kind == TrackerKind::Graph && (ng || np) => {
-                println!("{name:<22} (skipped: {e:#})");
-                continue;
-            }
-            Err(e) => return Err(e),
+        let loaded;
+        let tracker = if kind == TrackerKind::Graph && !ng && !np {
+            &graph
+        } else {
+            loaded = match load_tracker(kind, None, ng, np, det.detections) {
+                Ok(t) => t,
+                Err(e) if kind == TrackerKind::Graph && (ng || np) => {
+                    println!("{name:<22} (skipped: {e:#})");
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            &loaded
         };
         let mut post = tracker.default_post();
         if let Some(f) = fill {
@@ -247,7 +254,7 @@ fn table(
             post.smooth = s.clone();
         }
         let t_row = std::time::Instant::now();
-        let tracks = track_scenes(&tracker, scenes, &source, det.settings.oracle_seed, &post)?;
+        let tracks = track_scenes(tracker, scenes, &source, det.settings.oracle_seed, &post)?;
         let pred: Vec<metrics::TrackRecord> = tracks
             .iter()
             .map(metrics::TrackRecord::from_track)
