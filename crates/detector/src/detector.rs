@@ -288,18 +288,8 @@ impl Detector {
         })?;
         // Checked before anything is written.
         let needs = self.cfg.roi.prior_needs();
-        if needs.neighbours > 0 && !self.prior.as_ref().is_some_and(ShapePrior::has_library) {
-            return Err(Error::config(
-                "roi.voxel_prior_neighbours",
-                "is above 0 but the model has no shape prior with a library",
-            ));
-        }
-        if needs.extent_weight > 0.0 && !self.has_extent_regressor() {
-            return Err(Error::config(
-                "roi.voxel_prior_extent_weight",
-                "is above 0 but the model has no shape prior with an extent regressor",
-            ));
-        }
+        self.check_library("roi.voxel_prior_neighbours", needs.neighbours)?;
+        self.check_regressor("roi.voxel_prior_extent_weight", needs.extent_weight)?;
         match &self.prior {
             Some(p) => p.save(&dir.join(PRIOR_FILE))?,
             None if needs.weight > 0.0 => {
@@ -382,12 +372,7 @@ impl Detector {
     /// mean); saved with the model. `k > 0` with a prior that has no
     /// library is an error.
     pub fn set_voxel_prior_neighbours(&mut self, k: usize) -> Result<()> {
-        if k > 0 && !self.prior.as_ref().is_some_and(ShapePrior::has_library) {
-            return Err(Error::config(
-                "roi.voxel_prior_neighbours",
-                format!("{k} needs a shape prior with its library"),
-            ));
-        }
+        self.check_library("roi.voxel_prior_neighbours", k)?;
         self.cfg.roi.voxel_prior_neighbours = k;
         Ok(())
     }
@@ -398,12 +383,7 @@ impl Detector {
     /// negative or not finite is an error.
     pub fn set_voxel_prior_extent_weight(&mut self, alpha: f32) -> Result<()> {
         crate::config::check_extent_weight("roi.voxel_prior_extent_weight", alpha)?;
-        if alpha > 0.0 && !self.has_extent_regressor() {
-            return Err(Error::config(
-                "roi.voxel_prior_extent_weight",
-                format!("{alpha} needs a shape prior with its extent regressor"),
-            ));
-        }
+        self.check_regressor("roi.voxel_prior_extent_weight", alpha)?;
         self.cfg.roi.voxel_prior_extent_weight = alpha;
         Ok(())
     }
@@ -421,23 +401,40 @@ impl Detector {
     ) -> Result<()> {
         crate::config::check_per_class(&entries)?;
         for (i, e) in entries.iter().enumerate() {
-            if e.neighbours > 0 && !self.prior.as_ref().is_some_and(ShapePrior::has_library) {
-                return Err(Error::config(
-                    format!("roi.voxel_prior_per_class[{i}].neighbours"),
-                    format!("{} needs a shape prior with its library", e.neighbours),
-                ));
-            }
-            if e.extent_weight > 0.0 && !self.has_extent_regressor() {
-                return Err(Error::config(
-                    format!("roi.voxel_prior_per_class[{i}].extent_weight"),
-                    format!(
-                        "{} needs a shape prior with its extent regressor",
-                        e.extent_weight
-                    ),
-                ));
-            }
+            self.check_library(
+                &format!("roi.voxel_prior_per_class[{i}].neighbours"),
+                e.neighbours,
+            )?;
+            self.check_regressor(
+                &format!("roi.voxel_prior_per_class[{i}].extent_weight"),
+                e.extent_weight,
+            )?;
         }
         self.cfg.roi.voxel_prior_per_class = entries;
+        Ok(())
+    }
+
+    /// `k > 0` neighbours (set through `field`) need a prior with its
+    /// shape library.
+    fn check_library(&self, field: &str, k: usize) -> Result<()> {
+        if k > 0 && !self.prior.as_ref().is_some_and(ShapePrior::has_library) {
+            return Err(Error::config(
+                field,
+                format!("{k} needs a shape prior with its library"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// An extent weight `alpha > 0` (set through `field`) needs a prior
+    /// with its extent regressor.
+    fn check_regressor(&self, field: &str, alpha: f32) -> Result<()> {
+        if alpha > 0.0 && !self.has_extent_regressor() {
+            return Err(Error::config(
+                field,
+                format!("{alpha} needs a shape prior with its extent regressor"),
+            ));
+        }
         Ok(())
     }
 
