@@ -385,6 +385,16 @@ impl Default for DetectOptions {
     }
 }
 
+impl DetectOptions {
+    /// The test-time RPN proposals `(per level before the NMS, after it)`
+    /// these options give with `rpn`: [`DetectOptions::rpn_proposals`],
+    /// else the config's.
+    pub fn proposals(&self, rpn: &crate::config::RpnConfig) -> (usize, usize) {
+        self.rpn_proposals
+            .unwrap_or((rpn.pre_nms_test, rpn.post_nms_test))
+    }
+}
+
 /// One raw detection: what the heads say, before pasting into the image.
 #[derive(Clone, Debug)]
 pub struct RawDetection {
@@ -427,9 +437,7 @@ pub fn infer(
     let (anchors, counts) = anchors_for(cfg, &feats)?;
     let anchors_t = boxes_tensor(&anchors, &dev)?;
     let (obj, del) = rpn_outputs(net, &feats)?;
-    let (pre_nms, post_nms) = opts
-        .rpn_proposals
-        .unwrap_or((cfg.rpn.pre_nms_test, cfg.rpn.post_nms_test));
+    let (pre_nms, post_nms) = opts.proposals(&cfg.rpn);
     let mut rows: Vec<(usize, Box4)> = Vec::new();
     for i in 0..n {
         let p = proposals(

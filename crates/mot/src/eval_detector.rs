@@ -179,11 +179,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if let Some(n) = a.proposals {
         det.options.rpn_proposals = Some(crate::track::proposal_counts("--proposals", n)?);
     }
-    let rpn = &det.config().rpn;
-    let proposals = det
-        .options
-        .rpn_proposals
-        .unwrap_or((rpn.pre_nms_test, rpn.post_nms_test));
+    let proposals = det.options.proposals(&det.config().rpn);
     let model = match &a.detector_model {
         Some(p) => p.display().to_string(),
         None => detector::default_model_dir()
