@@ -8,7 +8,7 @@
 //! none or one without its shape library) is saved into the model folder.
 //! With `--per-class`, each class also gets its own neighbours, extent
 //! weight and prior weight: the grid point best on that class's true
-//! positives at the best shift (`detector::prior::per_class_settings`).
+//! positives at the best shift (`detector::prior::per_class_points`).
 //!
 //! `cargo run --release -p detector --example voxel_calibration -- MODEL_DIR DATA_ROOT SPLIT [MAX_FRAMES] [--per-class] [--write]`
 //!
@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use candle_core::Device;
 use detector::data::{split_dirs, OpenScene};
 use detector::eval::EvalConfig;
-use detector::prior::{calibrate, per_class_settings};
+use detector::prior::{calibrate, per_class_points};
 use detector::{Detector, ShapePrior};
 use motfront::Class;
 
@@ -104,29 +104,23 @@ fn main() -> anyhow::Result<()> {
         best.shift, best.neighbours, best.extent_weight, best.weight, best.iou
     );
     let entries = if per_class {
-        let entries = per_class_settings(&grid, best.shift, &best);
+        let points = per_class_points(&grid, best.shift, &best);
         let (mut sum, mut n) = (0f64, 0usize);
-        for (c, e) in Class::ALL.iter().zip(&entries) {
-            let point = grid.iter().find(|p| {
-                p.shift == best.shift
-                    && p.neighbours == e.neighbours
-                    && p.extent_weight == e.extent_weight
-                    && p.weight == e.weight
-            });
-            let own = point.and_then(|p| p.per_class[c.index()]);
+        for (c, p) in Class::ALL.iter().zip(&points) {
+            let own = p.per_class[c.index()];
             let shared = best.per_class[c.index()];
             println!(
                 "  {}: neighbours {}, extent weight {:.2}, prior weight {:.1}: IoU {} (shared settings {})",
                 c.name(),
-                e.neighbours,
-                e.extent_weight,
-                e.weight,
+                p.neighbours,
+                p.extent_weight,
+                p.weight,
                 own.map_or("-".into(), |v| format!("{v:.4}")),
                 shared.map_or("-".into(), |v| format!("{v:.4}")),
             );
             // Weighted by the class's true positives, as the overall IoU is.
-            let count = point.map_or(0, |p| p.per_class_tps[c.index()]);
             if let Some(v) = own {
+                let count = p.per_class_tps[c.index()];
                 sum += v * count as f64;
                 n += count;
             }
@@ -136,7 +130,7 @@ fn main() -> anyhow::Result<()> {
             sum / n.max(1) as f64,
             best.iou
         );
-        entries
+        points.iter().map(|p| p.settings()).collect()
     } else {
         Vec::new()
     };

@@ -762,21 +762,29 @@ pub fn calibrate(
     Ok((out, pairs.len()))
 }
 
-/// Per-class prior settings from a [`calibrate`] grid: for each class, in
+impl CalibrationPoint {
+    /// This point's prior settings (its shift aside).
+    pub fn settings(&self) -> crate::config::PriorSettings {
+        crate::config::PriorSettings {
+            weight: self.weight,
+            neighbours: self.neighbours,
+            extent_weight: self.extent_weight,
+        }
+    }
+}
+
+/// The per-class choice from a [`calibrate`] grid: for each class, in
 /// [`Class::ALL`] order, the point with the grid's `shift` whose IoU on
 /// that class's true positives is highest (the first in grid order on a
-/// tie), or `fallback`'s settings for a class without true positives. The
-/// logit shift stays shared: it corrects the head, not a class.
-pub fn per_class_settings(
+/// tie), or `fallback` for a class without true positives. Their
+/// [`CalibrationPoint::settings`] are the class's entries of
+/// [`crate::RoiConfig::voxel_prior_per_class`]. The logit shift stays
+/// shared: it corrects the head, not a class.
+pub fn per_class_points(
     grid: &[CalibrationPoint],
     shift: f32,
     fallback: &CalibrationPoint,
-) -> Vec<crate::config::PriorSettings> {
-    let settings = |p: &CalibrationPoint| crate::config::PriorSettings {
-        weight: p.weight,
-        neighbours: p.neighbours,
-        extent_weight: p.extent_weight,
-    };
+) -> Vec<CalibrationPoint> {
     (0..CLASSES)
         .map(|c| {
             let mut best: Option<(&CalibrationPoint, f64)> = None;
@@ -787,7 +795,7 @@ pub fn per_class_settings(
                     }
                 }
             }
-            settings(best.map_or(fallback, |(p, _)| p))
+            *best.map_or(fallback, |(p, _)| p)
         })
         .collect()
 }

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use detector::data::OpenScene;
 use detector::eval::{evaluate, EvalConfig};
-use detector::prior::{calibrate, fit_extents, per_class_settings};
+use detector::prior::{calibrate, fit_extents, per_class_points};
 use detector::{Detector, Image, ShapePrior};
 use motfront::io::SceneDir;
 use motfront::{Class, VoxelGrid};
@@ -179,21 +179,15 @@ fn voxel_calibration_predicts_the_configured_detector() -> anyhow::Result<()> {
     // the detector configured with them gives exactly those points' IoU
     // on each class's true positives.
     det.set_voxel_logit_shift(0.0);
-    let entries = per_class_settings(&grid, 0.0, &grid[0]);
-    assert_eq!(entries.len(), Class::ALL.len());
+    let points = per_class_points(&grid, 0.0, &grid[0]);
+    assert_eq!(points.len(), Class::ALL.len());
+    let entries: Vec<_> = points.iter().map(|p| p.settings()).collect();
     det.set_voxel_prior_per_class(entries.clone())?;
     let m = evaluate(&det, &dirs, &cfg)?;
     let mut checked = 0;
-    for (c, e) in Class::ALL.iter().zip(&entries) {
-        let point = grid
-            .iter()
-            .find(|p| {
-                p.shift == 0.0
-                    && p.neighbours == e.neighbours
-                    && p.extent_weight == e.extent_weight
-                    && p.weight == e.weight
-            })
-            .expect("a grid point");
+    for (c, point) in Class::ALL.iter().zip(&points) {
+        assert_eq!(point.shift, 0.0);
+        assert!(grid.contains(point));
         // The class's best is at least as good as any shared setting.
         if let Some(v) = point.per_class[c.index()] {
             for q in grid.iter().filter(|q| q.shift == 0.0) {
