@@ -28,6 +28,8 @@ use crate::{Config, Detector, Error, Result};
 pub const OPTIM_FILE: &str = "optimizer.safetensors";
 /// Training state file in a model folder.
 pub const STATE_FILE: &str = "train_state.json";
+/// The tensor of an [`AdamW`] file that holds its step count.
+const OPTIM_STEP: &str = "step";
 
 /// Training hyper-parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -248,13 +250,17 @@ impl AdamW {
         Ok(norm)
     }
 
-    /// Saves the moments (`m.<name>`, `v.<name>`) atomically.
-    pub fn save(&self, path: &Path) -> Result<()> {
+    /// Saves the moments (`m.<name>`, `v.<name>`) atomically, with the
+    /// number of steps they have seen (`step`, one i64), so that a resume
+    /// can check them against the training state ([`AdamW::load`]).
+    pub fn save(&self, path: &Path, step: u64) -> Result<()> {
         let mut map: HashMap<String, Tensor> = HashMap::new();
         for (i, (name, _)) in self.vars.iter().enumerate() {
             map.insert(format!("m.{name}"), self.m[i].clone());
             map.insert(format!("v.{name}"), self.v[i].clone());
         }
+        let step = i64::try_from(step).map_err(|_| Error::config("step", "exceeds i64"))?;
+        map.insert(OPTIM_STEP.to_string(), Tensor::new(&[step], &Device::Cpu)?);
         let tmp = path.with_extension("safetensors.tmp");
         candle_core::safetensors::save(&map, &tmp)?;
         std::fs::rename(&tmp, path).map_err(|source| Error::Io {
@@ -263,12 +269,43 @@ impl AdamW {
         })
     }
 
-    /// Loads moments saved by [`AdamW::save`].
-    pub fn load(&mut self, path: &Path, device: &Device) -> Result<()> {
+    /// Loads moments saved by [`AdamW::save`] for a run whose state says
+    /// it has taken `expected_step` steps.
+    ///
+    /// Errors: [`Error::Model`] naming the file when a tensor is missing,
+    /// or when the moments are from another step: a checkpoint writes the
+    /// moments first and the state file last, so a checkpoint interrupted
+    /// between the two leaves moments (and weights) newer than the state,
+    /// and an exact resume is no longer possible. Files written before the
+    /// step was stored are not checked.
+    pub fn load(&mut self, path: &Path, device: &Device, expected_step: u64) -> Result<()> {
         let map = candle_core::safetensors::load(path, device).map_err(|e| Error::Model {
             path: path.into(),
             message: e.to_string(),
         })?;
+        if let Some(t) = map.get(OPTIM_STEP) {
+            let saved = t
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<i64>())
+                .ok()
+                .and_then(|v| v.first().copied())
+                .ok_or_else(|| Error::Model {
+                    path: path.into(),
+                    message: format!("tensor {OPTIM_STEP} is not one i64"),
+                })?;
+            if u64::try_from(saved).ok() != Some(expected_step) {
+                return Err(Error::Model {
+                    path: path.into(),
+                    message: format!(
+                        "the optimizer moments are from step {saved} but the training state is at \
+                         step {expected_step}: the last checkpoint was interrupted while it was \
+                         being written, so the run cannot resume exactly (the model files in the \
+                         folder are from step {saved} or earlier; start a new run, with --init \
+                         on them if you want to keep them)"
+                    ),
+                });
+            }
+        }
         for (i, (name, _)) in self.vars.iter().enumerate() {
             let get = |k: String| {
                 map.get(&k).cloned().ok_or_else(|| Error::Model {
@@ -324,8 +361,9 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// A new run (or, with `resume` and a checkpoint in `out`, the saved one:
-    /// its model config and training config win over the arguments). With
+    /// A new run (or, with `resume`, the checkpoint in `out`: its model
+    /// config and training config win over the arguments, except for more
+    /// epochs; `resume` without a checkpoint is an error naming `out`). With
     /// `cfg.init` the run starts from that model, whose config replaces
     /// `model_cfg`, less its class rescorer (fitted on the box head that
     /// training changes).
@@ -338,7 +376,16 @@ impl Trainer {
         device: &Device,
     ) -> Result<Self> {
         let state_path = out.join(STATE_FILE);
-        let (mut detector, state, cfg) = if resume && state_path.is_file() {
+        if resume && !state_path.is_file() {
+            return Err(Error::Model {
+                path: out.into(),
+                message: format!(
+                    "no checkpoint to resume ({STATE_FILE} is missing); leave out --resume to \
+                     start a new run"
+                ),
+            });
+        }
+        let (mut detector, state, cfg) = if resume {
             let text = std::fs::read_to_string(&state_path).map_err(|source| Error::Io {
                 path: state_path.clone(),
                 source,
@@ -385,7 +432,7 @@ impl Trainer {
         };
         let mut opt = AdamW::new(&detector, cfg.weight_decay)?;
         if resume && state.global_step > 0 {
-            opt.load(&out.join(OPTIM_FILE), device)?;
+            opt.load(&out.join(OPTIM_FILE), device, state.global_step)?;
         }
         let mut train_dirs = split_dirs(data, "train")?;
         if let Some(m) = cfg.max_scenes {
@@ -438,10 +485,14 @@ impl Trainer {
         items
     }
 
-    /// Saves weights, config, optimizer moments and state (state last).
+    /// Saves optimizer moments, weights, config and state, in that order:
+    /// the moments record their step, and a resume refuses moments from
+    /// another step than the state's ([`AdamW::load`]), so a checkpoint
+    /// interrupted before its state file is detected, not resumed wrongly.
     pub fn checkpoint(&self) -> Result<()> {
+        self.opt
+            .save(&self.out.join(OPTIM_FILE), self.state.global_step)?;
         self.detector.save(&self.out)?;
-        self.opt.save(&self.out.join(OPTIM_FILE))?;
         let json = serde_json::to_vec_pretty(&self.state).map_err(|source| Error::Json {
             path: self.out.join(STATE_FILE),
             source,

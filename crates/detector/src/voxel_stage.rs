@@ -126,9 +126,9 @@ pub struct VoxelStage {
 }
 
 impl VoxelStage {
-    /// A new stage on the model in `init` (or, with `resume` and a
-    /// checkpoint in `out`, the saved one: its settings win over `cfg`,
-    /// except for more epochs). `progress` sees (frames cached, frames)
+    /// A new stage on the model in `init` (or, with `resume`, the
+    /// checkpoint in `out`: its settings win over `cfg`, except for more
+    /// epochs; `resume` without a checkpoint is an error naming `out`). `progress` sees (frames cached, frames)
     /// while the feature cache is built.
     pub fn new(
         data: &Path,
@@ -140,8 +140,16 @@ impl VoxelStage {
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Self> {
         let state_path = out.join(STAGE_STATE_FILE);
-        let resuming = resume && state_path.is_file();
-        let (detector, state) = if resuming {
+        if resume && !state_path.is_file() {
+            return Err(Error::Model {
+                path: out.into(),
+                message: format!(
+                    "no voxel-stage checkpoint to resume ({STAGE_STATE_FILE} is missing); leave \
+                     out --resume to start a new stage"
+                ),
+            });
+        }
+        let (detector, state) = if resume {
             let text = std::fs::read_to_string(&state_path).map_err(|source| Error::Io {
                 path: state_path.clone(),
                 source,
@@ -199,8 +207,8 @@ impl VoxelStage {
             return Err(Error::config("jitter_min_iou", "must be in [0, 1)"));
         }
         let mut opt = AdamW::with_prefix(&detector, cfg.train.weight_decay, VOXEL_HEAD_PREFIX)?;
-        if resuming && state.global_step > 0 {
-            opt.load(&out.join(STAGE_OPTIM_FILE), device)?;
+        if resume && state.global_step > 0 {
+            opt.load(&out.join(STAGE_OPTIM_FILE), device, state.global_step)?;
         }
         let mut train_dirs = split_dirs(data, "train")?;
         if let Some(m) = cfg.train.max_scenes {
@@ -233,11 +241,13 @@ impl VoxelStage {
         self.rois().div_ceil(self.state.config.train.batch_size)
     }
 
-    /// Saves the detector (a complete model folder), the head's AdamW
-    /// moments and the state (state last).
+    /// Saves the head's AdamW moments (with their step), the detector (a
+    /// complete model folder) and the state, in that order, so that an
+    /// interrupted checkpoint is detected on resume ([`AdamW::load`]).
     pub fn checkpoint(&self) -> Result<()> {
+        self.opt
+            .save(&self.out.join(STAGE_OPTIM_FILE), self.state.global_step)?;
         self.detector.save(&self.out)?;
-        self.opt.save(&self.out.join(STAGE_OPTIM_FILE))?;
         let path = self.out.join(STAGE_STATE_FILE);
         let json = serde_json::to_vec_pretty(&self.state).map_err(|source| Error::Json {
             path: path.clone(),

@@ -44,7 +44,9 @@ pub struct DetectorArgs {
     /// Output model folder.
     #[arg(long)]
     pub out: PathBuf,
-    /// Continue from the checkpoint in `--out` exactly where it stopped.
+    /// Continue from the checkpoint in `--out` exactly where it stopped (an
+    /// error when `--out` holds none, or when its last checkpoint was
+    /// interrupted while being written).
     #[arg(long)]
     pub resume: bool,
     /// Peak learning rate (AdamW, linear warmup, cosine decay).

@@ -24,7 +24,9 @@ pub struct VoxelHeadArgs {
     /// Output model folder (a complete detector, plus the stage's checkpoint).
     #[arg(long)]
     pub out: PathBuf,
-    /// Continue from the checkpoint in `--out` exactly where it stopped.
+    /// Continue from the checkpoint in `--out` exactly where it stopped (an
+    /// error when `--out` holds none, or when its last checkpoint was
+    /// interrupted while being written).
     #[arg(long)]
     pub resume: bool,
     /// Epochs over the cached RoIs.
