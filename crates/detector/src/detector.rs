@@ -70,8 +70,9 @@ impl<'a> FrameInput<'a> {
     }
 }
 
-/// Detections of one frame with their RoI embeddings (same order), the
-/// feature the tracker's appearance term reads.
+/// Detections of one frame with their RoI embeddings (same order): the
+/// box head's 256-d feature of each, for an appearance term. `mot`'s
+/// trackers read the voxel grids and the fitted poses instead.
 #[derive(Clone, Debug)]
 pub struct FrameDetections {
     /// Detections by descending score.

@@ -86,6 +86,29 @@ fn default_weights_load_and_run_on_a_fresh_scene() -> anyhow::Result<()> {
     let out = det.detect_batch(&inputs)?;
     assert_eq!(out.len(), frames.len());
     assert!(out.iter().all(|f| f.detections.len() == f.embeddings.len()));
+    // Batching changes nothing: a frame's detections in the batch are its
+    // own pass's (the first four frames, to keep the test short).
+    for (input, fd) in inputs.iter().zip(&out).take(4) {
+        let single = det.detect_frame(input)?;
+        assert_eq!(single.len(), fd.detections.len(), "frame {}", input.frame);
+        for (a, b) in single.iter().zip(&fd.detections) {
+            assert_eq!(a.class, b.class);
+            assert!(
+                (a.score - b.score).abs() < 1e-4,
+                "{} vs {}",
+                a.score,
+                b.score
+            );
+            for k in 0..4 {
+                assert!(
+                    (a.bbox_2d[k] - b.bbox_2d[k]).abs() < 1e-2,
+                    "{:?} vs {:?}",
+                    a.bbox_2d,
+                    b.bbox_2d
+                );
+            }
+        }
+    }
     Ok(())
 }
 

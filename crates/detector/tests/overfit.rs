@@ -45,7 +45,15 @@ fn overfitting_one_image_drops_the_losses() -> anyhow::Result<()> {
         f.rpn_cls,
         l.rpn_cls
     );
+    assert!(
+        l.rpn_box < f.rpn_box / 3.0,
+        "rpn_box {} -> {}",
+        f.rpn_box,
+        l.rpn_box
+    );
     assert!(l.cls < f.cls / 3.0, "cls {} -> {}", f.cls, l.cls);
+    // box_reg is left out: the first proposals are barely foreground, so
+    // it starts near zero (2e-5 here) and grows as they become so.
     assert!(l.mask < f.mask / 2.0, "mask {} -> {}", f.mask, l.mask);
     assert!(l.voxel < f.voxel / 2.0, "voxel {} -> {}", f.voxel, l.voxel);
     assert!(l.nocs < f.nocs / 2.0, "nocs {} -> {}", f.nocs, l.nocs);

@@ -65,7 +65,14 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
         "{r:?}"
     );
     drop(t);
-    let mut t = Trainer::new(data.path(), Config::tiny(), tc, part.path(), true, &dev)?;
+    let mut t = Trainer::new(
+        data.path(),
+        Config::tiny(),
+        tc.clone(),
+        part.path(),
+        true,
+        &dev,
+    )?;
     assert_eq!(
         (t.state.epoch, t.state.step_in_epoch, t.state.global_step),
         (1, 1, 4)
@@ -78,6 +85,26 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
         "resumed weights differ"
     );
     assert_eq!(state.history[1].losses, state2.history[1].losses);
+
+    // A checkpoint interrupted before its state file: moments (and
+    // weights) from step 6 beside a state from step 5. Resume refuses it,
+    // naming the optimizer file.
+    let state_path = part.path().join(detector::train::STATE_FILE);
+    let mut json: serde_json::Value = serde_json::from_slice(&std::fs::read(&state_path)?)?;
+    json["global_step"] = serde_json::json!(5);
+    json["finished"] = serde_json::json!(false);
+    std::fs::write(&state_path, serde_json::to_vec(&json)?)?;
+    let err = Trainer::new(data.path(), Config::tiny(), tc, part.path(), true, &dev)
+        .err()
+        .expect("moments from another step than the state");
+    let msg = err.to_string();
+    assert!(
+        msg.contains(detector::train::OPTIM_FILE)
+            && msg.contains("from step 6")
+            && msg.contains("at step 5")
+            && msg.contains("interrupted"),
+        "{msg}"
+    );
 
     // Validation on the fixture's test scene: metrics are shares in [0, 1].
     let det = Detector::load(full.path(), &dev)?;
@@ -189,5 +216,78 @@ fn init_starts_from_the_given_model() -> anyhow::Result<()> {
         .err()
         .expect("missing init model");
     assert!(err.to_string().contains("nope"), "{err}");
+    Ok(())
+}
+
+#[test]
+fn resume_without_a_checkpoint_is_an_error() -> anyhow::Result<()> {
+    let data = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(data.path(), 2, 3)?;
+    let out = tempfile::tempdir()?;
+    let err = Trainer::new(
+        data.path(),
+        Config::tiny(),
+        TrainConfig::default(),
+        out.path(),
+        true,
+        &Device::Cpu,
+    )
+    .err()
+    .expect("nothing to resume");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("no checkpoint to resume")
+            && msg.contains(detector::train::STATE_FILE)
+            && msg.contains(&format!("{:?}", out.path())),
+        "{msg}"
+    );
+    Ok(())
+}
+
+#[test]
+fn recall_counts_only_objects_visible_enough() -> anyhow::Result<()> {
+    let data = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(data.path(), 2, 3)?;
+    // The fixture's objects are all fully visible: give them fractions
+    // from 0.1 to 0.9 in the annotation.
+    let scene_dir = data.path().join("scene_00001");
+    let path = scene_dir.join("scene.json");
+    let mut json: serde_json::Value = serde_json::from_slice(&std::fs::read(&path)?)?;
+    let mut fractions = Vec::new();
+    let mut i = 0usize;
+    for frame in json["frames"].as_array_mut().expect("frames") {
+        for o in frame["objects"].as_array_mut().expect("objects") {
+            let counted = o["bbox_2d"].is_array()
+                && o["visible"].as_bool() == Some(true)
+                && o["visible_pixels"].as_u64().is_some_and(|n| n >= 10);
+            let v = 0.1 + 0.2 * (i % 5) as f64;
+            i += 1;
+            o["visible_fraction"] = serde_json::json!(v);
+            if counted {
+                fractions.push(v);
+            }
+        }
+    }
+    std::fs::write(&path, serde_json::to_vec(&json)?)?;
+    let det = Detector::new(Config::tiny(), 0, &Device::Cpu)?;
+    for t in [0.0, 0.3, 0.6, 0.95] {
+        let m = evaluate(
+            &det,
+            std::slice::from_ref(&scene_dir),
+            &EvalConfig {
+                max_frames: 3,
+                frame_stride: 1,
+                min_gt_pixels: 10,
+                min_visible_fraction: t,
+                pose: false,
+                ..Default::default()
+            },
+        )?;
+        let counted: usize = m.recall_confusion.iter().flatten().sum();
+        let expected = fractions.iter().filter(|&&v| v >= t).count();
+        assert_eq!(counted, expected, "threshold {t}");
+        assert_eq!(m.gt_objects, fractions.len());
+    }
+    assert!(fractions.iter().any(|&v| v < 0.3) && fractions.iter().any(|&v| v >= 0.6));
     Ok(())
 }
