@@ -172,14 +172,13 @@ pub fn report(total: &DetectStats, seconds: f64) {
     );
 }
 
-/// Loads the detector from `dir`, or the shipped default model.
-pub fn load_detector(dir: Option<&Path>) -> anyhow::Result<Detector> {
-    let dev = candle_core::Device::Cpu;
+/// Loads the detector from `dir`, or the shipped default model, onto `dev`.
+pub fn load_detector(dir: Option<&Path>, dev: &candle_core::Device) -> anyhow::Result<Detector> {
     match dir {
         Some(d) => {
-            Detector::load(d, &dev).with_context(|| format!("loading the detector from {}", d.display()))
+            Detector::load(d, dev).with_context(|| format!("loading the detector from {}", d.display()))
         }
-        None => Detector::load_default(&dev).context(
+        None => Detector::load_default(dev).context(
             "loading the default detector (models/default/detector; set $MOT_DETECTOR_MODEL or pass --detector-model)",
         ),
     }

@@ -61,6 +61,9 @@ pub struct Args {
     /// Also write the settings and metrics as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Device for the network.
+    #[command(flatten)]
+    pub dev: crate::device::DeviceArgs,
 }
 
 /// What `--json` writes: the settings, then every metric.
@@ -169,7 +172,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if dirs.is_empty() {
         bail!("{}: no scenes to evaluate", a.data.display());
     }
-    let mut det = crate::detect::load_detector(a.detector_model.as_deref())?;
+    let mut det = crate::detect::load_detector(a.detector_model.as_deref(), &a.dev.open()?)?;
     if a.no_rescorer {
         det.set_rescorer(None);
     }

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod demo;
 mod detect;
+mod device;
 mod eval;
 mod eval_detector;
 mod export_gt;

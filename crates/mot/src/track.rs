@@ -146,7 +146,10 @@ pub fn proposal_counts(flag: &str, n: usize) -> anyhow::Result<(usize, usize)> {
 
 impl DetectionArgs {
     fn detector(&self) -> anyhow::Result<detector::Detector> {
-        let mut det = crate::detect::load_detector(self.settings.detector_model.as_deref())?;
+        let mut det = crate::detect::load_detector(
+            self.settings.detector_model.as_deref(),
+            &candle_core::Device::Cpu,
+        )?;
         if let Some(t) = self.settings.detector_threshold {
             if !(0.0..=1.0).contains(&t) {
                 bail!("--detector-threshold {t}: expected a score in [0, 1]");

@@ -76,6 +76,9 @@ pub struct DetectorArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Device for the network.
+    #[command(flatten)]
+    pub dev: crate::device::DeviceArgs,
 }
 
 /// Runs `mot train detector`.
@@ -98,7 +101,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     tc.eval.max_frames = a.val_frames;
-    let dev = candle_core::Device::Cpu;
+    let dev = a.dev.open()?;
     let mut trainer =
         Trainer::new(&a.data, model, tc, &a.out, a.resume, &dev).with_context(|| {
             format!(

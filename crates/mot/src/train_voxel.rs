@@ -83,6 +83,9 @@ pub struct VoxelHeadArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Device for the network.
+    #[command(flatten)]
+    pub dev: crate::device::DeviceArgs,
 }
 
 /// Runs `mot train voxel-head`.
@@ -124,7 +127,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
     };
     bar.set_style(style);
     bar.set_message("caching RoI features");
-    let dev = candle_core::Device::Cpu;
+    let dev = a.dev.open()?;
     let mut stage = VoxelStage::new(
         &a.data,
         &init,
