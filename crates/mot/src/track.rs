@@ -440,6 +440,25 @@ pub fn track_scenes(
     Ok(out)
 }
 
+/// Oracle detections come from the annotations: a scene without any
+/// annotated object (a user's own sequence, say) would silently give no
+/// tracks, so it is an error that points to the detector.
+fn check_annotated(scenes: &[SceneData]) -> anyhow::Result<()> {
+    for s in scenes {
+        if s.seq.frames.iter().all(|f| f.objects.is_empty()) {
+            anyhow::bail!(
+                "{}: --detections oracle (the default) builds detections from the ground-truth \
+                 objects, and this scene annotates none in any frame; track it with the \
+                 detector instead: --detections model",
+                s.dir
+                    .as_deref()
+                    .map_or_else(|| s.seq.name.clone(), |d| d.display().to_string())
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Runs `mot track`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let kind: TrackerKind = a.tracker.parse()?;
@@ -452,6 +471,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     )?;
     let dirs = scene_dirs(&a.path, a.split.as_deref())?;
     let scenes = read_scenes(&dirs)?;
+    if a.det.detections == DetectionsArg::Oracle {
+        check_annotated(&scenes)?;
+    }
     let t0 = std::time::Instant::now();
     let source = a.det.scene_source()?;
     let post = a.post.apply(&tracker)?;
@@ -555,6 +577,23 @@ mod tests {
         let e = apply(&["x", "--smooth", "0"]).unwrap_err();
         assert!(format!("{e:#}").contains("--smooth 0"), "{e:#}");
         assert!(apply(&["x", "--smooth", "5", "--no-smooth"]).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn oracle_detections_need_annotated_objects() -> anyhow::Result<()> {
+        let tmp = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(tmp.path(), 1, 2)?;
+        let mut scenes = read_scenes(&[tmp.path().join("scene_00000")])?;
+        check_annotated(&scenes)?;
+        for f in &mut scenes[0].seq.frames {
+            f.objects.clear();
+        }
+        let e = check_annotated(&scenes).unwrap_err().to_string();
+        assert!(
+            e.contains("scene_00000") && e.contains("--detections model"),
+            "{e}"
+        );
         Ok(())
     }
 
