@@ -15,7 +15,7 @@ use crate::data::input_tensor;
 use crate::forward::{infer, DetectOptions, RawDetection};
 use crate::model::DetectorNet;
 use crate::prior::{ShapePrior, PRIOR_FILE};
-use crate::rescore::{roi_features, ClassRescorer, FEATURES, RESCORER_FILE};
+use crate::rescore::{roi_features, ClassRescorer, FEATURES, LEGACY_RESCORER_FILE, RESCORER_FILE};
 use crate::rpn::Box4;
 use crate::{Error, Result};
 
@@ -112,7 +112,8 @@ impl Detector {
     }
 
     /// Loads `config.json`, `model.safetensors` and, when present,
-    /// `voxel_prior.safetensors` and `class_rescorer.json` from a model
+    /// `voxel_prior.safetensors` and `class_rescorer.safetensors` (or the
+    /// older `class_rescorer.json`) from a model
     /// folder (a config with
     /// `roi.voxel_prior_weight > 0` requires the prior, one with
     /// `roi.voxel_prior_neighbours > 0` the prior with its shape library).
@@ -183,9 +184,11 @@ impl Detector {
         } else {
             None
         };
-        let r = dir.join(RESCORER_FILE);
+        let (r, legacy) = (dir.join(RESCORER_FILE), dir.join(LEGACY_RESCORER_FILE));
         let rescorer = if r.is_file() {
             Some(ClassRescorer::load(&r)?)
+        } else if legacy.is_file() {
+            Some(ClassRescorer::load(&legacy)?)
         } else {
             None
         };
@@ -308,6 +311,15 @@ impl Detector {
                 std::fs::remove_file(&r).map_err(|source| Error::Io { path: r, source })?
             }
             None => {}
+        }
+        // A JSON rescorer of an older folder would be stale now (or, with
+        // no rescorer, resurrected on load): it goes.
+        let legacy = dir.join(LEGACY_RESCORER_FILE);
+        if legacy.is_file() {
+            std::fs::remove_file(&legacy).map_err(|source| Error::Io {
+                path: legacy,
+                source,
+            })?;
         }
         motfront::io::write_atomic(&dir.join(CONFIG_FILE), &json)?;
         save_varmap_atomic(&self.varmap, &dir.join(WEIGHTS_FILE))

@@ -43,4 +43,4 @@ pub use detector::{
 pub use error::{Error, Result};
 pub use forward::{DetectOptions, LossValues};
 pub use prior::{ShapePrior, PRIOR_FILE};
-pub use rescore::{ClassRescorer, RESCORER_FILE};
+pub use rescore::{ClassRescorer, LEGACY_RESCORER_FILE, RESCORER_FILE};

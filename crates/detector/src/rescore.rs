@@ -23,6 +23,7 @@
 //! validation scenes are every `1/val_fraction`-th scene, and the weights
 //! and batch order come from ChaCha streams seeded by `seed`.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor, Var};
@@ -38,7 +39,10 @@ use crate::rpn::{iou, Box4};
 use crate::{Error, Result, NUM_CLASSES};
 
 /// File name of the rescorer in a model folder.
-pub const RESCORER_FILE: &str = "class_rescorer.json";
+pub const RESCORER_FILE: &str = "class_rescorer.safetensors";
+/// The rescorer file of model folders written before 2026-12-14 (JSON),
+/// still read when [`RESCORER_FILE`] is absent.
+pub const LEGACY_RESCORER_FILE: &str = "class_rescorer.json";
 
 /// Classes with background.
 pub const OUTPUTS: usize = NUM_CLASSES + 1;
@@ -288,16 +292,25 @@ impl ClassRescorer {
         }
     }
 
-    /// Reads a rescorer file.
+    /// Reads a rescorer file: safetensors ([`RESCORER_FILE`], written by
+    /// [`ClassRescorer::save`]) or, for a path ending in `.json`, the JSON
+    /// of model folders written before 2026-12-14 ([`LEGACY_RESCORER_FILE`]).
+    ///
+    /// Errors name the file and the tensor or field that is missing,
+    /// mis-shaped or not finite.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.into(),
-            source,
-        })?;
-        let r: Self = serde_json::from_str(&text).map_err(|source| Error::Json {
-            path: path.into(),
-            source,
-        })?;
+        let r = if path.extension().is_some_and(|e| e == "json") {
+            let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+                path: path.into(),
+                source,
+            })?;
+            serde_json::from_str(&text).map_err(|source| Error::Json {
+                path: path.into(),
+                source,
+            })?
+        } else {
+            Self::from_tensors(path)?
+        };
         r.validate().map_err(|message| Error::Model {
             path: path.into(),
             message,
@@ -305,14 +318,118 @@ impl ClassRescorer {
         Ok(r)
     }
 
-    /// Writes the rescorer atomically.
+    fn from_tensors(path: &Path) -> Result<Self> {
+        let model = |message: String| Error::Model {
+            path: path.into(),
+            message,
+        };
+        let map =
+            candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| model(e.to_string()))?;
+        let get = |name: &str, dtype: DType| -> Result<&Tensor> {
+            let t = map
+                .get(name)
+                .ok_or_else(|| model(format!("missing tensor {name}")))?;
+            if t.dtype() != dtype {
+                return Err(model(format!(
+                    "tensor {name} is {:?}, expected {dtype:?}",
+                    t.dtype()
+                )));
+            }
+            Ok(t)
+        };
+        let vec = |name: &str| -> Result<Vec<f32>> {
+            get(name, DType::F32)?
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(|e| model(format!("tensor {name}: {e}")))
+        };
+        let k: Vec<f64> = get("intrinsics", DType::F64)?
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<f64>())
+            .map_err(|e| model(format!("tensor intrinsics: {e}")))?;
+        let [fx, fy, cx, cy, width, height] = k[..] else {
+            return Err(model(format!(
+                "tensor intrinsics holds {} values, expected 6 (fx, fy, cx, cy, width, height)",
+                k.len()
+            )));
+        };
+        let pixels = |v: f64, what: &str| -> Result<u32> {
+            if v.fract() == 0.0 && (1.0..=f64::from(u32::MAX)).contains(&v) {
+                Ok(v as u32)
+            } else {
+                Err(model(format!(
+                    "tensor intrinsics: {what} = {v} is not a positive whole number"
+                )))
+            }
+        };
+        let mean = vec("mean")?;
+        let b1 = vec("b1")?;
+        let embedding = mean.len().checked_sub(FEATURES).ok_or_else(|| {
+            model(format!(
+                "tensor mean holds {} values, fewer than the {FEATURES} features",
+                mean.len()
+            ))
+        })?;
+        Ok(Self {
+            intrinsics: Intrinsics {
+                fx,
+                fy,
+                cx,
+                cy,
+                width: pixels(width, "width")?,
+                height: pixels(height, "height")?,
+            },
+            hidden: b1.len(),
+            embedding,
+            mean,
+            std: vec("std")?,
+            w1: vec("w1")?,
+            b1,
+            w2: vec("w2")?,
+            b2: vec("b2")?,
+        })
+    }
+
+    /// Writes the rescorer atomically as safetensors: f32 `mean`, `std`
+    /// (inputs), `w1` (hidden × inputs), `b1` (hidden), `w2` (outputs ×
+    /// hidden), `b2` (outputs), and f64 `intrinsics` (fx, fy, cx, cy,
+    /// width, height). The hidden and embedding widths follow from the
+    /// shapes.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let json = serde_json::to_vec(self).map_err(|source| Error::Json {
+        let dev = Device::Cpu;
+        let k = &self.intrinsics;
+        let flat = |v: &[f32]| Tensor::from_slice(v, v.len(), &dev);
+        let map: HashMap<String, Tensor> = [
+            ("mean", flat(&self.mean)?),
+            ("std", flat(&self.std)?),
+            ("w1", flat(&self.w1)?),
+            ("b1", flat(&self.b1)?),
+            ("w2", flat(&self.w2)?),
+            ("b2", flat(&self.b2)?),
+            (
+                "intrinsics",
+                Tensor::new(
+                    &[
+                        k.fx,
+                        k.fy,
+                        k.cx,
+                        k.cy,
+                        f64::from(k.width),
+                        f64::from(k.height),
+                    ],
+                    &dev,
+                )?,
+            ),
+        ]
+        .into_iter()
+        .map(|(n, t)| (n.to_string(), t))
+        .collect();
+        let tmp = path.with_extension("safetensors.tmp");
+        candle_core::safetensors::save(&map, &tmp)?;
+        std::fs::rename(&tmp, path).map_err(|source| Error::Io {
             path: path.into(),
             source,
-        })?;
-        motfront::io::write_atomic(path, &json)?;
-        Ok(())
+        })
     }
 }
 
@@ -939,6 +1056,23 @@ mod tests {
         std::fs::write(&path, b"{\"hidden\": ").unwrap();
         let e = ClassRescorer::load(&path).unwrap_err().to_string();
         assert!(e.contains(RESCORER_FILE), "{e}");
+        // A file without one of its tensors names it.
+        let map: HashMap<String, Tensor> = [(
+            "mean".to_string(),
+            Tensor::from_slice(&r.mean, r.mean.len(), &Device::Cpu).unwrap(),
+        )]
+        .into_iter()
+        .collect();
+        candle_core::safetensors::save(&map, &path).unwrap();
+        let e = ClassRescorer::load(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("missing tensor") && e.contains(RESCORER_FILE),
+            "{e}"
+        );
+        // The JSON of older model folders still loads, to the same values.
+        let legacy = dir.path().join(LEGACY_RESCORER_FILE);
+        std::fs::write(&legacy, serde_json::to_vec(&r).unwrap()).unwrap();
+        assert_eq!(ClassRescorer::load(&legacy).unwrap(), r);
     }
 
     /// RoIs whose box head always says class 1 while the metric height

@@ -418,5 +418,15 @@ fn class_rescorer_is_applied_saved_and_needs_depth() -> anyhow::Result<()> {
     std::fs::write(dir.path().join(detector::RESCORER_FILE), b"{")?;
     let err = load_error(dir.path());
     assert!(err.contains(detector::RESCORER_FILE), "{err}");
+    // An older folder's JSON rescorer still loads, to the same values, and
+    // saving the model writes the safetensors file in its place.
+    std::fs::remove_file(dir.path().join(detector::RESCORER_FILE))?;
+    let legacy = dir.path().join(detector::LEGACY_RESCORER_FILE);
+    std::fs::write(&legacy, serde_json::to_vec(&r)?)?;
+    let old = Detector::load(dir.path(), &dev)?;
+    assert_eq!(old.rescorer(), Some(&r));
+    old.save(dir.path())?;
+    assert!(dir.path().join(detector::RESCORER_FILE).is_file() && !legacy.exists());
+    assert_eq!(Detector::load(dir.path(), &dev)?.rescorer(), Some(&r));
     Ok(())
 }
