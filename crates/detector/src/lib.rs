@@ -15,6 +15,7 @@
 //! # Ok::<(), detector::Error>(())
 //! ```
 
+mod checkpoint;
 mod config;
 mod detector;
 mod error;

@@ -28,6 +28,7 @@ use crate::{Config, Detector, Error, Result};
 pub const OPTIM_FILE: &str = "optimizer.safetensors";
 /// Training state file in a model folder.
 pub const STATE_FILE: &str = "train_state.json";
+pub use crate::checkpoint::STAGING_DIR;
 /// The tensor of an [`AdamW`] file that holds its step count.
 const OPTIM_STEP: &str = "step";
 
@@ -298,10 +299,10 @@ impl AdamW {
                     path: path.into(),
                     message: format!(
                         "the optimizer moments are from step {saved} but the training state is at \
-                         step {expected_step}: the last checkpoint was interrupted while it was \
-                         being written, so the run cannot resume exactly (the model files in the \
-                         folder are from step {saved} or earlier; start a new run, with --init \
-                         on them if you want to keep them)"
+                         step {expected_step}: the files are from different checkpoints (one \
+                         interrupted while it was being written by a version before staged \
+                         checkpoints, or files mixed by hand), so the run cannot resume exactly; \
+                         start a new run, with --init on this folder to keep its weights"
                     ),
                 });
             }
@@ -376,6 +377,9 @@ impl Trainer {
         device: &Device,
     ) -> Result<Self> {
         let state_path = out.join(STATE_FILE);
+        if resume {
+            crate::checkpoint::recover(out, STATE_FILE)?;
+        }
         if resume && !state_path.is_file() {
             return Err(Error::Model {
                 path: out.into(),
@@ -485,20 +489,23 @@ impl Trainer {
         items
     }
 
-    /// Saves optimizer moments, weights, config and state, in that order:
-    /// the moments record their step, and a resume refuses moments from
-    /// another step than the state's ([`AdamW::load`]), so a checkpoint
-    /// interrupted before its state file is detected, not resumed wrongly.
+    /// Saves optimizer moments, weights, config, prior and state as one
+    /// checkpoint: written whole into a staging folder, then moved into
+    /// the output folder, the state last, so that a crash leaves either
+    /// the previous checkpoint or one that a resume finishes
+    /// (`checkpoint::recover`). The moments also record their step, and a
+    /// resume refuses moments from another step than the state's
+    /// ([`AdamW::load`]).
     pub fn checkpoint(&self) -> Result<()> {
-        self.opt
-            .save(&self.out.join(OPTIM_FILE), self.state.global_step)?;
-        self.detector.save(&self.out)?;
         let json = serde_json::to_vec_pretty(&self.state).map_err(|source| Error::Json {
             path: self.out.join(STATE_FILE),
             source,
         })?;
-        motfront::io::write_atomic(&self.out.join(STATE_FILE), &json)?;
-        Ok(())
+        crate::checkpoint::commit(&self.out, STATE_FILE, &json, |dir| {
+            self.opt
+                .save(&dir.join(OPTIM_FILE), self.state.global_step)?;
+            self.detector.save(dir)
+        })
     }
 
     /// One optimisation step on the `step`-th batch of `epoch`'s order.

@@ -140,6 +140,9 @@ impl VoxelStage {
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Self> {
         let state_path = out.join(STAGE_STATE_FILE);
+        if resume {
+            crate::checkpoint::recover(out, STAGE_STATE_FILE)?;
+        }
         if resume && !state_path.is_file() {
             return Err(Error::Model {
                 path: out.into(),
@@ -242,19 +245,18 @@ impl VoxelStage {
     }
 
     /// Saves the head's AdamW moments (with their step), the detector (a
-    /// complete model folder) and the state, in that order, so that an
-    /// interrupted checkpoint is detected on resume ([`AdamW::load`]).
+    /// complete model folder) and the state as one checkpoint, crash-safe
+    /// as [`Trainer::checkpoint`](crate::train::Trainer::checkpoint)'s.
     pub fn checkpoint(&self) -> Result<()> {
-        self.opt
-            .save(&self.out.join(STAGE_OPTIM_FILE), self.state.global_step)?;
-        self.detector.save(&self.out)?;
-        let path = self.out.join(STAGE_STATE_FILE);
         let json = serde_json::to_vec_pretty(&self.state).map_err(|source| Error::Json {
-            path: path.clone(),
+            path: self.out.join(STAGE_STATE_FILE),
             source,
         })?;
-        motfront::io::write_atomic(&path, &json)?;
-        Ok(())
+        crate::checkpoint::commit(&self.out, STAGE_STATE_FILE, &json, |dir| {
+            self.opt
+                .save(&dir.join(STAGE_OPTIM_FILE), self.state.global_step)?;
+            self.detector.save(dir)
+        })
     }
 
     fn order(&self, epoch: usize) -> Vec<u32> {

@@ -65,6 +65,25 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
         "{r:?}"
     );
     drop(t);
+    // Make the step-4 checkpoint look cut short while its files were
+    // being moved into place: weights and moments moved, the rest still
+    // in the staging folder, and the folder's state file an older one.
+    // The resume finishes moving it and goes on from step 4.
+    let staging = part.path().join(detector::train::STAGING_DIR);
+    std::fs::create_dir_all(&staging)?;
+    for name in [
+        detector::CONFIG_FILE,
+        detector::PRIOR_FILE,
+        detector::train::STATE_FILE,
+    ] {
+        std::fs::copy(part.path().join(name), staging.join(name))?;
+    }
+    let state_path = part.path().join(detector::train::STATE_FILE);
+    let mut old: serde_json::Value = serde_json::from_slice(&std::fs::read(&state_path)?)?;
+    old["global_step"] = serde_json::json!(2);
+    old["step_in_epoch"] = serde_json::json!(2);
+    old["epoch"] = serde_json::json!(0);
+    std::fs::write(&state_path, serde_json::to_vec(&old)?)?;
     let mut t = Trainer::new(
         data.path(),
         Config::tiny(),
@@ -73,6 +92,7 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
         true,
         &dev,
     )?;
+    assert!(!staging.exists());
     assert_eq!(
         (t.state.epoch, t.state.step_in_epoch, t.state.global_step),
         (1, 1, 4)
@@ -86,9 +106,9 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
     );
     assert_eq!(state.history[1].losses, state2.history[1].losses);
 
-    // A checkpoint interrupted before its state file: moments (and
-    // weights) from step 6 beside a state from step 5. Resume refuses it,
-    // naming the optimizer file.
+    // Moments (and weights) from step 6 beside a state from step 5, as a
+    // folder from before the staged checkpoints could be left: resume
+    // refuses it, naming the optimizer file.
     let state_path = part.path().join(detector::train::STATE_FILE);
     let mut json: serde_json::Value = serde_json::from_slice(&std::fs::read(&state_path)?)?;
     json["global_step"] = serde_json::json!(5);

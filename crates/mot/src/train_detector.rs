@@ -45,8 +45,8 @@ pub struct DetectorArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Continue from the checkpoint in `--out` exactly where it stopped (an
-    /// error when `--out` holds none, or when its last checkpoint was
-    /// interrupted while being written).
+    /// error when `--out` holds none; a checkpoint that a crash cut short
+    /// is finished, or dropped for the previous one, first).
     #[arg(long)]
     pub resume: bool,
     /// Peak learning rate (AdamW, linear warmup, cosine decay).
