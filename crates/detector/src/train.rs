@@ -274,11 +274,11 @@ impl AdamW {
     /// it has taken `expected_step` steps.
     ///
     /// Errors: [`Error::Model`] naming the file when a tensor is missing,
-    /// or when the moments are from another step: a checkpoint writes the
-    /// moments first and the state file last, so a checkpoint interrupted
-    /// between the two leaves moments (and weights) newer than the state,
-    /// and an exact resume is no longer possible. Files written before the
-    /// step was stored are not checked.
+    /// or when the moments are from another step than the state's. Staged
+    /// checkpoints (`checkpoint::commit`) keep the two together; this
+    /// catches folders mixed by hand or left by a crash of a version
+    /// without them. Files written before the step was stored are not
+    /// checked.
     pub fn load(&mut self, path: &Path, device: &Device, expected_step: u64) -> Result<()> {
         let map = candle_core::safetensors::load(path, device).map_err(|e| Error::Model {
             path: path.into(),
