@@ -85,6 +85,23 @@ pub(crate) fn recover(out: &Path, state_name: &str) -> Result<bool> {
     }
 }
 
+/// Before a resume from `out`: [`recover`], then checks that a checkpoint
+/// (its state file `state_name`) is there. `what` names the run in the
+/// error ("checkpoint", "voxel-stage checkpoint").
+pub(crate) fn prepare_resume(out: &Path, state_name: &str, what: &str) -> Result<()> {
+    recover(out, state_name)?;
+    if out.join(state_name).is_file() {
+        Ok(())
+    } else {
+        Err(Error::Model {
+            path: out.into(),
+            message: format!(
+                "no {what} to resume ({state_name} is missing); leave out --resume to start anew"
+            ),
+        })
+    }
+}
+
 /// Moves every file of the complete staging folder into `out` (applying
 /// `.absent` markers), the state file last, then removes the folder.
 /// Safe to run again after an interruption.

@@ -378,16 +378,7 @@ impl Trainer {
     ) -> Result<Self> {
         let state_path = out.join(STATE_FILE);
         if resume {
-            crate::checkpoint::recover(out, STATE_FILE)?;
-        }
-        if resume && !state_path.is_file() {
-            return Err(Error::Model {
-                path: out.into(),
-                message: format!(
-                    "no checkpoint to resume ({STATE_FILE} is missing); leave out --resume to \
-                     start a new run"
-                ),
-            });
+            crate::checkpoint::prepare_resume(out, STATE_FILE, "checkpoint")?;
         }
         let (mut detector, state, cfg) = if resume {
             let text = std::fs::read_to_string(&state_path).map_err(|source| Error::Io {

@@ -141,16 +141,7 @@ impl VoxelStage {
     ) -> Result<Self> {
         let state_path = out.join(STAGE_STATE_FILE);
         if resume {
-            crate::checkpoint::recover(out, STAGE_STATE_FILE)?;
-        }
-        if resume && !state_path.is_file() {
-            return Err(Error::Model {
-                path: out.into(),
-                message: format!(
-                    "no voxel-stage checkpoint to resume ({STAGE_STATE_FILE} is missing); leave \
-                     out --resume to start a new stage"
-                ),
-            });
+            crate::checkpoint::prepare_resume(out, STAGE_STATE_FILE, "voxel-stage checkpoint")?;
         }
         let (detector, state) = if resume {
             let text = std::fs::read_to_string(&state_path).map_err(|source| Error::Io {
