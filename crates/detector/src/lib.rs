@@ -19,6 +19,7 @@ mod checkpoint;
 mod config;
 mod detector;
 mod error;
+mod tensor_file;
 
 pub mod data;
 pub mod eval;

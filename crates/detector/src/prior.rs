@@ -25,6 +25,7 @@ use crate::data::OpenScene;
 use crate::detector::Detector;
 use crate::eval::{evaluate_with, EvalConfig};
 use crate::extents::{extent_features, grid_extents, ExtentRegressor, EXTENT_FEATURES};
+use crate::tensor_file::{save_tensors, TensorFile};
 use crate::{Error, Result};
 
 /// Prior file name in a model folder.
@@ -397,12 +398,7 @@ impl ShapePrior {
                 Tensor::from_vec(fitted.map(u8::from).to_vec(), CLASSES, &dev)?,
             );
         }
-        let tmp = path.with_extension("safetensors.tmp");
-        candle_core::safetensors::save(&map, &tmp)?;
-        std::fs::rename(&tmp, path).map_err(|source| Error::Io {
-            path: path.into(),
-            source,
-        })
+        save_tensors(&map, path)
     }
 
     /// Reads a prior written by [`ShapePrior::save`]; a missing tensor, a
@@ -410,29 +406,9 @@ impl ShapePrior {
     /// match `counts` is an error naming the file and the tensor. A file
     /// without `library` loads with the means only.
     pub fn load(path: &Path) -> Result<Self> {
-        let bad = |message: String| Error::Model {
-            path: path.into(),
-            message,
-        };
-        let map = candle_core::safetensors::load(path, &Device::Cpu)
-            .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
-        let check = |name: &str, t: &Tensor, dims: &[usize], dtype: DType| -> Result<()> {
-            if t.dims() != dims || t.dtype() != dtype {
-                return Err(bad(format!(
-                    "tensor `{name}` is {:?} {:?}, want {dtype:?} {dims:?}",
-                    t.dtype(),
-                    t.dims()
-                )));
-            }
-            Ok(())
-        };
-        let get = |name: &str, dims: &[usize], dtype: DType| -> Result<Tensor> {
-            let t = map
-                .get(name)
-                .ok_or_else(|| bad(format!("no tensor `{name}`")))?;
-            check(name, t, dims, dtype)?;
-            Ok(t.clone())
-        };
+        let file = TensorFile::load(path, &Device::Cpu)?;
+        let bad = |message: String| file.bad(message);
+        let get = |name: &str, dims: &[usize], dtype: DType| file.shaped(name, dims, dtype);
         let mean = get("mean", &[CLASSES, CELLS], DType::F32)?
             .flatten_all()?
             .to_vec1::<f32>()?;
@@ -446,9 +422,9 @@ impl ShapePrior {
         let mut counts = [0u32; CLASSES];
         counts.copy_from_slice(&c);
         let mut library = vec![Vec::new(); CLASSES];
-        if let Some(t) = map.get("library") {
+        if let Some(t) = file.optional("library") {
             let shapes: usize = counts.iter().map(|&n| n as usize).sum();
-            check("library", t, &[shapes, WORDS * 8], DType::U8)?;
+            file.check("library", t, &[shapes, WORDS * 8], DType::U8)?;
             let bytes = t.flatten_all()?.to_vec1::<u8>()?;
             let mut words = bytes
                 .chunks_exact(8)
@@ -457,10 +433,10 @@ impl ShapePrior {
                 lib.extend(words.by_ref().take(n as usize * WORDS));
             }
         }
-        let regressor = match map.get("extent_regressor") {
+        let regressor = match file.optional("extent_regressor") {
             None => None,
             Some(t) => {
-                check(
+                file.check(
                     "extent_regressor",
                     t,
                     &[CLASSES, EXTENT_FEATURES + 1, 3],

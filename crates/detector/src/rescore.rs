@@ -36,6 +36,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::detector::{Detector, FrameInput, Image};
 use crate::rpn::{iou, Box4};
+use crate::tensor_file::{intrinsics_tensors, save_tensors, TensorFile};
 use crate::{Error, Result, NUM_CLASSES};
 
 /// File name of the rescorer in a model folder.
@@ -319,117 +320,49 @@ impl ClassRescorer {
     }
 
     fn from_tensors(path: &Path) -> Result<Self> {
-        let model = |message: String| Error::Model {
-            path: path.into(),
-            message,
-        };
-        let map =
-            candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| model(e.to_string()))?;
-        let get = |name: &str, dtype: DType| -> Result<&Tensor> {
-            let t = map
-                .get(name)
-                .ok_or_else(|| model(format!("missing tensor {name}")))?;
-            if t.dtype() != dtype {
-                return Err(model(format!(
-                    "tensor {name} is {:?}, expected {dtype:?}",
-                    t.dtype()
-                )));
-            }
-            Ok(t)
-        };
-        let vec = |name: &str| -> Result<Vec<f32>> {
-            get(name, DType::F32)?
-                .flatten_all()
-                .and_then(|t| t.to_vec1::<f32>())
-                .map_err(|e| model(format!("tensor {name}: {e}")))
-        };
-        let k: Vec<f64> = get("intrinsics", DType::F64)?
-            .flatten_all()
-            .and_then(|t| t.to_vec1::<f64>())
-            .map_err(|e| model(format!("tensor intrinsics: {e}")))?;
-        let [fx, fy, cx, cy, width, height] = k[..] else {
-            return Err(model(format!(
-                "tensor intrinsics holds {} values, expected 6 (fx, fy, cx, cy, width, height)",
-                k.len()
-            )));
-        };
-        let pixels = |v: f64, what: &str| -> Result<u32> {
-            if v.fract() == 0.0 && (1.0..=f64::from(u32::MAX)).contains(&v) {
-                Ok(v as u32)
-            } else {
-                Err(model(format!(
-                    "tensor intrinsics: {what} = {v} is not a positive whole number"
-                )))
-            }
-        };
-        let mean = vec("mean")?;
-        let b1 = vec("b1")?;
+        let file = TensorFile::load(path, &Device::Cpu)?;
+        let mean = file.values::<f32>("mean")?;
+        let b1 = file.values::<f32>("b1")?;
         let embedding = mean.len().checked_sub(FEATURES).ok_or_else(|| {
-            model(format!(
-                "tensor mean holds {} values, fewer than the {FEATURES} features",
+            file.bad(format!(
+                "tensor `mean` holds {} values, fewer than the {FEATURES} features",
                 mean.len()
             ))
         })?;
         Ok(Self {
-            intrinsics: Intrinsics {
-                fx,
-                fy,
-                cx,
-                cy,
-                width: pixels(width, "width")?,
-                height: pixels(height, "height")?,
-            },
+            intrinsics: file.intrinsics()?,
             hidden: b1.len(),
             embedding,
             mean,
-            std: vec("std")?,
-            w1: vec("w1")?,
+            std: file.values("std")?,
+            w1: file.values("w1")?,
             b1,
-            w2: vec("w2")?,
-            b2: vec("b2")?,
+            w2: file.values("w2")?,
+            b2: file.values("b2")?,
         })
     }
 
     /// Writes the rescorer atomically as safetensors: f32 `mean`, `std`
     /// (inputs), `w1` (hidden × inputs), `b1` (hidden), `w2` (outputs ×
-    /// hidden), `b2` (outputs), and f64 `intrinsics` (fx, fy, cx, cy,
-    /// width, height). The hidden and embedding widths follow from the
-    /// shapes.
+    /// hidden), `b2` (outputs), and the camera as f64 `intrinsics` (fx, fy,
+    /// cx, cy) and u32 `size` (width, height), as [`Samples::save`] writes
+    /// it. The hidden and embedding widths follow from the shapes.
     pub fn save(&self, path: &Path) -> Result<()> {
         let dev = Device::Cpu;
-        let k = &self.intrinsics;
         let flat = |v: &[f32]| Tensor::from_slice(v, v.len(), &dev);
-        let map: HashMap<String, Tensor> = [
+        let mut map: HashMap<String, Tensor> = [
             ("mean", flat(&self.mean)?),
             ("std", flat(&self.std)?),
             ("w1", flat(&self.w1)?),
             ("b1", flat(&self.b1)?),
             ("w2", flat(&self.w2)?),
             ("b2", flat(&self.b2)?),
-            (
-                "intrinsics",
-                Tensor::new(
-                    &[
-                        k.fx,
-                        k.fy,
-                        k.cx,
-                        k.cy,
-                        f64::from(k.width),
-                        f64::from(k.height),
-                    ],
-                    &dev,
-                )?,
-            ),
         ]
         .into_iter()
         .map(|(n, t)| (n.to_string(), t))
         .collect();
-        let tmp = path.with_extension("safetensors.tmp");
-        candle_core::safetensors::save(&map, &tmp)?;
-        std::fs::rename(&tmp, path).map_err(|source| Error::Io {
-            path: path.into(),
-            source,
-        })
+        map.extend(intrinsics_tensors(&self.intrinsics)?);
+        save_tensors(&map, path)
     }
 }
 
@@ -474,8 +407,7 @@ impl Samples {
         let intr = self
             .intrinsics
             .ok_or_else(|| Error::input("samples", "nothing collected"))?;
-        let i = [intr.fx, intr.fy, intr.cx, intr.cy];
-        let map = std::collections::HashMap::from([
+        let mut map = HashMap::from([
             (
                 "x".to_string(),
                 Tensor::from_slice(&self.x, (self.len(), self.width()), &dev)?,
@@ -488,72 +420,39 @@ impl Samples {
                 "scene".to_string(),
                 Tensor::from_slice(&self.scene, self.len(), &dev)?,
             ),
-            ("intrinsics".to_string(), Tensor::from_slice(&i, 4, &dev)?),
-            (
-                "size".to_string(),
-                Tensor::from_slice(&[intr.width, intr.height], 2, &dev)?,
-            ),
             (
                 "key".to_string(),
                 Tensor::from_slice(key.as_bytes(), key.len(), &dev)?,
             ),
         ]);
-        let tmp = path.with_extension("tmp");
-        candle_core::safetensors::save(&map, &tmp)?;
-        std::fs::rename(&tmp, path).map_err(|source| Error::Io {
-            path: path.into(),
-            source,
-        })
+        map.extend(intrinsics_tensors(&intr)?);
+        save_tensors(&map, path)
     }
 
     /// Reads samples written by [`Samples::save`] and their key.
     pub fn load(path: &Path) -> Result<(Self, String)> {
-        let bad = |message: String| Error::Model {
-            path: path.into(),
-            message,
-        };
-        let map = candle_core::safetensors::load(path, &Device::Cpu)
-            .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
-        let get = |name: &str| {
-            map.get(name)
-                .ok_or_else(|| bad(format!("no tensor `{name}`")))
-        };
-        let x = get("x")?;
+        let file = TensorFile::load(path, &Device::Cpu)?;
+        let bad = |message: String| file.bad(message);
+        let x = file.get("x")?;
         let (n, width) = x.dims2().map_err(|e| bad(format!("x: {e}")))?;
         if width < FEATURES || width - FEATURES > MAX_EMBEDDING {
             return Err(bad(format!("x has {width} columns")));
         }
-        let vec1 = |name: &str| -> Result<Vec<u32>> {
-            get(name)?
-                .to_vec1::<u32>()
-                .map_err(|e| bad(format!("{name}: {e}")))
-        };
-        let (y, scene, size) = (vec1("y")?, vec1("scene")?, vec1("size")?);
-        let i = get("intrinsics")?
-            .to_vec1::<f64>()
-            .map_err(|e| bad(format!("intrinsics: {e}")))?;
-        if y.len() != n || scene.len() != n || i.len() != 4 || size.len() != 2 {
+        let (y, scene) = (file.values::<u32>("y")?, file.values::<u32>("scene")?);
+        let intrinsics = file.intrinsics()?;
+        if y.len() != n || scene.len() != n {
             return Err(bad("tensor lengths disagree".into()));
         }
         if let Some(&l) = y.iter().find(|&&l| l as usize >= OUTPUTS) {
             return Err(bad(format!("label {l} out of range")));
         }
-        let key = get("key")?
-            .to_vec1::<u8>()
-            .map_err(|e| bad(format!("key: {e}")))?;
+        let key = file.values::<u8>("key")?;
         let s = Self {
             embedding: width - FEATURES,
             x: x.flatten_all()?.to_vec1()?,
             y,
             scene,
-            intrinsics: Some(Intrinsics {
-                fx: i[0],
-                fy: i[1],
-                cx: i[2],
-                cy: i[3],
-                width: size[0],
-                height: size[1],
-            }),
+            intrinsics: Some(intrinsics),
         };
         Ok((s, String::from_utf8_lossy(&key).into_owned()))
     }
@@ -1066,7 +965,7 @@ mod tests {
         candle_core::safetensors::save(&map, &path).unwrap();
         let e = ClassRescorer::load(&path).unwrap_err().to_string();
         assert!(
-            e.contains("missing tensor") && e.contains(RESCORER_FILE),
+            e.contains("no tensor `b1`") && e.contains(RESCORER_FILE),
             "{e}"
         );
         // The JSON of older model folders still loads, to the same values.

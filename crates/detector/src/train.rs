@@ -22,6 +22,7 @@ use crate::data::{augment, split_dirs, targets, AugmentConfig, OpenScene};
 use crate::eval::{evaluate, EvalConfig, ValMetrics};
 use crate::forward::{training_losses, LossValues};
 use crate::prior::ShapePrior;
+use crate::tensor_file::{save_tensors, TensorFile};
 use crate::{Config, Detector, Error, Result};
 
 /// Optimizer state file in a model folder.
@@ -262,12 +263,7 @@ impl AdamW {
         }
         let step = i64::try_from(step).map_err(|_| Error::config("step", "exceeds i64"))?;
         map.insert(OPTIM_STEP.to_string(), Tensor::new(&[step], &Device::Cpu)?);
-        let tmp = path.with_extension("safetensors.tmp");
-        candle_core::safetensors::save(&map, &tmp)?;
-        std::fs::rename(&tmp, path).map_err(|source| Error::Io {
-            path: path.into(),
-            source,
-        })
+        save_tensors(&map, path)
     }
 
     /// Loads moments saved by [`AdamW::save`] for a run whose state says
@@ -280,42 +276,25 @@ impl AdamW {
     /// without them. Files written before the step was stored are not
     /// checked.
     pub fn load(&mut self, path: &Path, device: &Device, expected_step: u64) -> Result<()> {
-        let map = candle_core::safetensors::load(path, device).map_err(|e| Error::Model {
-            path: path.into(),
-            message: e.to_string(),
-        })?;
-        if let Some(t) = map.get(OPTIM_STEP) {
-            let saved = t
-                .flatten_all()
-                .and_then(|t| t.to_vec1::<i64>())
-                .ok()
-                .and_then(|v| v.first().copied())
-                .ok_or_else(|| Error::Model {
-                    path: path.into(),
-                    message: format!("tensor {OPTIM_STEP} is not one i64"),
-                })?;
+        let file = TensorFile::load(path, device)?;
+        if file.optional(OPTIM_STEP).is_some() {
+            let saved = match file.values::<i64>(OPTIM_STEP)?[..] {
+                [v] => v,
+                _ => return Err(file.bad(format!("tensor `{OPTIM_STEP}` is not one i64"))),
+            };
             if u64::try_from(saved).ok() != Some(expected_step) {
-                return Err(Error::Model {
-                    path: path.into(),
-                    message: format!(
-                        "the optimizer moments are from step {saved} but the training state is at \
+                return Err(file.bad(format!(
+                    "the optimizer moments are from step {saved} but the training state is at \
                          step {expected_step}: the files are from different checkpoints (one \
                          interrupted while it was being written by a version before staged \
                          checkpoints, or files mixed by hand), so the run cannot resume exactly; \
                          start a new run, with --init on this folder to keep its weights"
-                    ),
-                });
+                )));
             }
         }
         for (i, (name, _)) in self.vars.iter().enumerate() {
-            let get = |k: String| {
-                map.get(&k).cloned().ok_or_else(|| Error::Model {
-                    path: path.into(),
-                    message: format!("missing tensor {k}"),
-                })
-            };
-            self.m[i] = get(format!("m.{name}"))?;
-            self.v[i] = get(format!("v.{name}"))?;
+            self.m[i] = file.get(&format!("m.{name}"))?.clone();
+            self.v[i] = file.get(&format!("v.{name}"))?.clone();
         }
         Ok(())
     }
