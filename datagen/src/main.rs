@@ -202,7 +202,7 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
     let mut failed = 0;
     for r in results {
         if let Err(e) = r {
-            eprintln!("motfront-gen: {e:#}");
+            eprintln!("motfront-gen: {}", motfront::error_report(e.as_ref()));
             failed += 1;
         }
     }
@@ -247,7 +247,7 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("motfront-gen: {e:#}");
+            eprintln!("motfront-gen: {}", motfront::error_report(e.as_ref()));
             ExitCode::FAILURE
         }
     }

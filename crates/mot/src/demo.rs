@@ -239,7 +239,10 @@ fn table(
             loaded = match load_tracker(kind, None, ng, np, det.detections) {
                 Ok(t) => t,
                 Err(e) if kind == TrackerKind::Graph && (ng || np) => {
-                    println!("{name:<22} (skipped: {e:#})");
+                    println!(
+                        "{name:<22} (skipped: {})",
+                        motfront::error_report(e.as_ref())
+                    );
                     continue;
                 }
                 Err(e) => return Err(e),

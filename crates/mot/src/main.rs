@@ -16,7 +16,7 @@ fn main() -> ExitCode {
     match mot::run(mot::Cli::parse()) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("mot: {e:#}");
+            eprintln!("mot: {}", motfront::error_report(e.as_ref()));
             ExitCode::FAILURE
         }
     }

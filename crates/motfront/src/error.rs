@@ -85,3 +85,59 @@ impl Error {
         }
     }
 }
+
+/// An error and its causes on one line, joined by `": "`, for a binary's
+/// final message.
+///
+/// The crates' errors print their source in their own message (`{path}:
+/// {source}`), so that `to_string()` alone is complete, and also return it
+/// from `source()`. Walking the chain as anyhow's `{:#}` does would then
+/// print each such cause twice; here a cause is left out when the message
+/// so far already ends with it.
+///
+/// `mot` and `motfront-gen` print their errors with it.
+pub fn error_report(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let msg = c.to_string();
+        if !msg.is_empty() && !out.ends_with(&msg) {
+            out.push_str(": ");
+            out.push_str(&msg);
+        }
+        cause = c.source();
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn report_prints_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
+        let e = Error::io("/tmp/x.csv", io);
+        assert_eq!(e.to_string(), "/tmp/x.csv: No such file");
+        assert_eq!(error_report(&e), "/tmp/x.csv: No such file");
+        // A wrapper whose message does not include its cause keeps it.
+        #[derive(Debug)]
+        struct Ctx(Error);
+        impl std::fmt::Display for Ctx {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("reading predictions")
+            }
+        }
+        impl std::error::Error for Ctx {
+            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+                Some(&self.0)
+            }
+        }
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
+        let c = Ctx(Error::io("/tmp/x.csv", io));
+        assert_eq!(
+            error_report(&c),
+            "reading predictions: /tmp/x.csv: No such file"
+        );
+    }
+}

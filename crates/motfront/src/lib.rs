@@ -24,7 +24,7 @@ mod scene;
 pub mod validate;
 
 pub use class::Class;
-pub use error::{Error, Result};
+pub use error::{error_report, Error, Result};
 pub use geometry::{Camera, Intrinsics, Pose};
 pub use scene::{
     mat4_to_rows, rows_to_mat4, Detection, Frame, Mask, Mat4, ObjectInfo, ObjectState, Sequence,
