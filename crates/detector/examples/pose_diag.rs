@@ -4,15 +4,22 @@
 //! track --detections model` runs it (RANSAC, then a plain fit when RANSAC
 //! finds too few agreeing pairs), free (the paper's 7-DoF) and upright
 //! (`PoseConfig::upright`), and two references: the visible centroid as
-//! the centre, and the upright rotation with the true scale.
+//! the centre, and the upright rotation with the true scale; with a model
+//! that has one, the upright fit with the centre refiner's centre.
 //!
-//! `cargo run --release -p detector --example pose_diag -- MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE]`
+//! Per class, it also reports the upright fit with its rotation replaced
+//! by the true one (the centre recomputed from the same visible points
+//! and NOCS mean), with and without the true scale: how much of the
+//! centre error the rotation explains.
 //!
-//! It reads the dataset's val split, or every scene when that is empty.
+//! `cargo run --release -p detector --example pose_diag -- MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SPLIT]`
+//!
+//! It reads the dataset's SPLIT (default val), or every scene when that is empty.
 
 use std::path::PathBuf;
 
 use candle_core::Device;
+use detector::centre::centre_cues;
 use detector::data::OpenScene;
 use detector::{Detector, FrameInput};
 use motfront::Pose;
@@ -76,14 +83,15 @@ impl Errs {
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let (Some(model), Some(data)) = (args.get(1), args.get(2)) else {
-        anyhow::bail!("usage: pose_diag MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE]");
+        anyhow::bail!("usage: pose_diag MODEL_DIR DATA_DIR [MAX_FRAMES] [FRAME_STRIDE] [SPLIT]");
     };
     let max_frames: usize = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(200);
     let stride: usize = args.get(4).map(|s| s.parse()).transpose()?.unwrap_or(5);
     let det = Detector::load(&PathBuf::from(model), &Device::Cpu)?;
     // The val split when the dataset has one, else every scene.
     let root = PathBuf::from(data);
-    let mut dirs = detector::data::split_dirs(&root, "val")?;
+    let split = args.get(5).map(String::as_str).unwrap_or("val");
+    let mut dirs = detector::data::split_dirs(&root, split)?;
     if dirs.is_empty() {
         let idx = motfront::io::read_dataset_index(&root)?;
         dirs = idx.scenes.iter().map(|s| root.join(s)).collect();
@@ -100,6 +108,8 @@ fn main() -> anyhow::Result<()> {
         Errs::default(),
         Errs::default(),
     );
+    let mut refined = Errs::default();
+    let mut per_class: Vec<[Errs; 3]> = (0..7).map(|_| Default::default()).collect();
     let mut frames = 0usize;
     'scenes: for dir in &dirs {
         let scene = OpenScene::open(dir)?;
@@ -134,15 +144,29 @@ fn main() -> anyhow::Result<()> {
                 let Ok(corr) = pose::backproject(&inp) else {
                     continue;
                 };
-                let corr = corr.thinned(pose::FIT_PAIRS);
-                let (nocs, obs) = (corr.nocs, corr.observed);
+                let corr_all = corr.thinned(pose::FIT_PAIRS);
+                let (nocs, obs) = (corr_all.nocs.clone(), corr_all.observed.clone());
                 // As `mot track --detections model` fits them.
                 let run = |cfg: &PoseConfig| pose::fit_with_fallback(&nocs, &obs, &camera, cfg);
                 let (Ok((free, _)), Ok((upr, _))) = (run(&free_cfg), run(&upright_cfg)) else {
                     continue;
                 };
                 let free = free.transformed_by(&camera.cam_to_world);
+                let cues = det.centre_refiner().and_then(|_| {
+                    let image = (a.images.width, a.images.height);
+                    let out = pose::OutlierConfig::default();
+                    centre_cues(&corr_all, &upr, &camera, &out, d.score, d.bbox_2d, image).ok()
+                });
                 let upr = upr.transformed_by(&camera.cam_to_world);
+                if let (Some(r), Some(c)) = (det.centre_refiner(), &cues) {
+                    if let Some(p) = r.centre(d.class, c) {
+                        let moved = Pose {
+                            translation: p.coords,
+                            ..upr
+                        };
+                        refined.push(&moved, &gt, s, &cam_c);
+                    }
+                }
                 pipe.push(&free, &gt, s, &cam_c);
                 upright.push(&upr, &gt, s, &cam_c);
                 // The centroid of the pairs the outlier filter keeps.
@@ -175,6 +199,20 @@ fn main() -> anyhow::Result<()> {
                     scale: gt.scale,
                 };
                 upright_gt_scale.push(&v, &gt, s, &cam_c);
+                let pc = &mut per_class[d.class.index()];
+                pc[0].push(&upr, &gt, s, &cam_c);
+                let tr = Pose {
+                    translation: pbar - upr.scale * (gt.rotation * nbar),
+                    rotation: gt.rotation,
+                    scale: upr.scale,
+                };
+                pc[1].push(&tr, &gt, s, &cam_c);
+                let trs = Pose {
+                    translation: pbar - gt.scale * (gt.rotation * nbar),
+                    rotation: gt.rotation,
+                    scale: gt.scale,
+                };
+                pc[2].push(&trs, &gt, s, &cam_c);
             }
         }
     }
@@ -183,5 +221,13 @@ fn main() -> anyhow::Result<()> {
     upright.report("upright");
     centroid.report("visible centroid");
     upright_gt_scale.report("upright, true scale");
+    if det.centre_refiner().is_some() {
+        refined.report("upright, refined centre");
+    }
+    for (c, pc) in motfront::Class::ALL.iter().zip(&per_class) {
+        pc[0].report(&format!("{} upright", c.name()));
+        pc[1].report(&format!("{} true rot", c.name()));
+        pc[2].report(&format!("{} true rot+scale", c.name()));
+    }
     Ok(())
 }

@@ -20,6 +20,7 @@
 
 use std::path::Path;
 
+use crate::centre::CENTRE_FILE;
 use crate::prior::PRIOR_FILE;
 use crate::rescore::{LEGACY_RESCORER_FILE, RESCORER_FILE};
 use crate::{Error, Result};
@@ -29,7 +30,7 @@ pub const STAGING_DIR: &str = ".checkpoint.next";
 
 /// Model files that a checkpoint may lack, and that then go from the
 /// folder.
-const OPTIONAL: [&str; 3] = [PRIOR_FILE, RESCORER_FILE, LEGACY_RESCORER_FILE];
+const OPTIONAL: [&str; 4] = [PRIOR_FILE, RESCORER_FILE, LEGACY_RESCORER_FILE, CENTRE_FILE];
 
 const ABSENT: &str = ".absent";
 

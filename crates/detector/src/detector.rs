@@ -10,6 +10,7 @@ use motfront::{Class, Detection, Intrinsics, Mask};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
+use crate::centre::{CentreRefiner, CENTRE_FILE};
 use crate::config::Config;
 use crate::data::input_tensor;
 use crate::forward::{infer, DetectOptions, RawDetection};
@@ -89,6 +90,7 @@ pub struct Detector {
     device: Device,
     prior: Option<ShapePrior>,
     rescorer: Option<ClassRescorer>,
+    centre: Option<CentreRefiner>,
     /// Inference thresholds (ν = 0.35 by default).
     pub options: DetectOptions,
 }
@@ -107,13 +109,14 @@ impl Detector {
             device: device.clone(),
             prior: None,
             rescorer: None,
+            centre: None,
             options: DetectOptions::default(),
         })
     }
 
     /// Loads `config.json`, `model.safetensors` and, when present,
-    /// `voxel_prior.safetensors` and `class_rescorer.safetensors` (or the
-    /// older `class_rescorer.json`) from a model
+    /// `voxel_prior.safetensors`, `class_rescorer.safetensors` (or the
+    /// older `class_rescorer.json`) and `centre_refiner.safetensors` from a model
     /// folder (a config with
     /// `roi.voxel_prior_weight > 0` requires the prior, one with
     /// `roi.voxel_prior_neighbours > 0` the prior with its shape library).
@@ -192,6 +195,12 @@ impl Detector {
         } else {
             None
         };
+        let c = dir.join(CENTRE_FILE);
+        let centre = if c.is_file() {
+            Some(CentreRefiner::load(&c)?)
+        } else {
+            None
+        };
         Ok(Self {
             cfg,
             net,
@@ -199,6 +208,7 @@ impl Detector {
             device: device.clone(),
             prior,
             rescorer,
+            centre,
             options: DetectOptions::default(),
         })
     }
@@ -263,6 +273,7 @@ impl Detector {
         }
         out.prior = self.prior.clone();
         out.rescorer = self.rescorer.clone();
+        out.centre = self.centre.clone();
         out.options = self.options.clone();
         Ok(out)
     }
@@ -278,9 +289,10 @@ impl Detector {
         Self::load(&dir, device)
     }
 
-    /// Writes `config.json`, `model.safetensors`, the shape prior and the
-    /// class rescorer (if any) atomically into `dir`; a rescorer file
-    /// already there is removed when the model has none.
+    /// Writes `config.json`, `model.safetensors`, the shape prior, the
+    /// class rescorer and the centre refiner (those the model has)
+    /// atomically into `dir`; a rescorer or refiner file already there is
+    /// removed when the model has none.
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|source| Error::Io {
             path: dir.into(),
@@ -309,6 +321,14 @@ impl Detector {
             Some(x) => x.save(&r)?,
             None if r.is_file() => {
                 std::fs::remove_file(&r).map_err(|source| Error::Io { path: r, source })?
+            }
+            None => {}
+        }
+        let c = dir.join(CENTRE_FILE);
+        match &self.centre {
+            Some(x) => x.save(&c)?,
+            None if c.is_file() => {
+                std::fs::remove_file(&c).map_err(|source| Error::Io { path: c, source })?
             }
             None => {}
         }
@@ -357,6 +377,17 @@ impl Detector {
     /// The class rescorer, if the model has one.
     pub fn rescorer(&self) -> Option<&ClassRescorer> {
         self.rescorer.as_ref()
+    }
+
+    /// Sets the centre refiner (saved with the model); `None` removes it.
+    pub fn set_centre_refiner(&mut self, centre: Option<CentreRefiner>) {
+        self.centre = centre;
+    }
+
+    /// The centre refiner of this detector's posed detections
+    /// ([`crate::centre`]), if the model has one.
+    pub fn centre_refiner(&self) -> Option<&CentreRefiner> {
+        self.centre.as_ref()
     }
 
     /// The shape prior, if the model has one.

@@ -54,6 +54,9 @@ pub enum Error {
     /// A tensor operation failed.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
+    /// A pose-stage failure (the centre refiner's cues).
+    #[error(transparent)]
+    Pose(#[from] pose::Error),
     /// Training was stopped by the caller (e.g. Ctrl-C); a checkpoint was saved.
     #[error("training interrupted at step {step}; checkpoint saved")]
     Interrupted {

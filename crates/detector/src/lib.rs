@@ -19,8 +19,10 @@ mod checkpoint;
 mod config;
 mod detector;
 mod error;
+mod gbdt;
 mod tensor_file;
 
+pub mod centre;
 pub mod data;
 pub mod eval;
 pub mod extents;
@@ -33,6 +35,7 @@ pub mod rpn;
 pub mod train;
 pub mod voxel_stage;
 
+pub use centre::{CentreRefiner, CENTRE_FILE};
 pub use config::{
     BackboneConfig, BlockKind, Config, InputKind, LossWeights, PriorSettings, RoiConfig, RpnConfig,
     NUM_CLASSES,
@@ -44,5 +47,6 @@ pub use detector::{
 };
 pub use error::{Error, Result};
 pub use forward::{DetectOptions, LossValues};
+pub use gbdt::GbdtConfig;
 pub use prior::{ShapePrior, PRIOR_FILE};
 pub use rescore::{ClassRescorer, LEGACY_RESCORER_FILE, RESCORER_FILE};

@@ -238,3 +238,56 @@ fn voxel_calibration_predicts_the_configured_detector() -> anyhow::Result<()> {
 fn nn_ops_iou(a: &[f32; 4], b: &[f32; 4]) -> f32 {
     detector::rpn::iou(a, b)
 }
+
+/// The shipped centre refiner loads and covers every class; on a fresh
+/// scene's true positives it moves the fitted centres closer to the truth,
+/// and `collect` plus `fit` run end to end (and deterministically) on them.
+#[test]
+fn centre_refiner_moves_fresh_centres_closer() -> anyhow::Result<()> {
+    use detector::centre::{collect, report, CentreFitConfig, CollectConfig};
+    let det = Detector::load_default(&Device::Cpu)?;
+    let Some(r) = det.centre_refiner() else {
+        anyhow::bail!("the shipped model has no centre refiner");
+    };
+    assert!(Class::ALL.iter().all(|c| r.covers(*c)));
+    let (_tmp, dir) = fresh_scene()?;
+    let cfg = CollectConfig {
+        frame_stride: 1,
+        ..CollectConfig::default()
+    };
+    let samples = collect(&det, &[dir], &cfg, |_| {})?;
+    assert!(samples.len() >= 3, "{} true positives", samples.len());
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let fitted: Vec<f64> = samples.iter().map(|s| f64::from(s.fitted_error)).collect();
+    let refined: Vec<f64> = samples
+        .iter()
+        .map(|s| {
+            let o = r.offset(s.class, &s.features).unwrap_or_default();
+            (0..3)
+                .map(|k| (o[k] - f64::from(s.target[k])).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    eprintln!(
+        "{} true positives: mean centre error {:.3} m fitted, {:.3} m refined",
+        samples.len(),
+        mean(&fitted),
+        mean(&refined)
+    );
+    assert!(mean(&refined) < mean(&fitted));
+    let rep = report(r, &samples);
+    assert_eq!(rep.n, samples.len());
+    let fit_cfg = CentreFitConfig {
+        min_samples: 1,
+        gbdt: detector::GbdtConfig {
+            trees: 10,
+            min_leaf: 1,
+            ..detector::GbdtConfig::default()
+        },
+    };
+    let a = detector::CentreRefiner::fit(&samples, &fit_cfg)?;
+    assert!(a.covers(samples[0].class));
+    assert_eq!(a, detector::CentreRefiner::fit(&samples, &fit_cfg)?);
+    Ok(())
+}

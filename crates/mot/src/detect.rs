@@ -16,6 +16,10 @@
 //! `pose::fit_with_fallback`.
 //! Detections whose pose cannot be solved at all (too few valid depth
 //! pixels under the mask, a degenerate point set) are dropped and counted.
+//! When the detector's model has a centre refiner (`detector::centre`,
+//! fitted by `mot train centre-refiner`) and the fit is upright, each
+//! pose's centre is then replaced by the refiner's (rotation and scale
+//! stay); `--no-centre-refiner` keeps the fitted centres.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -41,6 +45,8 @@ pub struct DetectStats {
     pub fallback: usize,
     /// Detections dropped because their pose could not be solved.
     pub pose_failures: usize,
+    /// Detections whose centre the detector's centre refiner moved.
+    pub refined: usize,
 }
 
 impl std::ops::AddAssign for DetectStats {
@@ -49,6 +55,7 @@ impl std::ops::AddAssign for DetectStats {
         self.kept += o.kept;
         self.fallback += o.fallback;
         self.pose_failures += o.pose_failures;
+        self.refined += o.refined;
     }
 }
 
@@ -73,6 +80,9 @@ pub fn detect_scene(
         depth: Vec::with_capacity(seq.frames.len()),
     };
     let frames: Vec<usize> = (0..seq.frames.len()).collect();
+    let refiner = det.centre_refiner();
+    let outliers = pose_cfg.outliers.unwrap_or_default();
+    let image = (seq.intrinsics.width, seq.intrinsics.height);
     for chunk in frames.chunks(BATCH) {
         // Read the chunk's images in parallel.
         let images = chunk
@@ -102,7 +112,7 @@ pub fn detect_scene(
         for ((&t, (_, _, _, depth)), fd) in chunk.iter().zip(&images).zip(results) {
             let camera = seq.camera(t)?;
             views.cameras.push(camera);
-            let posed: Vec<Option<(Detection, bool)>> = fd
+            let posed: Vec<Option<(Detection, bool, bool)>> = fd
                 .detections
                 .into_par_iter()
                 .map(|mut d| {
@@ -111,7 +121,20 @@ pub fn detect_scene(
                     let (cam_pose, fallback) =
                         pose::fit_with_fallback(&corr.nocs, &corr.observed, &camera, pose_cfg)
                             .ok()?;
-                    d.pose = Some(cam_pose.transformed_by(&camera.cam_to_world));
+                    let mut world = cam_pose.transformed_by(&camera.cam_to_world);
+                    // The refiner was fitted on upright fits in a Z-up world.
+                    let refined = refiner
+                        .filter(|_| pose_cfg.upright)
+                        .and_then(|r| {
+                            let cues = detector::centre::centre_cues(
+                                &corr, &cam_pose, &camera, &outliers, d.score, d.bbox_2d, image,
+                            )
+                            .ok()?;
+                            r.centre(d.class, &cues)
+                        })
+                        .map(|c| world.translation = c.coords)
+                        .is_some();
+                    d.pose = Some(world);
                     // Trackers read class, score, pose and voxels (oracle
                     // detections have neither mask nor NOCS patch): the
                     // patches, larger than the voxels for a big box, go
@@ -119,16 +142,17 @@ pub fn detect_scene(
                     // detections fit in memory.
                     d.mask = None;
                     d.nocs = None;
-                    Some((d, fallback))
+                    Some((d, fallback, refined))
                 })
                 .collect();
             let n = posed.len();
-            let kept: Vec<(Detection, bool)> = posed.into_iter().flatten().collect();
+            let kept: Vec<(Detection, bool, bool)> = posed.into_iter().flatten().collect();
             stats.frames += 1;
             stats.kept += kept.len();
-            stats.fallback += kept.iter().filter(|(_, f)| *f).count();
+            stats.fallback += kept.iter().filter(|k| k.1).count();
+            stats.refined += kept.iter().filter(|k| k.2).count();
             stats.pose_failures += n - kept.len();
-            out.push(kept.into_iter().map(|(d, _)| d).collect());
+            out.push(kept.into_iter().map(|k| k.0).collect());
         }
         views
             .depth
@@ -163,11 +187,12 @@ pub fn model_source(
 /// Prints a detection run's summary to stderr.
 pub fn report(total: &DetectStats, seconds: f64) {
     eprintln!(
-        "detector: {} frames in {seconds:.1} s ({:.1} frames/s including reading and poses), {} detections ({} posed without RANSAC), {} dropped (pose failed)",
+        "detector: {} frames in {seconds:.1} s ({:.1} frames/s including reading and poses), {} detections ({} posed without RANSAC, {} centres refined), {} dropped (pose failed)",
         total.frames,
         total.frames as f64 / seconds.max(1e-9),
         total.kept,
         total.fallback,
+        total.refined,
         total.pose_failures
     );
 }

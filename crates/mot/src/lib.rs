@@ -14,6 +14,7 @@ mod export_gt;
 mod inspect;
 mod track;
 mod train;
+mod train_centre;
 mod train_detector;
 mod train_rescorer;
 mod train_voxel;

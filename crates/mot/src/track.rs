@@ -102,6 +102,11 @@ pub struct SourceSettings {
     /// (docs/results.md).
     #[arg(long)]
     pub detector_rescorer: bool,
+    /// With `--detections model`, keep each pose's fitted centre instead of
+    /// the detector's centre refiner (when its model has one; it applies to
+    /// upright poses only, docs/pose.md).
+    #[arg(long)]
+    pub no_centre_refiner: bool,
     /// With `--detections model`, the rotation model of the pose fit.
     /// `upright` needs a gravity-aligned (Z-up) world frame; `free` fits
     /// any world (docs/pose.md).
@@ -167,6 +172,9 @@ impl DetectionArgs {
         )?);
         if !self.settings.detector_rescorer {
             det.set_rescorer(None);
+        }
+        if self.settings.no_centre_refiner {
+            det.set_centre_refiner(None);
         }
         Ok(det)
     }

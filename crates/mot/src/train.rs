@@ -31,6 +31,8 @@ pub enum What {
     VoxelHead(crate::train_voxel::VoxelHeadArgs),
     /// Fit a trained detector's class rescorer (depth geometry) on scenes it never trained on.
     Rescorer(crate::train_rescorer::RescorerArgs),
+    /// Fit a trained detector's centre refiner (where posed detections' true centres lie) on scenes it never trained on.
+    CentreRefiner(crate::train_centre::CentreArgs),
 }
 
 /// Arguments of `mot train tracker`.
@@ -117,6 +119,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         What::Detector(d) => crate::train_detector::run(d),
         What::VoxelHead(v) => crate::train_voxel::run(v),
         What::Rescorer(r) => crate::train_rescorer::run(r),
+        What::CentreRefiner(c) => crate::train_centre::run(c),
     }
 }
 
