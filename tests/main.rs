@@ -3,3 +3,4 @@
 mod eval_detector;
 mod inspect;
 mod track;
+mod train_centre;

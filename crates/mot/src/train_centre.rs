@@ -61,6 +61,15 @@ pub struct CentreArgs {
     /// A class with fewer true positives gets no model (its fitted centres stay).
     #[arg(long, default_value_t = 100)]
     pub min_samples: usize,
+    /// RPN proposals per frame while collecting: the tracking default, so
+    /// that the refiner learns from the detections `mot track
+    /// --detections model` produces.
+    #[arg(long, default_value_t = 100)]
+    pub detector_proposals: usize,
+    /// Keep the class rescorer while collecting (off, as for tracking; the
+    /// saved model keeps its rescorer either way).
+    #[arg(long)]
+    pub detector_rescorer: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -115,6 +124,16 @@ pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
     let dev = candle_core::Device::Cpu;
     let mut det = detector::Detector::load(&init, &dev)
         .with_context(|| format!("loading the detector {}", init.display()))?;
+    // Collect what tracking sees: its proposal count, no rescorer. The
+    // rescorer is put back before saving.
+    det.options.rpn_proposals = Some(crate::track::proposal_counts(
+        "--detector-proposals",
+        a.detector_proposals,
+    )?);
+    let rescorer = det.rescorer().cloned();
+    if !a.detector_rescorer {
+        det.set_rescorer(None);
+    }
     let dirs = dirs_of(&a.data, &a.splits)?;
     if dirs.is_empty() {
         anyhow::bail!("{:?}: the splits {:?} hold no scenes", a.data, a.splits);
@@ -188,6 +207,7 @@ pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
         .map(|c| c.name())
         .collect();
     det.set_centre_refiner(Some(refiner));
+    det.set_rescorer(rescorer);
     det.save(&a.out)
         .with_context(|| format!("saving the model into {}", a.out.display()))?;
     let json = serde_json::json!({
@@ -203,6 +223,8 @@ pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
         "learning_rate": a.learning_rate,
         "min_leaf": a.min_leaf,
         "min_samples": a.min_samples,
+        "detector_proposals": a.detector_proposals,
+        "detector_rescorer": a.detector_rescorer,
         "classes_without_model": uncovered,
         "collect_s": collect_s,
         "fit_s": fit_s,
