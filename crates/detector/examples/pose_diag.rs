@@ -154,8 +154,9 @@ fn main() -> anyhow::Result<()> {
                 let free = free.transformed_by(&camera.cam_to_world);
                 let cues = det.centre_refiner().and_then(|_| {
                     let image = (a.images.width, a.images.height);
-                    let out = pose::OutlierConfig::default();
-                    centre_cues(&corr_all, &upr, &camera, &out, d.score, d.bbox_2d, image).ok()
+                    let (_, _, kept) =
+                        pose::fit_with_fallback_kept(&nocs, &obs, &camera, &upright_cfg).ok()?;
+                    centre_cues(&corr_all, &kept, &upr, &camera, d.score, d.bbox_2d, image).ok()
                 });
                 let upr = upr.transformed_by(&camera.cam_to_world);
                 if let (Some(r), Some(c)) = (det.centre_refiner(), &cues) {

@@ -32,7 +32,7 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use motfront::{Camera, Class, Detection, Pose};
-use pose::{Correspondences, OutlierConfig, PoseConfig, PoseInput};
+use pose::{Correspondences, PoseConfig, PoseInput};
 
 use crate::data::OpenScene;
 use crate::gbdt::{Gbdt, GbdtConfig};
@@ -84,8 +84,10 @@ pub struct CentreCues {
 
 /// The refiner's cues for one detection, from the correspondences its pose
 /// was fitted on (`corr`, camera frame, as `pose::backproject` and
-/// `thinned` give them), that camera-frame pose, the camera, and the
-/// detection's score and box in an image of `image` (width, height) pixels.
+/// `thinned` give them), the indices of those that survived the
+/// statistical outlier removal (`kept`, as `pose::fit_with_fallback_kept`
+/// returns them), that camera-frame pose, the camera, and the detection's
+/// score and box in an image of `image` (width, height) pixels.
 ///
 /// Features: 0 score; 1–3 the fitted centre minus the origin; 4–5 the
 /// origin minus the camera centre (forward and up; left is 0 by
@@ -96,23 +98,29 @@ pub struct CentreCues {
 /// image size; 35–36 ln(1 + pairs kept by the outlier removal) and ln(1 +
 /// pairs). Vectors are in view-frame coordinates, lengths in metres.
 ///
-/// Errors: fewer than 2 pairs surviving the outlier removal, or a view ray
-/// with no horizontal part (a camera looking straight down on the object).
+/// Errors: fewer than 2 kept pairs, a kept index out of range, or a view
+/// ray with no horizontal part (a camera looking straight down on the
+/// object).
 pub fn centre_cues(
     corr: &Correspondences,
+    kept: &[usize],
     cam_pose: &Pose,
     camera: &Camera,
-    outliers: &OutlierConfig,
     score: f32,
     bbox: [f32; 4],
     image: (u32, u32),
 ) -> Result<CentreCues> {
-    let kept = pose::outlier::remove_outliers_paired(&corr.nocs, &corr.observed, outliers)?;
+    if let Some(&i) = kept.iter().find(|&&i| i >= corr.len()) {
+        return Err(Error::input(
+            "kept",
+            format!("pair {i} is not among the {} correspondences", corr.len()),
+        ));
+    }
     if kept.len() < 2 {
         return Err(Error::input(
             "correspondences",
             format!(
-                "{} of {} pairs survive the outlier removal; the centre refiner needs 2",
+                "{} of {} pairs kept; the centre refiner needs 2 kept pairs",
                 kept.len(),
                 corr.len()
             ),
@@ -121,7 +129,7 @@ pub fn centre_cues(
     let to_world = &camera.cam_to_world;
     let inv = 1.0 / kept.len() as f64;
     let (mut pbar, mut nbar) = (Vector3::zeros(), Vector3::zeros());
-    for &i in &kept {
+    for &i in kept {
         pbar += (to_world * corr.observed[i]).coords;
         nbar += corr.nocs[i].coords;
     }
@@ -455,7 +463,6 @@ pub fn collect(
 ) -> Result<Vec<CentreSample>> {
     let mut out = Vec::new();
     let mut frames = 0usize;
-    let outliers = cfg.pose.outliers.unwrap_or_default();
     'scenes: for dir in dirs {
         let scene = OpenScene::open(dir)?;
         for t in (0..scene.seq.num_frames).step_by(cfg.frame_stride.max(1)) {
@@ -489,9 +496,7 @@ pub fn collect(
                     .max_by(|x, y| x.1.total_cmp(&y.1).then(y.0.cmp(&x.0)));
                 let Some((j, _)) = best else { continue };
                 used[j] = true;
-                let Some(cues) =
-                    posed_cues(d, &a.images.depth, camera, &cfg.pose, &outliers, image)
-                else {
+                let Some(cues) = posed_cues(d, &a.images.depth, camera, &cfg.pose, image) else {
                     continue;
                 };
                 let truth = Point3::from(objects[j].pose().translation);
@@ -510,13 +515,13 @@ fn posed_cues(
     depth: &[f32],
     camera: Camera,
     cfg: &PoseConfig,
-    outliers: &OutlierConfig,
     image: (u32, u32),
 ) -> Option<CentreCues> {
     let inp = PoseInput::from_detection(d, depth, camera).ok()?;
     let corr = pose::backproject(&inp).ok()?.thinned(pose::FIT_PAIRS);
-    let (p, _) = pose::fit_with_fallback(&corr.nocs, &corr.observed, &camera, cfg).ok()?;
-    centre_cues(&corr, &p, &camera, outliers, d.score, d.bbox_2d, image).ok()
+    let (p, _, kept) =
+        pose::fit_with_fallback_kept(&corr.nocs, &corr.observed, &camera, cfg).ok()?;
+    centre_cues(&corr, &kept, &p, &camera, d.score, d.bbox_2d, image).ok()
 }
 
 /// Centre errors of a set of samples: the fitted centres' and, with a
@@ -626,11 +631,16 @@ mod tests {
         // A fitted pose 0.4 m behind the visible points, scale 2.
         let world_pose = Pose::new(Vector3::new(0.0, 3.0, 0.5), UnitQuaternion::identity(), 2.0);
         let cam_pose = world_pose.transformed_by(&camera.cam_to_world.inverse());
+        let kept = pose::outlier::remove_outliers_paired(
+            &corr.nocs,
+            &corr.observed,
+            &pose::OutlierConfig::default(),
+        )?;
         let cues = centre_cues(
             &corr,
+            &kept,
             &cam_pose,
             &camera,
-            &OutlierConfig::default(),
             0.9,
             [32.0, 24.0, 160.0, 120.0],
             (320, 240),
@@ -673,18 +683,14 @@ mod tests {
             nocs: corr.nocs[..1].to_vec(),
             observed: corr.observed[..1].to_vec(),
         };
-        let e = centre_cues(
-            &one,
-            &pose,
-            &camera,
-            &OutlierConfig::default(),
-            1.0,
-            [0.0; 4],
-            (1, 1),
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("survive the outlier removal"), "{e}");
+        let e = centre_cues(&one, &[0], &pose, &camera, 1.0, [0.0; 4], (1, 1))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("kept pairs"), "{e}");
+        let e = centre_cues(&corr, &[0, 400], &pose, &camera, 1.0, [0.0; 4], (1, 1))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pair 400"), "{e}");
         // Straight down onto the points: no horizontal view direction.
         let down = Camera {
             cam_to_world: Isometry3::translation(0.0, 2.4, 10.0),
@@ -697,17 +703,10 @@ mod tests {
                 .cam_to_world
                 .inverse_transform_point(&Point3::new(0.0, 2.4, w.z));
         }
-        let e = centre_cues(
-            &above,
-            &pose,
-            &down,
-            &OutlierConfig::default(),
-            1.0,
-            [0.0; 4],
-            (1, 1),
-        )
-        .unwrap_err()
-        .to_string();
+        let all: Vec<usize> = (0..above.len()).collect();
+        let e = centre_cues(&above, &all, &pose, &down, 1.0, [0.0; 4], (1, 1))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("vertical"), "{e}");
     }
 

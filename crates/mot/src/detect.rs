@@ -13,7 +13,8 @@
 //! With `PoseConfig::upright` (the CLI's default, `--pose-rotation
 //! upright`) every fit keeps NOCS +Y along the world's +Z
 //! (`pose::fit_correspondences_upright`). The fit and its fallback are
-//! `pose::fit_with_fallback`.
+//! `pose::fit_with_fallback_kept`, which also returns the pairs the
+//! outlier removal kept (it runs once per detection).
 //! Detections whose pose cannot be solved at all (too few valid depth
 //! pixels under the mask, a degenerate point set) are dropped and counted.
 //! When the detector's model has a centre refiner (`detector::centre`,
@@ -81,7 +82,6 @@ pub fn detect_scene(
     };
     let frames: Vec<usize> = (0..seq.frames.len()).collect();
     let refiner = det.centre_refiner();
-    let outliers = pose_cfg.outliers.unwrap_or_default();
     let image = (seq.intrinsics.width, seq.intrinsics.height);
     for chunk in frames.chunks(BATCH) {
         // Read the chunk's images in parallel.
@@ -118,8 +118,8 @@ pub fn detect_scene(
                 .map(|mut d| {
                     let inp = PoseInput::from_detection(&d, depth, camera).ok()?;
                     let corr = pose::backproject(&inp).ok()?.thinned(pose::FIT_PAIRS);
-                    let (cam_pose, fallback) =
-                        pose::fit_with_fallback(&corr.nocs, &corr.observed, &camera, pose_cfg)
+                    let (cam_pose, fallback, kept) =
+                        pose::fit_with_fallback_kept(&corr.nocs, &corr.observed, &camera, pose_cfg)
                             .ok()?;
                     let mut world = cam_pose.transformed_by(&camera.cam_to_world);
                     // The refiner was fitted on upright fits in a Z-up world.
@@ -127,7 +127,7 @@ pub fn detect_scene(
                         .filter(|_| pose_cfg.upright)
                         .and_then(|r| {
                             let cues = detector::centre::centre_cues(
-                                &corr, &cam_pose, &camera, &outliers, d.score, d.bbox_2d, image,
+                                &corr, &kept, &cam_pose, &camera, d.score, d.bbox_2d, image,
                             )
                             .ok()?;
                             r.centre(d.class, &cues)

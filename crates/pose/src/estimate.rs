@@ -380,14 +380,40 @@ pub fn fit_with_fallback(
     camera: &Camera,
     cfg: &PoseConfig,
 ) -> Result<(Pose, bool)> {
-    match fit_for_camera(nocs, observed, camera, cfg) {
-        Ok((p, _, _)) => Ok((p, false)),
+    fit_with_fallback_kept(nocs, observed, camera, cfg).map(|(p, fell_back, _)| (p, fell_back))
+}
+
+/// [`fit_with_fallback`], also returning the indices of the pairs that
+/// survive the statistical outlier removal (all of them without
+/// [`PoseConfig::outliers`]). The removal runs once, for the RANSAC fit
+/// and its fallback alike; the pose is the one [`fit_with_fallback`]
+/// gives (tested equal).
+pub fn fit_with_fallback_kept(
+    nocs: &[Point3<f64>],
+    observed: &[Point3<f64>],
+    camera: &Camera,
+    cfg: &PoseConfig,
+) -> Result<(Pose, bool, Vec<usize>)> {
+    check_pairs(nocs, observed)?;
+    let kept: Vec<usize> = match &cfg.outliers {
+        Some(o) => remove_outliers_paired(nocs, observed, o)?,
+        None => (0..nocs.len()).collect(),
+    };
+    let sub_n: Vec<_> = kept.iter().map(|&i| nocs[i]).collect();
+    let sub_o: Vec<_> = kept.iter().map(|&i| observed[i]).collect();
+    let once = PoseConfig {
+        outliers: None,
+        ..cfg.clone()
+    };
+    match fit_for_camera(&sub_n, &sub_o, camera, &once) {
+        Ok((p, _, _)) => Ok((p, false, kept)),
         Err(Error::NoPose { .. }) => {
             let loose = PoseConfig {
                 ransac: None,
-                ..cfg.clone()
+                ..once
             };
-            fit_for_camera(nocs, observed, camera, &loose).map(|(p, _, _)| (p, true))
+            let (p, _, _) = fit_for_camera(&sub_n, &sub_o, camera, &loose)?;
+            Ok((p, true, kept))
         }
         Err(e) => Err(e),
     }

@@ -47,8 +47,8 @@ pub mod outlier;
 pub use error::{Error, Result};
 pub use estimate::{
     backproject, estimate, fit_correspondences, fit_correspondences_upright, fit_for_camera,
-    fit_with_fallback, instance_mask, Correspondences, NocsSource, PoseConfig, PoseEstimate,
-    PoseInput, FIT_PAIRS,
+    fit_with_fallback, fit_with_fallback_kept, instance_mask, Correspondences, NocsSource,
+    PoseConfig, PoseEstimate, PoseInput, FIT_PAIRS,
 };
 pub use outlier::OutlierConfig;
 pub use ransac::{ransac, ransac_upright, robust_spread, RansacConfig, RansacResult};

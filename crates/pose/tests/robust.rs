@@ -3,8 +3,8 @@
 use motfront::Pose;
 use nalgebra::{Point3, Vector3};
 use pose::{
-    fit_correspondences, fit_for_camera, fit_with_fallback, umeyama, Error, PoseConfig,
-    RansacConfig,
+    fit_correspondences, fit_for_camera, fit_with_fallback, fit_with_fallback_kept, umeyama, Error,
+    PoseConfig, RansacConfig,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -123,6 +123,27 @@ fn below_a_tenth_of_inliers_there_is_no_pose() {
     assert!(fit_correspondences(&nocs, &obs, &cfg).is_ok());
 }
 
+/// The fallback as two whole pipeline calls, each with its own outlier
+/// removal (what `fit_with_fallback` did before it removed outliers once).
+fn fit_with_fallback_reference(
+    nocs: &[nalgebra::Point3<f64>],
+    obs: &[nalgebra::Point3<f64>],
+    camera: &motfront::Camera,
+    cfg: &PoseConfig,
+) -> pose::Result<(motfront::Pose, bool)> {
+    match fit_for_camera(nocs, obs, camera, cfg) {
+        Ok((p, _, _)) => Ok((p, false)),
+        Err(Error::NoPose { .. }) => {
+            let loose = PoseConfig {
+                ransac: None,
+                ..cfg.clone()
+            };
+            fit_for_camera(nocs, obs, camera, &loose).map(|(p, _, _)| (p, true))
+        }
+        Err(e) => Err(e),
+    }
+}
+
 #[test]
 fn the_fallback_fits_what_ransac_rejects() -> anyhow::Result<()> {
     let camera = motfront::Camera {
@@ -155,6 +176,34 @@ fn the_fallback_fits_what_ransac_rejects() -> anyhow::Result<()> {
     };
     assert!(fell_back);
     assert_eq!(p, fit_correspondences(&nocs, &shuffled, &loose)?.0);
+    // The kept variant: the same poses, and the outlier removal's pairs.
+    for (o, fb) in [(&obs, false), (&shuffled, true)] {
+        let (p, fell_back, kept) = fit_with_fallback_kept(&nocs, o, &camera, &cfg)?;
+        assert_eq!(
+            (p, fell_back),
+            fit_with_fallback_reference(&nocs, o, &camera, &cfg)?
+        );
+        assert_eq!(fell_back, fb);
+        let want =
+            pose::outlier::remove_outliers_paired(&nocs, o, &pose::OutlierConfig::default())?;
+        assert_eq!(kept, want);
+    }
+    // Upright, with a tilted camera: the same equality.
+    let tilted = motfront::Camera {
+        cam_to_world: nalgebra::Isometry3::rotation(nalgebra::Vector3::new(0.3, -0.2, 0.1)),
+        ..camera
+    };
+    let up = PoseConfig {
+        upright: true,
+        ..PoseConfig::default()
+    };
+    for o in [&obs, &shuffled] {
+        let (p, fell_back, _) = fit_with_fallback_kept(&nocs, o, &tilted, &up)?;
+        assert_eq!(
+            (p, fell_back),
+            fit_with_fallback_reference(&nocs, o, &tilted, &up)?
+        );
+    }
     // Other errors pass through.
     assert!(matches!(
         fit_with_fallback(&nocs[..2], &obs[..2], &camera, &cfg),
