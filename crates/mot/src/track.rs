@@ -64,6 +64,12 @@ pub struct DetectionArgs {
     pub settings: SourceSettings,
 }
 
+/// The detector score threshold for tracking (`--detector-threshold`):
+/// chosen on the val split of the tracker's training data for MOTA,
+/// where the paper's ν = 0.35 keeps mostly false positives
+/// (docs/results.md).
+pub const TRACKING_SCORE_THRESHOLD: f32 = 0.65;
+
 /// Settings of the two detection sources, shared by `mot track`, `mot
 /// train tracker` and `mot demo`.
 #[derive(Debug, Clone, clap::Args)]
@@ -78,10 +84,13 @@ pub struct SourceSettings {
     /// models/default/detector, or $MOT_DETECTOR_MODEL].
     #[arg(long)]
     pub detector_model: Option<PathBuf>,
-    /// Detector score threshold ν for `--detections model` [default: the
-    /// model's, 0.35].
-    #[arg(long)]
-    pub detector_threshold: Option<f32>,
+    /// Detector score threshold for `--detections model`. The default,
+    /// 0.65, is the tracking operating point chosen on validation scenes
+    /// for MOTA (docs/results.md); the detector's own ν (its
+    /// `config.json`, the paper's 0.35, what `mot eval-detector` scores)
+    /// keeps more detections, most of them false positives to tracking.
+    #[arg(long, default_value_t = TRACKING_SCORE_THRESHOLD)]
+    pub detector_threshold: f32,
     /// With `--detections model`, also suppress detections of different
     /// classes that overlap a higher-scoring one above this box IoU
     /// (1: per-class NMS only, as Mask R-CNN).
@@ -155,12 +164,11 @@ impl DetectionArgs {
             self.settings.detector_model.as_deref(),
             &candle_core::Device::Cpu,
         )?;
-        if let Some(t) = self.settings.detector_threshold {
-            if !(0.0..=1.0).contains(&t) {
-                bail!("--detector-threshold {t}: expected a score in [0, 1]");
-            }
-            det.options.score_threshold = t;
+        let t = self.settings.detector_threshold;
+        if !(0.0..=1.0).contains(&t) {
+            bail!("--detector-threshold {t}: expected a score in [0, 1]");
         }
+        det.options.score_threshold = t;
         let c = self.settings.detector_cross_class_nms;
         if !(c > 0.0 && c <= 1.0) {
             bail!("--detector-cross-class-nms {c}: expected a box IoU in (0, 1]");
@@ -562,6 +570,27 @@ mod tests {
                 .is_some_and(|e| e.contains("--detector-proposals")),
             "{err:?}"
         );
+        // Tracking's score threshold, not the model's ν = 0.35, unless
+        // told otherwise; the centre refiner can be switched off.
+        assert_eq!(det.options.score_threshold, 0.35);
+        assert_eq!(plain.options.score_threshold, TRACKING_SCORE_THRESHOLD);
+        let paper = Wrap::try_parse_from(base.iter().chain(&["--detector-threshold", "0.35"]))?
+            .det
+            .detector()?;
+        assert_eq!(paper.options.score_threshold, 0.35);
+        let shipped = detector::default_model_dir().context("the shipped detector")?;
+        let r = detector::CentreRefiner::load(&shipped.join(detector::CENTRE_FILE))?;
+        det.set_centre_refiner(Some(r));
+        det.save(dir.path())?;
+        assert!(Wrap::try_parse_from(base)?
+            .det
+            .detector()?
+            .centre_refiner()
+            .is_some());
+        let off = Wrap::try_parse_from(base.iter().chain(&["--no-centre-refiner"]))?
+            .det
+            .detector()?;
+        assert!(off.centre_refiner().is_none());
         Ok(())
     }
 
