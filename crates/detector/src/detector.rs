@@ -316,31 +316,19 @@ impl Detector {
             }
             None => {}
         }
-        let r = dir.join(RESCORER_FILE);
-        match &self.rescorer {
-            Some(x) => x.save(&r)?,
-            None if r.is_file() => {
-                std::fs::remove_file(&r).map_err(|source| Error::Io { path: r, source })?
-            }
-            None => {}
-        }
-        let c = dir.join(CENTRE_FILE);
-        match &self.centre {
-            Some(x) => x.save(&c)?,
-            None if c.is_file() => {
-                std::fs::remove_file(&c).map_err(|source| Error::Io { path: c, source })?
-            }
-            None => {}
-        }
+        save_or_remove(
+            self.rescorer.as_ref(),
+            &dir.join(RESCORER_FILE),
+            ClassRescorer::save,
+        )?;
+        save_or_remove(
+            self.centre.as_ref(),
+            &dir.join(CENTRE_FILE),
+            CentreRefiner::save,
+        )?;
         // A JSON rescorer of an older folder would be stale now (or, with
         // no rescorer, resurrected on load): it goes.
-        let legacy = dir.join(LEGACY_RESCORER_FILE);
-        if legacy.is_file() {
-            std::fs::remove_file(&legacy).map_err(|source| Error::Io {
-                path: legacy,
-                source,
-            })?;
-        }
+        save_or_remove(None, &dir.join(LEGACY_RESCORER_FILE), ClassRescorer::save)?;
         motfront::io::write_atomic(&dir.join(CONFIG_FILE), &json)?;
         save_varmap_atomic(&self.varmap, &dir.join(WEIGHTS_FILE))
     }
@@ -710,6 +698,23 @@ pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
         // From outside the pool, `scope` queues its body on a worker and
         // blocks until it is done.
         rayon::scope(|_| f())
+    }
+}
+
+/// Writes `item` to `path` with `save`, or, when there is none, removes a
+/// file already at `path` (a stale one would be loaded with the model).
+fn save_or_remove<T>(
+    item: Option<&T>,
+    path: &Path,
+    save: impl Fn(&T, &Path) -> Result<()>,
+) -> Result<()> {
+    match item {
+        Some(x) => save(x, path),
+        None if path.is_file() => std::fs::remove_file(path).map_err(|source| Error::Io {
+            path: path.into(),
+            source,
+        }),
+        None => Ok(()),
     }
 }
 

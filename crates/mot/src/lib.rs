@@ -19,6 +19,9 @@ mod train_detector;
 mod train_rescorer;
 mod train_voxel;
 
+#[cfg(test)]
+mod testutil;
+
 /// 3D multi-object tracking of indoor RGB-D sequences.
 #[derive(Debug, Parser)]
 #[command(name = "mot", version, about)]

@@ -253,14 +253,9 @@ mod tests {
 
     #[test]
     fn bad_settings_and_no_true_positives_are_errors() -> anyhow::Result<()> {
-        let data = tempfile::tempdir()?;
-        motfront::fixture::write_tiny_dataset(data.path(), 3, 2)?;
-        let init = tempfile::tempdir()?;
-        detector::Detector::new(detector::Config::tiny(), 0, &candle_core::Device::Cpu)?
-            .save(init.path())?;
-        let out = tempfile::tempdir()?;
-        let path = |p: &tempfile::TempDir| p.path().to_str().unwrap_or_default().to_string();
-        let (d, i, o) = (path(&data), path(&init), path(&out));
+        let t = crate::testutil::TinySetup::new(3)?;
+        let arg = crate::testutil::arg;
+        let (d, i, o) = (arg(&t.data), arg(&t.init), arg(&t.out));
         let run = |extra: &[&str]| {
             let mut args = vec![
                 "mot",
@@ -283,7 +278,7 @@ mod tests {
         // model is written.
         let e = format!("{:#}", run(&["--splits", "train,val,test"]).unwrap_err());
         assert!(e.contains("no true positive"), "{e}");
-        assert!(!out.path().join(detector::CENTRE_FILE).exists());
+        assert!(!t.out.path().join(detector::CENTRE_FILE).exists());
         Ok(())
     }
 }

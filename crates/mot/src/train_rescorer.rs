@@ -219,24 +219,20 @@ mod tests {
 
     #[test]
     fn fits_a_rescorer_for_a_tiny_detector() -> anyhow::Result<()> {
-        let data = tempfile::tempdir()?;
-        motfront::fixture::write_tiny_dataset(data.path(), 5, 2)?;
-        let init = tempfile::tempdir()?;
-        detector::Detector::new(detector::Config::tiny(), 0, &candle_core::Device::Cpu)?
-            .save(init.path())?;
-        let out = tempfile::tempdir()?;
-        let path = |p: &tempfile::TempDir| p.path().to_str().unwrap_or_default().to_string();
-        let cache = format!("{}/rois.safetensors", path(&out));
+        let t = crate::testutil::TinySetup::new(5)?;
+        let (data, init, out) = (&t.data, &t.init, &t.out);
+        let path = crate::testutil::arg;
+        let cache = format!("{}/rois.safetensors", path(out));
         let args = [
             "mot",
             "train",
             "rescorer",
             "--data",
-            &path(&data),
+            &path(data),
             "--init",
-            &path(&init),
+            &path(init),
             "--out",
-            &path(&out),
+            &path(out),
             "--epochs",
             "2",
             "--frame-stride",

@@ -203,23 +203,19 @@ mod tests {
 
     #[test]
     fn retrains_the_voxel_head_of_a_tiny_detector() -> anyhow::Result<()> {
-        let data = tempfile::tempdir()?;
-        motfront::fixture::write_tiny_dataset(data.path(), 2, 2)?;
-        let init = tempfile::tempdir()?;
-        detector::Detector::new(detector::Config::tiny(), 0, &candle_core::Device::Cpu)?
-            .save(init.path())?;
-        let out = tempfile::tempdir()?;
-        let path = |p: &tempfile::TempDir| p.path().to_str().unwrap_or_default().to_string();
+        let t = crate::testutil::TinySetup::new(2)?;
+        let (data, init, out) = (&t.data, &t.init, &t.out);
+        let path = crate::testutil::arg;
         let args = [
             "mot",
             "train",
             "voxel-head",
             "--data",
-            &path(&data),
+            &path(data),
             "--init",
-            &path(&init),
+            &path(init),
             "--out",
-            &path(&out),
+            &path(out),
             "--epochs",
             "1",
             "--fc",
