@@ -144,19 +144,19 @@ fn main() -> anyhow::Result<()> {
                 let Ok(corr) = pose::backproject(&inp) else {
                     continue;
                 };
-                let corr_all = corr.thinned(pose::FIT_PAIRS);
-                let (nocs, obs) = (corr_all.nocs.clone(), corr_all.observed.clone());
-                // As `mot track --detections model` fits them.
-                let run = |cfg: &PoseConfig| pose::fit_with_fallback(&nocs, &obs, &camera, cfg);
-                let (Ok((free, _)), Ok((upr, _))) = (run(&free_cfg), run(&upright_cfg)) else {
+                let corr = corr.thinned(pose::FIT_PAIRS);
+                let (nocs, obs) = (&corr.nocs, &corr.observed);
+                // As `mot track --detections model` fits them; `kept`: the
+                // pairs the outlier filter keeps (the same for both fits).
+                let run = |cfg: &PoseConfig| pose::fit_with_fallback_kept(nocs, obs, &camera, cfg);
+                let (Ok((free, _, _)), Ok((upr, _, kept))) = (run(&free_cfg), run(&upright_cfg))
+                else {
                     continue;
                 };
                 let free = free.transformed_by(&camera.cam_to_world);
                 let cues = det.centre_refiner().and_then(|_| {
                     let image = (a.images.width, a.images.height);
-                    let (_, _, kept) =
-                        pose::fit_with_fallback_kept(&nocs, &obs, &camera, &upright_cfg).ok()?;
-                    centre_cues(&corr_all, &kept, &upr, &camera, d.score, d.bbox_2d, image).ok()
+                    centre_cues(&corr, &kept, &upr, &camera, d.score, d.bbox_2d, image).ok()
                 });
                 let upr = upr.transformed_by(&camera.cam_to_world);
                 if let (Some(r), Some(c)) = (det.centre_refiner(), &cues) {
@@ -171,11 +171,6 @@ fn main() -> anyhow::Result<()> {
                 pipe.push(&free, &gt, s, &cam_c);
                 upright.push(&upr, &gt, s, &cam_c);
                 // The centroid of the pairs the outlier filter keeps.
-                let kept = pose::outlier::remove_outliers_paired(
-                    &nocs,
-                    &obs,
-                    &pose::OutlierConfig::default(),
-                )?;
                 let wn: Vec<_> = kept.iter().map(|&i| nocs[i].coords).collect();
                 let wp: Vec<_> = kept
                     .iter()

@@ -128,9 +128,14 @@ pub fn centre_cues(
     }
     let to_world = &camera.cam_to_world;
     let inv = 1.0 / kept.len() as f64;
+    // The kept points in the world, transformed once.
+    let points: Vec<Vector3<f64>> = kept
+        .iter()
+        .map(|&i| (to_world * corr.observed[i]).coords)
+        .collect();
     let (mut pbar, mut nbar) = (Vector3::zeros(), Vector3::zeros());
-    for &i in kept {
-        pbar += (to_world * corr.observed[i]).coords;
+    for (p, &i) in points.iter().zip(kept) {
+        pbar += p;
         nbar += corr.nocs[i].coords;
     }
     pbar *= inv;
@@ -168,13 +173,11 @@ pub fn centre_cues(
     put(10, &frame.coords(&(world.rotation * nbar)));
     put(13, &frame.coords(&(world.rotation * Vector3::x())));
     put(16, &frame.coords(&(world.rotation * Vector3::z())));
+    let rel: Vec<[f64; 3]> = points.iter().map(|p| frame.coords(&(p - pbar))).collect();
     let mut along = Vec::with_capacity(kept.len());
     for axis in 0..3 {
         along.clear();
-        along.extend(kept.iter().map(|&i| {
-            let p = (to_world * corr.observed[i]).coords - pbar;
-            frame.coords(&p)[axis]
-        }));
+        along.extend(rel.iter().map(|c| c[axis]));
         along.sort_by(f64::total_cmp);
         let q = |x: f64| along[((along.len() - 1) as f64 * x).round() as usize];
         put(19 + 4 * axis, &[q(0.05), q(0.25), q(0.75), q(0.95)]);

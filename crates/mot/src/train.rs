@@ -112,6 +112,30 @@ impl TrackerArgs {
     }
 }
 
+/// The model folder a detector stage starts from: `--init`, or the
+/// shipped detector.
+pub(crate) fn init_model_dir(init: Option<&std::path::Path>) -> anyhow::Result<PathBuf> {
+    match init {
+        Some(p) => Ok(p.to_path_buf()),
+        None => detector::default_model_dir()
+            .context("no --init given and the shipped detector model was not found"),
+    }
+}
+
+/// The scene folders of `splits` in each dataset root, root by root.
+pub(crate) fn split_dirs_of(roots: &[PathBuf], splits: &[String]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut dirs = Vec::new();
+    for root in roots {
+        for s in splits {
+            dirs.extend(
+                detector::data::split_dirs(root, s)
+                    .with_context(|| format!("{}: split {s:?}", root.display()))?,
+            );
+        }
+    }
+    Ok(dirs)
+}
+
 /// Runs `mot train`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     match &a.what {

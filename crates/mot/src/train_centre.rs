@@ -9,7 +9,6 @@ use std::time::Instant;
 
 use anyhow::Context;
 use detector::centre::{collect, report, CentreFitConfig, CentreReport, CollectConfig};
-use detector::data::split_dirs;
 use detector::{CentreRefiner, GbdtConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -75,18 +74,6 @@ pub struct CentreArgs {
     pub quiet: bool,
 }
 
-fn dirs_of(roots: &[PathBuf], splits: &[String]) -> anyhow::Result<Vec<PathBuf>> {
-    let mut dirs = Vec::new();
-    for root in roots {
-        for s in splits {
-            dirs.extend(
-                split_dirs(root, s).with_context(|| format!("{}: split {s:?}", root.display()))?,
-            );
-        }
-    }
-    Ok(dirs)
-}
-
 fn summary(r: &CentreReport) -> String {
     format!(
         "{} true positives: fitted centres median {:.3} m, {:.1} % within 0.4 m, {:.1} % within 0.2 m; \
@@ -103,11 +90,7 @@ fn summary(r: &CentreReport) -> String {
 
 /// Runs `mot train centre-refiner`.
 pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
-    let init = match &a.init {
-        Some(p) => p.clone(),
-        None => detector::default_model_dir()
-            .context("no --init given and the shipped detector model was not found")?,
-    };
+    let init = crate::train::init_model_dir(a.init.as_deref())?;
     let cfg = CentreFitConfig {
         gbdt: GbdtConfig {
             trees: a.trees,
@@ -134,11 +117,11 @@ pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
     if !a.detector_rescorer {
         det.set_rescorer(None);
     }
-    let dirs = dirs_of(&a.data, &a.splits)?;
+    let dirs = crate::train::split_dirs_of(&a.data, &a.splits)?;
     if dirs.is_empty() {
         anyhow::bail!("{:?}: the splits {:?} hold no scenes", a.data, a.splits);
     }
-    let val_dirs = dirs_of(&a.data, std::slice::from_ref(&a.val_split))?;
+    let val_dirs = crate::train::split_dirs_of(&a.data, std::slice::from_ref(&a.val_split))?;
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {

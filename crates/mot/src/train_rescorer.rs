@@ -7,7 +7,6 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use detector::data::split_dirs;
 use detector::rescore::{collect, collection_key, train, RescoreTrainConfig, Samples};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -80,22 +79,11 @@ pub struct RescorerArgs {
 
 /// Runs `mot train rescorer`.
 pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
-    let init = match &a.init {
-        Some(p) => p.clone(),
-        None => detector::default_model_dir()
-            .context("no --init given and the shipped detector model was not found")?,
-    };
+    let init = crate::train::init_model_dir(a.init.as_deref())?;
     let dev = candle_core::Device::Cpu;
     let mut det = detector::Detector::load(&init, &dev)
         .with_context(|| format!("loading the detector {}", init.display()))?;
-    let mut dirs = Vec::new();
-    for root in &a.data {
-        for s in &a.splits {
-            dirs.extend(
-                split_dirs(root, s).with_context(|| format!("{}: split {s:?}", root.display()))?,
-            );
-        }
-    }
+    let mut dirs = crate::train::split_dirs_of(&a.data, &a.splits)?;
     if let Some(n) = a.max_scenes {
         dirs.truncate(n);
     }

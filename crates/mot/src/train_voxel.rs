@@ -90,11 +90,7 @@ pub struct VoxelHeadArgs {
 
 /// Runs `mot train voxel-head`.
 pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
-    let init = match &a.init {
-        Some(p) => p.clone(),
-        None => detector::default_model_dir()
-            .context("no --init given and the shipped detector model was not found")?,
-    };
+    let init = crate::train::init_model_dir(a.init.as_deref())?;
     let [c1, c2] = a.channels[..] else {
         anyhow::bail!("--channels takes two values, e.g. 32,16");
     };
