@@ -34,6 +34,12 @@
 //!   velocity is left exactly as it is, and independent per-frame errors
 //!   of the detector's centres average out. Rotation, scale, ids and
 //!   scores are unchanged.
+//! - **Pruning** ([`prune_tracks`], off by default: `min_len` 1). A track
+//!   with fewer than `min_len` detections (after re-identification; filled
+//!   rows do not count) is dropped whole, as SORT's `min_hits` drops
+//!   tentative tracks. A detector's spurious detections rarely persist, so
+//!   they form short tracks; `mot` turns it on for model detections
+//!   (docs/results.md).
 
 use std::collections::HashMap;
 
@@ -158,6 +164,21 @@ impl SmoothConfig {
     }
 }
 
+/// Track pruning settings ([`prune_tracks`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PruneConfig {
+    /// Tracks with fewer detections than this are dropped (1: none is;
+    /// 0 means the same).
+    pub min_len: usize,
+}
+
+impl Default for PruneConfig {
+    fn default() -> Self {
+        Self { min_len: 1 }
+    }
+}
+
 /// Post-association settings of a tracker.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -168,6 +189,8 @@ pub struct PostConfig {
     pub fill: FillConfig,
     /// Smoothing of each track's centres.
     pub smooth: SmoothConfig,
+    /// Dropping short tracks.
+    pub prune: PruneConfig,
 }
 
 /// What a tracker observed besides its detections: each frame's camera and
@@ -404,6 +427,30 @@ pub fn build_tracks(
     }
     out.sort_by_key(|r| (r.frame, r.track_id));
     out
+}
+
+/// Drops from `rows` every track with fewer than `cfg.min_len` detections
+/// in `frames` under `ids` (`ids[t][i]` for `frames[t][i]`; detections
+/// without a pose count for nothing, as [`build_tracks`] skips them).
+/// Filled rows go with their track and do not count. Order is kept.
+pub fn prune_tracks(
+    rows: &mut Vec<Track>,
+    frames: &[Vec<Detection>],
+    ids: &[Vec<u64>],
+    cfg: &PruneConfig,
+) {
+    if cfg.min_len <= 1 || rows.is_empty() {
+        return;
+    }
+    let mut count: HashMap<u64, usize> = HashMap::new();
+    for (dets, ids) in frames.iter().zip(ids) {
+        for (d, &id) in dets.iter().zip(ids) {
+            if d.pose.is_some() {
+                *count.entry(id).or_default() += 1;
+            }
+        }
+    }
+    rows.retain(|r| count.get(&r.track_id).copied().unwrap_or(0) >= cfg.min_len);
 }
 
 /// Smooths the centres of every track in `rows` (one sequence's tracks,
@@ -722,5 +769,66 @@ mod tests {
         assert!(SmoothConfig::with_sigma(0.0).validate("x").is_err());
         assert!(SmoothConfig::with_sigma(f64::NAN).validate("x").is_err());
         assert!(SmoothConfig::with_sigma(2.0).validate("x").is_ok());
+    }
+
+    #[test]
+    fn pruning_drops_short_tracks_whole_and_counts_detections_only() {
+        // Track 1: 5 detections (frames 0–4). Track 2: detections in
+        // frames 0 and 4 with the gap filled (3 filled rows, not counted).
+        // Track 3: 3 detections, one of them without a pose.
+        let mut frames = Vec::new();
+        let mut ids = Vec::new();
+        for t in 0..5 {
+            let mut f = vec![det(t, Class::Chair, 0.0, 0.0)];
+            let mut i = vec![1];
+            if t == 0 || t == 4 {
+                f.push(det(t, Class::Table, 2.0, 0.0));
+                i.push(2);
+            }
+            if t < 3 {
+                let mut d = det(t, Class::Sofa, 4.0, 0.0);
+                if t == 1 {
+                    d.pose = None;
+                }
+                f.push(d);
+                i.push(3);
+            }
+            frames.push(f);
+            ids.push(i);
+        }
+        let mut rows = build_tracks("x", &frames, &ids, None, &FillConfig::off());
+        // Stand-ins for the filled rows of track 2.
+        for t in 1..4 {
+            let mut r = rows[0].clone();
+            r.frame = t;
+            r.track_id = 2;
+            rows.push(r);
+        }
+        let before = rows.clone();
+        let kept = |rows: &[Track]| {
+            let mut v: Vec<u64> = rows.iter().map(|r| r.track_id).collect();
+            v.dedup();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        for (min_len, want) in [
+            (0, vec![1, 2, 3]),
+            (1, vec![1, 2, 3]),
+            (2, vec![1, 2, 3]),
+            (3, vec![1]),
+            (5, vec![1]),
+            (6, vec![]),
+        ] {
+            let mut r = before.clone();
+            prune_tracks(&mut r, &frames, &ids, &PruneConfig { min_len });
+            assert_eq!(kept(&r), want, "min_len {min_len}");
+            // Whole tracks go; the rest keep their rows and their order.
+            let expect: Vec<&Track> = before
+                .iter()
+                .filter(|x| want.contains(&x.track_id))
+                .collect();
+            assert_eq!(r.iter().collect::<Vec<_>>(), expect, "min_len {min_len}");
+        }
     }
 }

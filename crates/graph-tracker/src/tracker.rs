@@ -16,7 +16,9 @@ use crate::assemble::{assemble, AssemblyConfig};
 use crate::baselines::{track_f2f, track_kalman, track_l2, F2fConfig, KalmanConfig, L2Config};
 use crate::graph::{combine_probabilities, BatchGraph, GraphConfig, Nodes};
 use crate::model::{voxel_tensor, GraphTensors, ModelConfig, TrackerNet};
-use crate::post::{build_tracks, reidentify, smooth_tracks, FillConfig, PostConfig, SceneViews};
+use crate::post::{
+    build_tracks, prune_tracks, reidentify, smooth_tracks, FillConfig, PostConfig, SceneViews,
+};
 use crate::{Error, Result};
 
 /// Which tracker.
@@ -404,6 +406,7 @@ impl Tracker {
 
     /// The tracker's output for a sequence: one [`Track`] per detection,
     /// plus the filled gaps when `post.fill` is on and `views` are given,
+    /// without the tracks shorter than `post.prune.min_len` detections,
     /// with centres smoothed when `post.smooth` is on (see
     /// [`crate::post`]). Rows are ordered by frame, then track id.
     pub fn track_with(
@@ -416,6 +419,7 @@ impl Tracker {
         post.smooth.validate("post-association settings")?;
         let ids = self.associate_with(name, frames, post)?;
         let mut rows = build_tracks(name, frames, &ids, views, &post.fill);
+        prune_tracks(&mut rows, frames, &ids, &post.prune);
         smooth_tracks(&mut rows, &post.smooth);
         Ok(rows)
     }

@@ -49,6 +49,11 @@ pub struct Args {
     /// Which detections to track: both tables, or one.
     #[arg(long, value_enum, default_value = "both")]
     pub detections: DemoDetections,
+    /// Drop every track with fewer than N detections, in every row of
+    /// both tables (default: 5 for model detections, 1 for oracle ones;
+    /// `mot track --min-track-len`).
+    #[arg(long, value_name = "N")]
+    pub min_track_len: Option<usize>,
     /// The sources' settings.
     #[command(flatten)]
     pub settings: SourceSettings,
@@ -122,7 +127,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             detections,
             settings: a.settings.clone(),
         };
-        table(&root, &dirs, &scenes, &gt, &det)?;
+        table(&root, &dirs, &scenes, &gt, &det, a.min_track_len)?;
     }
     println!(
         "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; generation {:.1} s, total {:.1} s)",
@@ -141,6 +146,7 @@ fn table(
     scenes: &[graph_tracker::source::SceneData],
     gt: &[metrics::TrackRecord],
     det: &DetectionArgs,
+    min_track_len: Option<usize>,
 ) -> anyhow::Result<()> {
     // Model detections are computed once for all the trackers.
     let source =
@@ -224,11 +230,17 @@ fn table(
             }
         ),
     };
+    let min_len = crate::track::min_track_len(min_track_len, det.detections);
     println!(
-        "\nmot demo: {} scenes in {}, {what}, graph model {}",
+        "\nmot demo: {} scenes in {}, {what}, graph model {}{}",
         scenes.len(),
         root.display(),
-        crate::track::model_dir(None, false, false, det.detections)?.display()
+        crate::track::model_dir(None, false, false, det.detections)?.display(),
+        if min_len > 1 {
+            format!(", tracks of {min_len}+ detections")
+        } else {
+            String::new()
+        }
     );
     println!("{}  {:>6}", table_header(), "secs");
     for (name, kind, ng, np, fill, smooth) in rows {
@@ -256,6 +268,7 @@ fn table(
         if let Some(s) = smooth {
             post.smooth = s.clone();
         }
+        post.prune.min_len = min_len;
         let t_row = std::time::Instant::now();
         let tracks = track_scenes(tracker, scenes, &source, det.settings.oracle_seed, &post)?;
         let pred: Vec<metrics::TrackRecord> = tracks

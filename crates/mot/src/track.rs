@@ -70,6 +70,24 @@ pub struct DetectionArgs {
 /// (docs/results.md).
 pub const TRACKING_SCORE_THRESHOLD: f32 = 0.65;
 
+/// The shortest track kept with model detections (`--min-track-len`),
+/// in detections: chosen with [`TRACKING_SCORE_THRESHOLD`] on the same
+/// val split for MOTA (docs/results.md). The detector's spurious
+/// detections seldom persist for five frames; the objects do.
+pub const TRACKING_MIN_TRACK_LEN: usize = 5;
+
+/// The shortest track kept: `flag` when given, else
+/// [`TRACKING_MIN_TRACK_LEN`] for model detections and 1 (every track)
+/// for oracle ones, whose corruption draws false positives independently
+/// per frame, so that any pruning would remove all of them by
+/// construction.
+pub fn min_track_len(flag: Option<usize>, detections: DetectionsArg) -> usize {
+    flag.unwrap_or(match detections {
+        DetectionsArg::Model => TRACKING_MIN_TRACK_LEN,
+        DetectionsArg::Oracle => 1,
+    })
+}
+
 /// Settings of the two detection sources, shared by `mot track`, `mot
 /// train tracker` and `mot demo`.
 #[derive(Debug, Clone, clap::Args)]
@@ -274,12 +292,23 @@ pub struct PostArgs {
     /// Do not smooth.
     #[arg(long)]
     pub no_smooth: bool,
+    /// Drop every track with fewer than N detections (1 keeps all).
+    /// Default: 5 with `--detections model`, chosen on validation scenes
+    /// for MOTA (docs/results.md); 1 with oracle detections.
+    #[arg(long, value_name = "N")]
+    pub min_track_len: Option<usize>,
 }
 
 impl PostArgs {
-    /// The tracker's defaults with these overrides.
-    pub fn apply(&self, tracker: &Tracker) -> anyhow::Result<PostConfig> {
+    /// The tracker's defaults with these overrides, for tracking
+    /// `detections` (which sets the default `--min-track-len`).
+    pub fn apply(
+        &self,
+        tracker: &Tracker,
+        detections: DetectionsArg,
+    ) -> anyhow::Result<PostConfig> {
         let mut p = tracker.default_post();
+        p.prune.min_len = min_track_len(self.min_track_len, detections);
         if self.no_reid {
             p.reid.enabled = false;
         }
@@ -492,7 +521,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     let t0 = std::time::Instant::now();
     let source = a.det.scene_source()?;
-    let post = a.post.apply(&tracker)?;
+    let post = a.post.apply(&tracker, a.det.detections)?;
     let tracks = track_scenes(
         &tracker,
         &scenes,
@@ -595,19 +624,28 @@ mod tests {
     }
 
     #[test]
-    fn smoothing_overrides_are_checked() -> anyhow::Result<()> {
+    fn smoothing_and_pruning_overrides_are_checked() -> anyhow::Result<()> {
         #[derive(clap::Parser)]
         struct P {
             #[command(flatten)]
             post: PostArgs,
         }
         let l2 = Tracker::baseline(TrackerKind::L2)?;
-        let apply = |a: &[&str]| {
+        let parse = |a: &[&str], d: DetectionsArg| {
             P::try_parse_from(a)
                 .map_err(anyhow::Error::from)?
                 .post
-                .apply(&l2)
+                .apply(&l2, d)
         };
+        let apply = |a: &[&str]| parse(a, DetectionsArg::Oracle);
+        // Pruning: off for oracle detections, the tracking operating point
+        // for model detections, and the flag wins over both.
+        assert_eq!(apply(&["x"])?.prune.min_len, 1);
+        let model = parse(&["x"], DetectionsArg::Model)?.prune.min_len;
+        assert_eq!(model, TRACKING_MIN_TRACK_LEN);
+        for d in [DetectionsArg::Oracle, DetectionsArg::Model] {
+            assert_eq!(parse(&["x", "--min-track-len", "3"], d)?.prune.min_len, 3);
+        }
         assert!(!apply(&["x"])?.smooth.enabled);
         let s = apply(&["x", "--smooth", "5"])?.smooth;
         assert!(s.enabled && s.sigma == 5.0);
