@@ -14,6 +14,7 @@
 pub mod assemble;
 pub mod assign;
 pub mod baselines;
+mod encoder_eval;
 mod error;
 pub mod geom;
 pub mod graph;

@@ -26,6 +26,7 @@ use motfront::VOXEL_RES;
 use nn_ops::{Conv3d, ConvConfig};
 use serde::{Deserialize, Serialize};
 
+use crate::encoder_eval::{PackedConv, PackedEncoder};
 use crate::graph::{BatchGraph, EDGE_FEATURES};
 
 /// Network sizes. Defaults are the paper's: a 16-d node embedding, a 12-d
@@ -175,27 +176,93 @@ impl VoxelEncoder {
 }
 
 impl VoxelEncoder {
-    /// The same function as [`Module::forward`] without autograd. Layers
-    /// whose output rows are at least 16 voxels wide (the first one, on
-    /// the 32³ grid) use `nn_ops::conv3d_direct`, which skips the 1 MB of
-    /// columns per grid; the narrower ones keep the im2col path, which is
-    /// faster there (`cargo run --release -p nn-ops --example
-    /// encoder_layers`). For inference only.
-    pub fn forward_inference(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        let mut x = xs.detach();
+    /// The encoder's weights packed for [`crate::encoder_eval`]: read once
+    /// per call of [`Self::encode_grids`], so they always match the
+    /// variables (which training changes).
+    fn packed(&self) -> candle_core::Result<PackedEncoder> {
+        let vals = |t: &Tensor| -> candle_core::Result<Vec<f32>> {
+            t.flatten_all()?.to_dtype(DType::F32)?.to_vec1()
+        };
+        let mut convs = Vec::with_capacity(self.convs.len());
+        let mut res = VOXEL_RES;
+        let mut c_in = 1;
         for c in &self.convs {
             let cfg = c.config();
-            let wide = x.dim(4)? / cfg.stride.max(1) >= 16;
-            let y = if wide && cfg.dilation == 1 {
-                nn_ops::conv3d_direct(&x, c.weight(), c.bias(), cfg.padding, cfg.stride)?
-            } else {
-                c.forward(&x)?
-            };
-            x = candle_nn::ops::leaky_relu(&y, self.slope)?;
+            let (co, ci, k, _, _) = c.weight().dims5()?;
+            if cfg.dilation != 1 || ci != c_in {
+                candle_core::bail!(
+                    "voxel encoder: the inference kernel needs dilation 1 and chained channels, got dilation {} and {ci} input channels after {c_in}",
+                    cfg.dilation
+                );
+            }
+            let b = c.bias().map(vals).transpose()?;
+            let l = PackedConv::new(
+                &vals(c.weight())?,
+                b,
+                co,
+                ci,
+                k,
+                cfg.stride,
+                cfg.padding,
+                res,
+            );
+            res = l.out;
+            c_in = co;
+            convs.push(l);
         }
-        let x = x.flatten_from(1)?;
-        let x = candle_nn::ops::leaky_relu(&self.fc1.forward(&x)?, self.slope)?;
-        candle_nn::ops::leaky_relu(&self.fc2.forward(&x)?, self.slope)
+        let (hidden, flat) = self.fc1.weight().dims2()?;
+        if flat != c_in * res * res * res {
+            candle_core::bail!(
+                "voxel encoder: fc1 takes {flat} inputs, the convs give {}",
+                c_in * res.pow(3)
+            );
+        }
+        let zeros = |n| vec![0f32; n];
+        let node_dim = self.fc2.weight().dim(0)?;
+        Ok(PackedEncoder {
+            fc1_w: PackedEncoder::permute_fc1(&vals(self.fc1.weight())?, hidden, c_in, res),
+            fc1_b: self
+                .fc1
+                .bias()
+                .map(vals)
+                .transpose()?
+                .unwrap_or_else(|| zeros(hidden)),
+            fc2_w: vals(self.fc2.weight())?,
+            fc2_b: self
+                .fc2
+                .bias()
+                .map(vals)
+                .transpose()?
+                .unwrap_or_else(|| zeros(node_dim)),
+            convs,
+            slope: self.slope as f32,
+        })
+    }
+
+    /// Node embeddings of `grids` (each `32³` values, `z` slowest), as
+    /// [`Module::forward`] computes them but without autograd and without
+    /// building a batch tensor: each grid goes through the whole encoder
+    /// in one rayon task ([`crate::encoder_eval`]). Returns `(n, node_dim)`
+    /// f32 on the CPU. For inference only.
+    pub fn encode_grids(&self, grids: &[&[f32]]) -> candle_core::Result<Tensor> {
+        let cells = VOXEL_RES.pow(3);
+        if let Some((i, g)) = grids.iter().enumerate().find(|(_, g)| g.len() != cells) {
+            candle_core::bail!("voxel grid {i} holds {} values, expected {cells}", g.len());
+        }
+        let enc = self.packed()?;
+        let d = enc.out_dim();
+        Tensor::from_vec(enc.encode(grids), (grids.len(), d), &Device::Cpu)
+    }
+
+    /// [`Module::forward`] without autograd, through
+    /// [`Self::encode_grids`]: `(n, 1, 32, 32, 32)` → `(n, node_dim)`. For
+    /// inference only.
+    pub fn forward_inference(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        let n = xs.dim(0)?;
+        let v: Vec<f32> = xs.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?;
+        let cells = v.len() / n.max(1);
+        let grids: Vec<&[f32]> = v.chunks(cells.max(1)).take(n).collect();
+        self.encode_grids(&grids)?.to_device(xs.device())
     }
 }
 
@@ -346,18 +413,25 @@ impl TrackerNet {
         }
     }
 
-    /// [`Self::embed_nodes`] without autograd, through
-    /// [`VoxelEncoder::forward_inference`]; for inference only.
-    pub fn embed_nodes_inference(
+    /// [`Self::embed_nodes`] without autograd, from the grids themselves
+    /// (each `32³` values), through [`VoxelEncoder::encode_grids`] when
+    /// the network is f32 on the CPU (else the autograd path, detached);
+    /// for inference only. Shapes: `(grids.len(), node_dim)`.
+    pub fn embed_grids_inference(
         &self,
-        voxels: Option<&Tensor>,
-        n: usize,
+        grids: &[&[f32]],
         dtype: DType,
         dev: &Device,
     ) -> candle_core::Result<Tensor> {
-        match (&self.voxel, voxels) {
-            (Some(enc), Some(v)) if dtype == DType::F32 && dev.is_cpu() => enc.forward_inference(v),
-            _ => self.embed_nodes(voxels, n, dtype, dev),
+        match &self.voxel {
+            Some(enc) if dtype == DType::F32 && dev.is_cpu() => enc.encode_grids(grids),
+            Some(_) => {
+                let v = voxel_tensor(grids, dtype, dev)?;
+                Ok(self
+                    .embed_nodes(Some(&v), grids.len(), dtype, dev)?
+                    .detach())
+            }
+            None => Tensor::zeros((grids.len(), self.cfg.node_dim), dtype, dev),
         }
     }
 
@@ -581,5 +655,104 @@ mod tests {
         let b = enc.forward_inference(&x).unwrap();
         let err = (a - &b).unwrap().abs().unwrap().max_all().unwrap();
         assert!(err.to_scalar::<f32>().unwrap() < 1e-5);
+    }
+
+    /// Random weights in `±scale` for every variable of `vm` (the default
+    /// init leaves biases at zero, which would hide a misplaced bias).
+    fn randomise(vm: &VarMap, scale: f32) {
+        for (i, v) in vm.all_vars().iter().enumerate() {
+            let t = Tensor::rand(-scale, scale, v.shape(), &Device::Cpu).unwrap();
+            let t = (t + 0.01 * i as f64).unwrap();
+            v.set(&t).unwrap();
+        }
+    }
+
+    #[test]
+    fn inference_kernel_matches_the_autograd_encoder_for_other_widths() {
+        // Widths through every kernel path: 4, 8, 16 and 32 channels take
+        // the fixed-width loops, 3 and 5 the general one; kernel 3 and a
+        // fourth layer change the geometry.
+        for (channels, kernel) in [
+            (vec![4, 8, 16], 4),
+            (vec![3, 5, 32], 4),
+            (vec![4, 8, 16, 8], 4),
+            (vec![8, 16], 3),
+        ] {
+            let cfg = ModelConfig {
+                voxel_channels: channels.clone(),
+                voxel_kernel: kernel,
+                ..ModelConfig::default()
+            };
+            let vm = VarMap::new();
+            let enc =
+                VoxelEncoder::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))
+                    .unwrap();
+            randomise(&vm, 0.3);
+            // Sparse occupancy plus soft values, as detector grids have.
+            let occ = Tensor::rand(0f32, 1f32, (4, 1, 32, 32, 32), &Device::Cpu).unwrap();
+            let x = occ.ge(0.8).unwrap().to_dtype(DType::F32).unwrap();
+            let x = (x + (occ * 0.1).unwrap()).unwrap();
+            let want = enc.forward(&x).unwrap();
+            let got = enc.forward_inference(&x).unwrap();
+            assert_eq!(got.dims(), want.dims());
+            let err = (&got - &want).unwrap().abs().unwrap().max_all().unwrap();
+            let scale = want.abs().unwrap().max_all().unwrap();
+            let (err, scale) = (
+                err.to_scalar::<f32>().unwrap(),
+                scale.to_scalar::<f32>().unwrap(),
+            );
+            assert!(scale > 1e-3, "{channels:?}: degenerate output");
+            assert!(
+                err <= 1e-5 * scale.max(1.0),
+                "{channels:?} k{kernel}: {err} (scale {scale})"
+            );
+        }
+    }
+
+    #[test]
+    fn inference_kernel_is_thread_count_independent_and_checks_grids() {
+        let cfg = ModelConfig::default();
+        let vm = VarMap::new();
+        let enc = VoxelEncoder::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))
+            .unwrap();
+        randomise(&vm, 0.3);
+        let vals: Vec<Vec<f32>> = (0..7)
+            .map(|i| {
+                Tensor::rand(0f32, 1f32, 32 * 32 * 32, &Device::Cpu)
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+                    .into_iter()
+                    .map(|v| if v > 0.7 + 0.02 * i as f32 { 1.0 } else { 0.0 })
+                    .collect()
+            })
+            .collect();
+        let grids: Vec<&[f32]> = vals.iter().map(Vec::as_slice).collect();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let a: Vec<f32> = one
+            .install(|| enc.encode_grids(&grids))
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let b: Vec<f32> = enc
+            .encode_grids(&grids)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(a, b);
+        assert_eq!(enc.encode_grids(&[]).unwrap().dims(), &[0, 16]);
+        let short = vec![0f32; 100];
+        let e = enc
+            .encode_grids(&[grids[0], &short])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("voxel grid 1") && e.contains("100"), "{e}");
     }
 }

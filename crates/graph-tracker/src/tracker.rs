@@ -250,19 +250,22 @@ impl GraphTracker {
                 &self.device,
             )?);
         }
-        // Encode in small chunks: the first conv's columns take 1 MB per
-        // grid, and a chunk that stays in cache is several times faster
+        if !grad {
+            // Each grid through the whole encoder in one task, no columns.
+            return Ok(self
+                .net
+                .embed_grids_inference(&grids, self.dtype, &self.device)?);
+        }
+        // Training: in small chunks, as the first conv's columns take 1 MB
+        // per grid, and a chunk that stays in cache is several times faster
         // than one large batch (docs/tracker.md).
         let mut parts = Vec::new();
         for chunk in grids.chunks(ENCODE_CHUNK) {
             let v = voxel_tensor(chunk, self.dtype, &self.device)?;
-            parts.push(if grad {
+            parts.push(
                 self.net
-                    .embed_nodes(Some(&v), chunk.len(), self.dtype, &self.device)?
-            } else {
-                self.net
-                    .embed_nodes_inference(Some(&v), chunk.len(), self.dtype, &self.device)?
-            });
+                    .embed_nodes(Some(&v), chunk.len(), self.dtype, &self.device)?,
+            );
         }
         Ok(Tensor::cat(&parts, 0)?)
     }
