@@ -78,18 +78,52 @@ fn library_ones(library: &[Vec<u64>]) -> Vec<Vec<u64>> {
 }
 
 /// Set bits of a packed grid.
+#[inline(always)]
 fn ones(bits: &[u64]) -> u64 {
-    bits.iter().map(|w| u64::from(w.count_ones())).sum()
+    let mut n = 0u64;
+    for w in bits {
+        n += u64::from(w.count_ones());
+    }
+    n
+}
+
+/// [`ShapePrior::overlaps`] of the packed shapes `lib` (with their set
+/// bits `lib_ones`) against `query`. Integer counts, so the versions
+/// compiled for the CPU's popcount instructions below give the same
+/// results; they only count faster (the portable one has no popcount
+/// instruction to use).
+#[inline(always)]
+fn overlaps_of(lib: &[u64], lib_ones: &[u64], query: &[u64]) -> Vec<(u64, u64)> {
+    let q = ones(query);
+    // A plain loop, not an iterator chain: a generic `collect` would be
+    // compiled outside the callers' target features.
+    let mut out = Vec::with_capacity(lib_ones.len());
+    for (shape, &n) in lib.chunks_exact(WORDS).zip(lib_ones) {
+        out.push(overlap(shape, n, query, q));
+    }
+    out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vpopcntdq")]
+fn overlaps_avx512(lib: &[u64], lib_ones: &[u64], query: &[u64]) -> Vec<(u64, u64)> {
+    overlaps_of(lib, lib_ones, query)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "popcnt")]
+fn overlaps_popcnt(lib: &[u64], lib_ones: &[u64], query: &[u64]) -> Vec<(u64, u64)> {
+    overlaps_of(lib, lib_ones, query)
 }
 
 /// Intersection and union (at least 1) of two packed grids, in cells,
 /// given the set bits of each: `|a ∪ b| = |a| + |b| − |a ∩ b|`.
+#[inline(always)]
 fn overlap(shape: &[u64], shape_ones: u64, query: &[u64], query_ones: u64) -> (u64, u64) {
-    let inter: u64 = shape
-        .iter()
-        .zip(query)
-        .map(|(a, b)| u64::from((a & b).count_ones()))
-        .sum();
+    let mut inter = 0u64;
+    for (a, b) in shape.iter().zip(query) {
+        inter += u64::from((a & b).count_ones());
+    }
     (inter, (shape_ones + query_ones - inter).max(1))
 }
 
@@ -216,12 +250,24 @@ impl ShapePrior {
     /// Intersection and union with the packed query of every library shape
     /// of `class`, in library order.
     fn overlaps(&self, class: Class, query: &[u64]) -> Vec<(u64, u64)> {
-        let q = ones(query);
-        self.library[class.index()]
-            .chunks_exact(WORDS)
-            .zip(&self.ones[class.index()])
-            .map(|(shape, &n)| overlap(shape, n, query, q))
-            .collect()
+        let (lib, lib_ones) = (&self.library[class.index()], &self.ones[class.index()]);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512vpopcntdq")
+                && std::arch::is_x86_feature_detected!("avx512f")
+            {
+                #[allow(unsafe_code)]
+                // SAFETY: the CPU has AVX-512F and VPOPCNTDQ (checked just
+                // above), all that calling a function compiled for them needs.
+                return unsafe { overlaps_avx512(lib, lib_ones, query) };
+            }
+            if std::arch::is_x86_feature_detected!("popcnt") {
+                #[allow(unsafe_code)]
+                // SAFETY: the CPU has POPCNT (checked just above).
+                return unsafe { overlaps_popcnt(lib, lib_ones, query) };
+            }
+        }
+        overlaps_of(lib, lib_ones, query)
     }
 
     /// The shapes ranked from their [`ShapePrior::overlaps`], as
