@@ -118,8 +118,8 @@ impl PackedEncoder {
     }
 
     /// Embeddings of `grids` (each the first layer's `inp³` values, `z`
-    /// slowest), row-major `(grids.len(), out_dim)`. Callers check the
-    /// grid lengths.
+    /// slowest; with no conv layer, fc1's inputs), row-major
+    /// `(grids.len(), out_dim)`. Callers check the grid lengths.
     pub fn encode(&self, grids: &[&[f32]]) -> Vec<f32> {
         let d = self.out_dim();
         let mut out = vec![0f32; grids.len() * d];
@@ -129,47 +129,47 @@ impl PackedEncoder {
         out
     }
 
-    /// One zeroed buffer per conv input (padded), and the last output.
-    fn scratch(&self) -> Vec<Vec<f32>> {
-        let mut bufs: Vec<Vec<f32>> = self
-            .convs
-            .iter()
-            .map(|l| vec![0f32; l.padded().pow(3) * l.cin])
-            .collect();
-        let last = self.convs.last().map_or(0, |l| l.out.pow(3) * l.cout);
-        bufs.push(vec![0f32; last]);
-        bufs
+    /// A task's buffers, zeroed once: the paddings are never written.
+    fn scratch(&self) -> Scratch {
+        Scratch {
+            inputs: self
+                .convs
+                .iter()
+                .map(|l| vec![0f32; l.padded().pow(3) * l.cin])
+                .collect(),
+            last: vec![0f32; self.convs.last().map_or(0, |l| l.out.pow(3) * l.cout)],
+            hidden: vec![0f32; self.hidden()],
+        }
     }
 
     /// One grid through the encoder, compiled for AVX2 where the CPU has
     /// it. Both versions take the same operations in the same order (no
     /// fused multiply-add), so they give the same bits.
-    fn encode_one(&self, grid: &[f32], bufs: &mut [Vec<f32>], out: &mut [f32]) {
+    fn encode_one(&self, grid: &[f32], s: &mut Scratch, out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             #[allow(unsafe_code)]
             // SAFETY: the CPU supports AVX2 (checked just above), which is
             // all that calling a function compiled for it requires.
             unsafe {
-                self.encode_one_avx2(grid, bufs, out);
+                self.encode_one_avx2(grid, s, out);
             }
             return;
         }
-        self.encode_one_body(grid, bufs, out);
+        self.encode_one_body(grid, s, out);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn encode_one_avx2(&self, grid: &[f32], bufs: &mut [Vec<f32>], out: &mut [f32]) {
-        self.encode_one_body(grid, bufs, out);
+    fn encode_one_avx2(&self, grid: &[f32], s: &mut Scratch, out: &mut [f32]) {
+        self.encode_one_body(grid, s, out);
     }
 
     #[inline(always)]
-    fn encode_one_body(&self, grid: &[f32], bufs: &mut [Vec<f32>], out: &mut [f32]) {
+    fn encode_one_body(&self, grid: &[f32], s: &mut Scratch, out: &mut [f32]) {
         // The grid into the first buffer's interior (its border stays 0).
-        if let Some(l) = self.convs.first() {
+        if let (Some(l), Some(buf)) = (self.convs.first(), s.inputs.first_mut()) {
             let (p, n, pad) = (l.padded(), l.inp, l.pad);
-            let buf = &mut bufs[0];
             // One channel (checked when packing), so rows are contiguous.
             for z in 0..n {
                 for y in 0..n {
@@ -179,18 +179,27 @@ impl PackedEncoder {
                 }
             }
         }
-        for i in 0..self.convs.len() {
-            let (head, tail) = bufs.split_at_mut(i + 1);
-            let l = &self.convs[i];
-            let out_pad = self.convs.get(i + 1).map_or(0, |n| n.pad);
-            conv(l, &head[i], &mut tail[0], out_pad, self.slope);
+        for (i, l) in self.convs.iter().enumerate() {
+            let (head, tail) = s.inputs.split_at_mut(i + 1);
+            match (tail.first_mut(), self.convs.get(i + 1)) {
+                (Some(next), Some(n)) => conv(l, &head[i], next, n.pad, self.slope),
+                _ => conv(l, &head[i], &mut s.last, 0, self.slope),
+            }
         }
-        let x = bufs.last().map_or(&[][..], |b| b.as_slice());
-        let h = self.hidden();
-        let mut hid = vec![0f32; h];
-        dense(&self.fc1_w, &self.fc1_b, x, &mut hid, self.slope);
-        dense(&self.fc2_w, &self.fc2_b, &hid, out, self.slope);
+        // Without conv layers the grid itself is fc1's input (one channel,
+        // so channels-last is the grid's own order).
+        let x = if self.convs.is_empty() { grid } else { &s.last };
+        dense(&self.fc1_w, &self.fc1_b, x, &mut s.hidden, self.slope);
+        dense(&self.fc2_w, &self.fc2_b, &s.hidden, out, self.slope);
     }
+}
+
+/// A rayon task's buffers for [`PackedEncoder::encode`]: each conv's
+/// padded channels-last input, the last conv's output, fc1's output.
+struct Scratch {
+    inputs: Vec<Vec<f32>>,
+    last: Vec<f32>,
+    hidden: Vec<f32>,
 }
 
 #[inline(always)]

@@ -671,8 +671,10 @@ mod tests {
     fn inference_kernel_matches_the_autograd_encoder_for_other_widths() {
         // Widths through every kernel path: 4, 8, 16 and 32 channels take
         // the fixed-width loops, 3 and 5 the general one; kernel 3 and a
-        // fourth layer change the geometry.
+        // fourth layer change the geometry; no conv layer at all feeds the
+        // grid to fc1.
         for (channels, kernel) in [
+            (vec![], 4),
             (vec![4, 8, 16], 4),
             (vec![3, 5, 32], 4),
             (vec![4, 8, 16, 8], 4),
