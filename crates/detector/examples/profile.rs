@@ -76,8 +76,8 @@ fn main() -> anyhow::Result<()> {
     let c = det.config().input.channels();
     let x = Tensor::zeros((1, c, h, w), candle_core::DType::F32, &dev)?;
     let net = det.net();
-    let backbone = time(|| Ok(net.backbone.forward(&x).map(|_| ())?))?;
-    let feats = net.backbone.forward(&x)?;
+    let backbone = time(|| Ok(net.backbone.forward_eval(&x).map(|_| ())?))?;
+    let feats = net.backbone.forward_eval(&x)?;
     let rois: Vec<f32> = (0..k)
         .flat_map(|i| {
             let o = 10.0 * i as f32;
@@ -85,6 +85,23 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     let rois = Tensor::from_vec(rois, (k, 5), &dev)?;
+    let rpn = time(|| {
+        for f in &feats {
+            net.rpn.forward_eval(f)?;
+        }
+        Ok(())
+    })?;
+    let props: Vec<f32> = (0..200)
+        .flat_map(|i| {
+            let o = (i % 20) as f32 * 8.0;
+            let p = (i / 20) as f32 * 6.0;
+            [0.0, 10.0 + o, 10.0 + p, 60.0 + 1.5 * o, 80.0 + 1.2 * p]
+        })
+        .collect();
+    let props = Tensor::from_vec(props, (200, 5), &dev)?;
+    let pool7 = time(|| Ok(net.pool(&feats, &props, 7).map(|_| ())?))?;
+    let x7 = net.pool(&feats, &props, 7)?;
+    let box_fc = time(|| Ok(net.box_head.forward(&x7).map(|_| ())?))?;
     let pool = time(|| Ok(net.pool(&feats, &rois, 14).map(|_| ())?))?;
     let x14 = net.pool(&feats, &rois, 14)?;
     let mask = time(|| Ok(net.mask_head.forward(&x14, false).map(|_| ())?))?;
@@ -94,7 +111,9 @@ fn main() -> anyhow::Result<()> {
     det.options.max_detections = k;
     let full = time(|| Ok(det.detect_batch(&one).map(|_| ())?))?;
     println!("image level (backbone+RPN+box head, 0 detections): {image_level:.1} ms");
-    println!("  backbone+FPN alone: {backbone:.1} ms");
+    println!("  backbone+FPN alone (inference kernels): {backbone:.1} ms");
+    println!("  RPN head on every level: {rpn:.1} ms");
+    println!("  on 200 proposals: RoIAlign 7x7 {pool7:.1} ms, box head {box_fc:.1} ms");
     println!("per-detection heads on {k} boxes: RoIAlign {pool:.1} ms, mask {mask:.1} ms, NOCS {nocs:.1} ms, voxel {vox:.1} ms");
     println!(
         "detect with {k} detections end to end: {full:.1} ms ({:.1} frames/s)",

@@ -91,11 +91,16 @@ pub(crate) fn rois_tensor(rows: &[(usize, Box4)], dev: &Device) -> Result<Tensor
 }
 
 /// RPN outputs over all levels: objectness `(N, T)`, deltas `(N, T, 4)`.
-fn rpn_outputs(net: &DetectorNet, feats: &[Tensor]) -> Result<(Tensor, Tensor)> {
+/// The RPN's outputs over every level; `eval` runs the inference kernels.
+fn rpn_outputs(net: &DetectorNet, feats: &[Tensor], eval: bool) -> Result<(Tensor, Tensor)> {
     let mut objs = Vec::new();
     let mut dels = Vec::new();
     for f in feats {
-        let (o, d) = net.rpn.forward(f)?;
+        let (o, d) = if eval {
+            net.rpn.forward_eval(f)?
+        } else {
+            net.rpn.forward(f)?
+        };
         objs.push(o);
         dels.push(d);
     }
@@ -148,7 +153,7 @@ pub fn training_losses<R: Rng>(
     let feats = net.backbone.forward(images)?;
     let (anchors, counts) = anchors_for(cfg, &feats)?;
     let anchors_t = boxes_tensor(&anchors, &dev)?;
-    let (obj, del) = rpn_outputs(net, &feats)?;
+    let (obj, del) = rpn_outputs(net, &feats, false)?;
 
     // RPN losses.
     let mut rpn_cls = Vec::new();
@@ -433,10 +438,10 @@ pub fn infer(
 ) -> Result<Vec<Vec<RawDetection>>> {
     let dev = images.device().clone();
     let (n, _, h, w) = images.dims4()?;
-    let feats = net.backbone.forward(images)?;
+    let feats = net.backbone.forward_eval(images)?;
     let (anchors, counts) = anchors_for(cfg, &feats)?;
     let anchors_t = boxes_tensor(&anchors, &dev)?;
-    let (obj, del) = rpn_outputs(net, &feats)?;
+    let (obj, del) = rpn_outputs(net, &feats, true)?;
     let (pre_nms, post_nms) = opts.proposals(&cfg.rpn);
     let mut rows: Vec<(usize, Box4)> = Vec::new();
     for i in 0..n {

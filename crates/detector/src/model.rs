@@ -29,14 +29,53 @@ fn groups(c: usize) -> usize {
     [8, 4, 2, 1].into_iter().find(|g| c % g == 0).unwrap_or(1)
 }
 
-fn gn(c: usize, vb: VarBuilder) -> Result<GroupNorm> {
-    candle_nn::group_norm(groups(c), c, 1e-5, vb)
+const GN_EPS: f64 = 1e-5;
+
+/// GroupNorm (candle-nn's, for training) with its parameters kept for the
+/// fused inference op (`nn_ops::group_norm_eval`).
+struct Gn {
+    inner: GroupNorm,
+    weight: Tensor,
+    bias: Tensor,
+    groups: usize,
+}
+
+/// The same parameters and keys (`weight`, `bias`) as `candle_nn::group_norm`.
+fn gn(c: usize, vb: VarBuilder) -> Result<Gn> {
+    let weight = vb.get_with_hints(c, "weight", candle_nn::Init::Const(1.))?;
+    let bias = vb.get_with_hints(c, "bias", candle_nn::Init::Const(0.))?;
+    let groups = groups(c);
+    Ok(Gn {
+        inner: GroupNorm::new(weight.clone(), bias.clone(), c, groups, GN_EPS)?,
+        weight,
+        bias,
+        groups,
+    })
+}
+
+impl Gn {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.inner.forward(x)
+    }
+
+    /// `relu?(gn(x) + residual?)` in one pass, no gradient.
+    fn forward_eval(&self, x: &Tensor, residual: Option<&Tensor>, relu: bool) -> Result<Tensor> {
+        nn_ops::group_norm_eval(
+            x,
+            self.groups,
+            &self.weight,
+            &self.bias,
+            GN_EPS,
+            residual,
+            relu,
+        )
+    }
 }
 
 /// Convolution, GroupNorm, optional ReLU.
 struct ConvGn {
     conv: Conv2d,
-    norm: GroupNorm,
+    norm: Gn,
 }
 
 impl ConvGn {
@@ -53,6 +92,13 @@ impl ConvGn {
         } else {
             Ok(y)
         }
+    }
+
+    /// [`Self::forward`] through the inference kernels, with `residual`
+    /// added before the ReLU.
+    fn forward_eval(&self, x: &Tensor, residual: Option<&Tensor>, relu: bool) -> Result<Tensor> {
+        self.norm
+            .forward_eval(&self.conv.forward_image_eval(x)?, residual, relu)
     }
 }
 
@@ -104,6 +150,21 @@ impl Block {
             None => x.clone(),
         };
         (y + s)?.relu()
+    }
+
+    /// [`Self::forward`] through the inference kernels: the last
+    /// GroupNorm, the shortcut's addition and the ReLU in one pass.
+    fn forward_eval(&self, x: &Tensor) -> Result<Tensor> {
+        let s = match &self.shortcut {
+            Some(d) => d.forward_eval(x, None, false)?,
+            None => x.clone(),
+        };
+        let (last, inner) = self.convs.split_last().expect("a block has convs");
+        let mut y = x.clone();
+        for c in inner {
+            y = c.forward_eval(&y, None, true)?;
+        }
+        last.forward_eval(&y, Some(&s), true)
     }
 }
 
@@ -166,19 +227,48 @@ impl Backbone {
 
     /// The FPN levels P2..P5 of a batch.
     pub fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>> {
-        let mut y = self.stem[1].forward(&self.stem[0].forward(x, true)?, true)?;
+        self.run(x, false)
+    }
+
+    /// The same map as [`Self::forward`] through inference-only kernels
+    /// (`nn_ops::conv2d_image_eval`: each image's convolutions split into
+    /// bands of rows over the threads, no image-sized column buffers;
+    /// `nn_ops::group_norm_eval`: GroupNorm, residual and ReLU in one
+    /// pass). Equal to float rounding, no gradient.
+    pub fn forward_eval(&self, x: &Tensor) -> Result<Vec<Tensor>> {
+        self.run(x, true)
+    }
+
+    fn run(&self, x: &Tensor, eval: bool) -> Result<Vec<Tensor>> {
+        let conv = |c: &Conv2d, x: &Tensor| {
+            if eval {
+                c.forward_image_eval(x)
+            } else {
+                c.forward(x)
+            }
+        };
+        let mut y = if eval {
+            let y = self.stem[0].forward_eval(x, None, true)?;
+            self.stem[1].forward_eval(&y, None, true)?
+        } else {
+            self.stem[1].forward(&self.stem[0].forward(x, true)?, true)?
+        };
         let mut cs = Vec::with_capacity(4);
         for stage in &self.stages {
             for b in stage {
-                y = b.forward(&y)?;
+                y = if eval {
+                    b.forward_eval(&y)?
+                } else {
+                    b.forward(&y)?
+                };
             }
             cs.push(y.clone());
         }
         let mut ps: Vec<Tensor> = vec![Tensor::zeros(1, x.dtype(), x.device())?; 4];
-        let mut top = self.lateral[3].forward(&cs[3])?;
-        ps[3] = self.output[3].forward(&top)?;
+        let mut top = conv(&self.lateral[3], &cs[3])?;
+        ps[3] = conv(&self.output[3], &top)?;
         for l in (0..3).rev() {
-            let lat = self.lateral[l].forward(&cs[l])?;
+            let lat = conv(&self.lateral[l], &cs[l])?;
             let (_, _, h, w) = lat.dims4()?;
             // 2× nearest upsampling (integer factor, so it has a backward),
             // cropped to the finer level (⌈h/2⌉·2 ≥ h).
@@ -188,7 +278,7 @@ impl Backbone {
                 .narrow(2, 0, h)?
                 .narrow(3, 0, w)?;
             top = (lat + up)?;
-            ps[l] = self.output[l].forward(&top)?;
+            ps[l] = conv(&self.output[l], &top)?;
         }
         Ok(ps)
     }
@@ -218,17 +308,29 @@ impl RpnHead {
 
     /// Objectness logits and deltas of one level.
     pub fn forward(&self, p: &Tensor) -> Result<(Tensor, Tensor)> {
+        self.run(p, false)
+    }
+
+    /// [`Self::forward`] through `nn_ops::conv2d_image_eval`, no gradient.
+    pub fn forward_eval(&self, p: &Tensor) -> Result<(Tensor, Tensor)> {
+        self.run(p, true)
+    }
+
+    fn run(&self, p: &Tensor, eval: bool) -> Result<(Tensor, Tensor)> {
+        let conv = |c: &Conv2d, x: &Tensor| {
+            if eval {
+                c.forward_image_eval(x)
+            } else {
+                c.forward(x)
+            }
+        };
         let (n, _, h, w) = p.dims4()?;
         let a = self.anchors_per_loc;
-        let t = self.conv.forward(p)?.relu()?;
-        let obj = self
-            .objectness
-            .forward(&t)?
+        let t = conv(&self.conv, p)?.relu()?;
+        let obj = conv(&self.objectness, &t)?
             .permute((0, 2, 3, 1))?
             .reshape((n, h * w * a))?;
-        let del = self
-            .deltas
-            .forward(&t)?
+        let del = conv(&self.deltas, &t)?
             .reshape((n, a, 4, h, w))?
             .permute((0, 3, 4, 1, 2))?
             .reshape((n, h * w * a, 4))?;
@@ -549,6 +651,54 @@ mod tests {
         let err = (got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
         let scale = want.abs()?.max_all()?.to_scalar::<f32>()?;
         assert!(err <= 1e-5 * scale.max(1.0), "err {err}, scale {scale}");
+        Ok(())
+    }
+
+    /// The backbone's and the RPN's inference path (banded convolutions,
+    /// fused GroupNorm) equals the autodiff path, for the small preset's
+    /// layout at 320×240 RGB-D and a bottleneck backbone on odd sizes, with
+    /// GroupNorm parameters away from their defaults.
+    #[test]
+    fn backbone_and_rpn_eval_equal_train_path() -> Result<()> {
+        let mut bottleneck = Config::tiny();
+        bottleneck.backbone.block = BlockKind::Bottleneck;
+        let mut small = Config::small();
+        small.input = crate::config::InputKind::Rgbd;
+        for (cfg, (h, w)) in [(small, (240, 320)), (bottleneck, (61, 83))] {
+            let dev = Device::Cpu;
+            let varmap = VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+            let backbone = Backbone::new(&cfg, vb.clone())?;
+            let rpn = RpnHead::new(&cfg, vb.pp("rpn"))?;
+            crate::seeded_init(&varmap, 11).map_err(candle_core::Error::wrap)?;
+            for (name, var) in varmap.data().lock().expect("varmap lock").iter() {
+                if name.contains("norm") {
+                    let v: Vec<f32> = (0..var.elem_count())
+                        .map(|i| 0.3 + ((i * 37) % 11) as f32 / 10.0)
+                        .collect();
+                    var.set(&Tensor::from_vec(v, var.shape(), &dev)?)?;
+                }
+            }
+            let x = Tensor::randn(0f32, 1.0, (1, cfg.input.channels(), h, w), &dev)?;
+            let close = |got: &Tensor, want: &Tensor, what: &str| -> Result<()> {
+                assert_eq!(got.dims(), want.dims(), "{what}");
+                let err = (got - want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                let scale = want.abs()?.max_all()?.to_scalar::<f32>()?;
+                assert!(
+                    err <= 1e-4 * scale.max(1.0),
+                    "{what}: err {err}, scale {scale}"
+                );
+                Ok(())
+            };
+            let (want, got) = (backbone.forward(&x)?, backbone.forward_eval(&x)?);
+            for (l, (g, f)) in got.iter().zip(&want).enumerate() {
+                close(g, f, &format!("P{}", l + 2))?;
+                let (go, gd) = rpn.forward_eval(g)?;
+                let (wo, wd) = rpn.forward(f)?;
+                close(&go, &wo, &format!("objectness P{}", l + 2))?;
+                close(&gd, &wd, &format!("deltas P{}", l + 2))?;
+            }
+        }
         Ok(())
     }
 

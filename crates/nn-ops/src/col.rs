@@ -167,6 +167,44 @@ pub(crate) fn vol2col_row<T: Copy>(row: &mut [T], plane: &[T], tap: usize, g: &C
     }
 }
 
+/// Like [`vol2col_row`] for a 2D geometry (depth 1), restricted to the
+/// output rows `oh0..oh1`: output position `(oh, ow)` goes to
+/// `row[(oh − oh0)·W_o + ow]`. Writes the in-range positions only: `row`
+/// must hold zeros (the padding) on entry.
+pub(crate) fn im2col_band_row<T: Copy>(
+    row: &mut [T],
+    plane: &[T],
+    tap: usize,
+    g: &ColGeom,
+    (oh0, oh1): (usize, usize),
+) {
+    let [_, ih_len, iw_len] = g.inp;
+    let [_, kh, kw] = g.k;
+    let ow_len = g.out[2];
+    debug_assert!(g.k[0] == 1 && g.out[0] == 1 && tap < kh * kw);
+    let (b, e) = (tap / kw, tap % kw);
+    let (off_h, off_w) = (b * g.dil[1], e * g.dil[2]);
+    let (wlo, whi) = valid_range(ow_len, g.stride[2], g.pad[2], off_w, iw_len);
+    if wlo >= whi {
+        return;
+    }
+    let sw = g.stride[2];
+    for oh in oh0..oh1 {
+        let Some(ih) = in_index(oh, g.stride[1], g.pad[1], off_h, ih_len) else {
+            continue;
+        };
+        let seg = &mut row[(oh - oh0) * ow_len..][..ow_len];
+        let base = ih * iw_len + wlo * sw + off_w - g.pad[2];
+        if sw == 1 {
+            seg[wlo..whi].copy_from_slice(&plane[base..base + (whi - wlo)]);
+        } else {
+            for (j, v) in seg[wlo..whi].iter_mut().enumerate() {
+                *v = plane[base + j * sw];
+            }
+        }
+    }
+}
+
 fn col2vol_cpu<T>(src: &[T], n: usize, g: &ColGeom) -> Vec<T>
 where
     T: Copy + Default + Send + Sync + std::ops::AddAssign,

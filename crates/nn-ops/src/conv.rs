@@ -784,6 +784,20 @@ impl Module for Conv2d {
 }
 
 impl Conv2d {
+    /// The same map as `forward` through [`crate::conv2d_image_eval`]: each
+    /// image split into bands of rows over the threads, for inference on
+    /// whole images. Records no gradient.
+    pub fn forward_image_eval(&self, xs: &Tensor) -> Result<Tensor> {
+        crate::conv2d_image_eval(
+            xs,
+            &self.weight,
+            self.bias.as_ref(),
+            self.cfg.padding,
+            self.cfg.stride,
+            self.cfg.dilation,
+        )
+    }
+
     /// The same map as `forward` through [`crate::conv2d_eval`]: one sample per
     /// task, for inference on batches of small inputs. Records no gradient.
     pub fn forward_eval(&self, xs: &Tensor) -> Result<Tensor> {

@@ -21,7 +21,7 @@
 use candle_core::{CpuStorage, DType, Result, Storage, Tensor};
 use rayon::prelude::*;
 
-use crate::col::{col2vol_slab, contiguous_slice, vol2col_row, ColGeom};
+use crate::col::{col2vol_slab, contiguous_slice, im2col_band_row, vol2col_row, ColGeom};
 use crate::conv::{
     conv2d_geom, conv2d_im2col, conv_transpose2d, conv_transpose3d, transposed2d_geom,
     transposed3d_geom,
@@ -42,6 +42,22 @@ fn sgemm(
     b: &[f32],
     c: &mut [f32],
 ) {
+    sgemm_strided(m, n, k, a, a_rs, a_cs, b, n, c);
+}
+
+/// [`sgemm`] with `b`'s rows `b_rs ≥ n` apart.
+#[allow(clippy::too_many_arguments)]
+fn sgemm_strided(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    a_rs: usize,
+    a_cs: usize,
+    b: &[f32],
+    b_rs: usize,
+    c: &mut [f32],
+) {
     if m == 0 || n == 0 {
         return;
     }
@@ -51,7 +67,11 @@ fn sgemm(
     }
     // The bounds that the raw call below relies on.
     assert!(c.len() >= m * n, "sgemm: c holds {} < {m}×{n}", c.len());
-    assert!(b.len() >= k * n, "sgemm: b holds {} < {k}×{n}", b.len());
+    assert!(
+        b_rs >= n && b.len() >= (k - 1) * b_rs + n,
+        "sgemm: b holds {} values, too few for {k}×{n} with row stride {b_rs}",
+        b.len()
+    );
     assert!(
         (m - 1) * a_rs + (k - 1) * a_cs < a.len(),
         "sgemm: a holds {} values, too few for {m}×{k} with strides {a_rs}, {a_cs}",
@@ -60,7 +80,7 @@ fn sgemm(
     let isize_of = |v: usize| isize::try_from(v).expect("stride fits isize");
     #[allow(unsafe_code)]
     // SAFETY: every element gemm reads is a[i·a_rs + j·a_cs] (i < m, j < k),
-    // b[j·n + l] (l < n) or writes c[i·n + l]; the asserts above keep all of
+    // b[j·b_rs + l] (l < n) or writes c[i·n + l]; the asserts above keep all of
     // them inside the slices, and `c` is borrowed mutably, so it aliases
     // neither input. With `read_dst = false` the prior contents of `c` are
     // not read.
@@ -78,7 +98,7 @@ fn sgemm(
             isize_of(a_rs),
             b.as_ptr(),
             1,
-            isize_of(n),
+            isize_of(b_rs),
             0.0,
             1.0,
             false,
@@ -108,8 +128,18 @@ fn with_f32_pair<R>(
     }
 }
 
+/// The f32 CPU data of `t` (made contiguous), handed to `f`.
+pub(crate) fn with_f32<R>(op: &'static str, t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+    let t = t.contiguous()?;
+    let (ts, tl) = t.storage_and_layout();
+    match &*ts {
+        Storage::Cpu(CpuStorage::F32(v)) => Ok(f(contiguous_slice(op, v, tl)?)),
+        _ => bail_shape!(op, "expects f32 CPU tensors"),
+    }
+}
+
 /// Whether every operand is f32 on the CPU.
-fn cpu_f32(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> bool {
+pub(crate) fn cpu_f32(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> bool {
     [Some(x), Some(w), bias]
         .into_iter()
         .flatten()
@@ -163,6 +193,67 @@ fn conv_cpu(x: &[f32], n: usize, w: &[f32], co: usize, bias: &[f32], g: &ColGeom
             }
             add_bias(yn, bias);
         });
+    y
+}
+
+/// Output positions per task of [`conv2d_image_eval`]: whole output rows,
+/// about this many positions. It depends on the shape alone, so the
+/// result does not depend on the thread count.
+const BAND_POSITIONS: usize = 480;
+
+/// Convolution of `n` samples by bands of output rows, one band per task.
+fn conv_bands_cpu(
+    x: &[f32],
+    n: usize,
+    w: &[f32],
+    co: usize,
+    bias: &[f32],
+    g: &ColGeom,
+) -> Vec<f32> {
+    let [_, oh, ow] = g.out;
+    let (kv, l, iv) = (g.kvol(), g.lvol(), g.ivol());
+    let ck = g.c * kv;
+    let pointwise = g.is_pointwise();
+    let rows = (BAND_POSITIONS / ow.max(1)).clamp(1, oh.max(1));
+    let bands = oh.div_ceil(rows);
+    let band_len = co * rows * ow;
+    if n * co * l == 0 {
+        return vec![0f32; n * co * l];
+    }
+    // Each band's output channels, `(co, rows·W_o)`, band after band.
+    let mut tmp = vec![0f32; n * bands * band_len];
+    tmp.par_chunks_mut(band_len).enumerate().for_each_init(
+        Vec::new,
+        |cols: &mut Vec<f32>, (bi, out)| {
+            let (s, band) = (bi / bands, bi % bands);
+            let (r0, r1) = (band * rows, ((band + 1) * rows).min(oh));
+            let bl = (r1 - r0) * ow;
+            let xn = &x[s * g.c * iv..][..g.c * iv];
+            if pointwise {
+                sgemm_strided(co, bl, ck, w, ck, 1, &xn[r0 * ow..], l, out);
+            } else {
+                cols.clear();
+                cols.resize(ck * bl, 0.0);
+                for (r, row) in cols.chunks_mut(bl).enumerate() {
+                    im2col_band_row(row, &xn[(r / kv) * iv..][..iv], r % kv, g, (r0, r1));
+                }
+                sgemm(co, bl, ck, w, ck, 1, cols, out);
+            }
+        },
+    );
+    let mut y = vec![0f32; n * co * l];
+    y.par_chunks_mut(l).enumerate().for_each(|(sc, yrow)| {
+        let (s, c) = (sc / co, sc % co);
+        for band in 0..bands {
+            let (r0, r1) = (band * rows, ((band + 1) * rows).min(oh));
+            let bl = (r1 - r0) * ow;
+            let src = &tmp[(s * bands + band) * band_len + c * bl..][..bl];
+            let b = bias[c];
+            for (d, v) in yrow[r0 * ow..r1 * ow].iter_mut().zip(src) {
+                *d = *v + b;
+            }
+        }
+    });
     y
 }
 
@@ -221,6 +312,39 @@ pub fn conv2d_eval(
     }
     let b = bias_values(OP, bias, co)?;
     let y = with_f32_pair(OP, x, w, |xv, wv| conv_cpu(xv, n, wv, co, &b, &g))?;
+    let [_, oh, ow] = g.out;
+    Tensor::from_vec(y, (n, co, oh, ow), x.device())
+}
+
+/// [`conv2d_im2col`] without autograd, for whole images: each sample's
+/// output rows are split into bands of about 480 positions, one band per
+/// rayon task (columns built in a buffer the task reuses, a
+/// single-threaded gemm), so one large image uses every thread and no
+/// image-sized column buffer is allocated. [`conv2d_eval`] (one sample
+/// per task) suits batches of small inputs instead.
+///
+/// The bands depend on the shape alone and each output element is summed
+/// by one gemm call, so the result does not depend on the thread count.
+/// Inputs that are not f32 on the CPU go to [`conv2d_im2col`], detached.
+///
+/// # Shapes
+/// `x`: `(N, C_in, H, W)`, `w`: `(C_out, C_in, kH, kW)`, `bias`: `(C_out)`;
+/// output `(N, C_out, H_o, W_o)`.
+pub fn conv2d_image_eval(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<Tensor> {
+    const OP: &str = "conv2d_image_eval";
+    let (n, co, g) = conv2d_geom(OP, x, w, padding, stride, dilation)?;
+    if !cpu_f32(x, w, bias) {
+        return Ok(conv2d_im2col(x, w, bias, padding, stride, dilation)?.detach());
+    }
+    let b = bias_values(OP, bias, co)?;
+    let y = with_f32_pair(OP, x, w, |xv, wv| conv_bands_cpu(xv, n, wv, co, &b, &g))?;
     let [_, oh, ow] = g.out;
     Tensor::from_vec(y, (n, co, oh, ow), x.device())
 }

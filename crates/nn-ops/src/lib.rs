@@ -37,6 +37,6 @@ pub use conv::{
 };
 pub use direct::conv3d_direct;
 pub use error::{Error, Result};
-pub use eval::{conv2d_eval, conv_transpose2d_eval, conv_transpose3d_eval};
-pub use norm::{BatchNorm2d, BatchNorm3d};
+pub use eval::{conv2d_eval, conv2d_image_eval, conv_transpose2d_eval, conv_transpose3d_eval};
+pub use norm::{group_norm_eval, BatchNorm2d, BatchNorm3d};
 pub use roi::{multi_level_roi_align, roi_align, FpnLevels, RoiAlignConfig};

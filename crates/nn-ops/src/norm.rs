@@ -8,8 +8,136 @@
 //! module and the shape rather than a silently wrong normalisation.
 
 use crate::error::bail_shape;
-use candle_core::{ModuleT, Result, Tensor};
+use crate::eval::{cpu_f32, with_f32};
+use candle_core::{DType, ModuleT, Result, Tensor};
 use candle_nn::{BatchNormConfig, VarBuilder};
+use rayon::prelude::*;
+
+/// GroupNorm for inference, fused with what follows it in a residual
+/// network: `relu?(gn(x) + residual?)` in one pass over `x`.
+///
+/// `gn` is candle-nn's (and PyTorch's) `GroupNorm`: each sample's channels
+/// split into `groups` groups, each group normalised by its own mean and
+/// (biased) variance, `eps` added to the variance, then the per-channel
+/// affine `weight`, `bias`. The statistics are summed in f64 by one task
+/// per (sample, group), so the result does not depend on the thread
+/// count; it agrees with `candle_nn::GroupNorm` to float rounding. Records
+/// no gradient. Operands that are not f32 on the CPU go through the same
+/// map in candle ops, detached.
+///
+/// # Shapes
+/// `x`: `(N, C, ...)` (rank ≥ 3), `weight`, `bias`: `(C)`, `residual`: as
+/// `x`; output as `x`.
+pub fn group_norm_eval(
+    x: &Tensor,
+    groups: usize,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+    residual: Option<&Tensor>,
+    relu: bool,
+) -> Result<Tensor> {
+    const OP: &str = "group_norm_eval";
+    let dims = x.dims();
+    if dims.len() < 3 || groups == 0 || dims[1] % groups != 0 {
+        bail_shape!(
+            OP,
+            "expects (N, C, ...) with C divisible by {groups} groups, got {:?}",
+            x.shape()
+        );
+    }
+    let (n, c) = (dims[0], dims[1]);
+    if weight.dims() != [c] || bias.dims() != [c] {
+        bail_shape!(
+            OP,
+            "weight {:?} and bias {:?} must be ({c})",
+            weight.shape(),
+            bias.shape()
+        );
+    }
+    if let Some(r) = residual {
+        if r.dims() != dims {
+            bail_shape!(OP, "residual {:?} must match x {:?}", r.shape(), x.shape());
+        }
+    }
+    let cpu = cpu_f32(x, weight, Some(bias)) && residual.is_none_or(|r| cpu_f32(r, r, None));
+    if !cpu {
+        let (x, rest) = (x.detach(), x.elem_count() / (n * groups));
+        let xg = x.reshape((n, groups, rest))?;
+        let mean = (xg.sum_keepdim(2)? / rest as f64)?;
+        let xc = xg.broadcast_sub(&mean)?;
+        let var = (xc.sqr()?.sum_keepdim(2)? / rest as f64)?;
+        let mut shape = vec![1; dims.len()];
+        shape[1] = c;
+        let mut y = xc
+            .broadcast_div(&(var + eps)?.sqrt()?)?
+            .reshape(dims)?
+            .broadcast_mul(&weight.detach().reshape(shape.clone())?)?
+            .broadcast_add(&bias.detach().reshape(shape)?)?;
+        if let Some(r) = residual {
+            y = (y + r.detach())?;
+        }
+        return if relu { y.relu() } else { Ok(y) };
+    }
+    let spatial = x.elem_count() / (n * c);
+    let cg = c / groups;
+    let glen = cg * spatial;
+    let (w, b) = (weight.to_vec1::<f32>()?, bias.to_vec1::<f32>()?);
+    let mut y = vec![0f32; x.elem_count()];
+    if y.is_empty() {
+        return Tensor::from_vec(y, dims, x.device());
+    }
+    let run = |xv: &[f32], rv: Option<&[f32]>, y: &mut [f32]| {
+        y.par_chunks_mut(glen)
+            .zip(xv.par_chunks(glen))
+            .enumerate()
+            .for_each(|(i, (yg, xg))| {
+                let len = xg.len() as f64;
+                let mean = xg.iter().map(|&v| f64::from(v)).sum::<f64>() / len;
+                let var = xg
+                    .iter()
+                    .map(|&v| (f64::from(v) - mean).powi(2))
+                    .sum::<f64>()
+                    / len;
+                let inv = 1.0 / (var + eps).sqrt();
+                let first = (i % groups) * cg;
+                let rg = rv.map(|r| &r[i * glen..][..glen]);
+                for ch in 0..cg {
+                    let scale = f64::from(w[first + ch]) * inv;
+                    let (a, s) = (
+                        scale as f32,
+                        (f64::from(b[first + ch]) - mean * scale) as f32,
+                    );
+                    let span = ch * spatial..(ch + 1) * spatial;
+                    let (yc, xc) = (&mut yg[span.clone()], &xg[span.clone()]);
+                    match rg {
+                        Some(r) => {
+                            for ((d, &v), &r) in yc.iter_mut().zip(xc).zip(&r[span]) {
+                                *d = v * a + s + r;
+                            }
+                        }
+                        None => {
+                            for (d, &v) in yc.iter_mut().zip(xc) {
+                                *d = v * a + s;
+                            }
+                        }
+                    }
+                    if relu {
+                        yc.iter_mut().for_each(|v| *v = v.max(0.0));
+                    }
+                }
+            });
+    };
+    with_f32(OP, x, |xv| match residual {
+        Some(r) => with_f32(OP, r, |rv| run(xv, Some(rv), &mut y)),
+        None => {
+            run(xv, None, &mut y);
+            Ok(())
+        }
+    })??;
+    debug_assert_eq!(x.dtype(), DType::F32);
+    Tensor::from_vec(y, dims, x.device())
+}
 
 macro_rules! batch_norm_nd {
     ($name:ident, $op:literal, $rank:literal, $layout:literal) => {
