@@ -892,27 +892,29 @@ pub(crate) fn paste(
         }
     };
     let plane = S * S;
-    for y in 0..ph {
-        let row = &mut out[y * pw * ch..(y + 1) * pw * ch];
+    // The column taps are the same on every row.
+    let columns: Vec<Option<(usize, usize, f64)>> = (0..pw)
+        .map(|x| axis(window[0], window[2], pw, x))
+        .collect();
+    for (y, row) in out[..ph * pw * ch].chunks_exact_mut(pw * ch).enumerate() {
         let Some((y_lo, y_hi, ly)) = axis(window[1], window[3], ph, y) else {
             row.fill(0.0);
             continue;
         };
-        for x in 0..pw {
-            let cell = &mut row[x * ch..(x + 1) * ch];
-            let Some((x_lo, x_hi, lx)) = axis(window[0], window[2], pw, x) else {
+        for (cell, column) in row.chunks_exact_mut(ch).zip(&columns) {
+            let Some((x_lo, x_hi, lx)) = *column else {
                 cell.fill(0.0);
                 continue;
             };
             let taps = [
-                (y_lo * S + x_lo, (1.0 - ly) * (1.0 - lx)),
-                (y_lo * S + x_hi, (1.0 - ly) * lx),
-                (y_hi * S + x_lo, ly * (1.0 - lx)),
-                (y_hi * S + x_hi, ly * lx),
+                (y_lo * S + x_lo, ((1.0 - ly) * (1.0 - lx)) as f32),
+                (y_lo * S + x_hi, ((1.0 - ly) * lx) as f32),
+                (y_hi * S + x_lo, (ly * (1.0 - lx)) as f32),
+                (y_hi * S + x_hi, (ly * lx) as f32),
             ];
             for (c, v) in cell.iter_mut().enumerate() {
                 let p = &src[c * plane..(c + 1) * plane];
-                *v = taps.iter().map(|&(i, t)| (t as f32) * p[i]).sum();
+                *v = taps.iter().map(|&(i, t)| t * p[i]).sum();
             }
         }
     }
