@@ -893,9 +893,8 @@ pub(crate) fn paste(
     };
     let plane = S * S;
     // The column taps are the same on every row.
-    let columns: Vec<Option<(usize, usize, f64)>> = (0..pw)
-        .map(|x| axis(window[0], window[2], pw, x))
-        .collect();
+    let columns: Vec<Option<(usize, usize, f64)>> =
+        (0..pw).map(|x| axis(window[0], window[2], pw, x)).collect();
     for (y, row) in out[..ph * pw * ch].chunks_exact_mut(pw * ch).enumerate() {
         let Some((y_lo, y_hi, ly)) = axis(window[1], window[3], ph, y) else {
             row.fill(0.0);
