@@ -99,11 +99,14 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     let props = Tensor::from_vec(props, (200, 5), &dev)?;
-    let pool7 = time(|| Ok(net.pool(&feats, &props, 7).map(|_| ())?))?;
-    let x7 = net.pool(&feats, &props, 7)?;
+    let pool7 = time(|| Ok(net.pool_eval(&feats, &props, 7).map(|_| ())?))?;
+    let x7 = net.pool_eval(&feats, &props, 7)?;
     let box_fc = time(|| Ok(net.box_head.forward(&x7).map(|_| ())?))?;
-    let pool = time(|| Ok(net.pool(&feats, &rois, 14).map(|_| ())?))?;
-    let x14 = net.pool(&feats, &rois, 14)?;
+    let first = rois.narrow(0, 0, 1)?;
+    let pool1 = time(|| Ok(net.pool_eval(&feats, &first, 7).map(|_| ())?))?;
+    println!("  RoIAlign of 1 box: {pool1:.2} ms");
+    let pool = time(|| Ok(net.pool_eval(&feats, &rois, 14).map(|_| ())?))?;
+    let x14 = net.pool_eval(&feats, &rois, 14)?;
     let mask = time(|| Ok(net.mask_head.forward(&x14, false).map(|_| ())?))?;
     let nocs = time(|| Ok(net.nocs_head.forward(&x14, false).map(|_| ())?))?;
     let vox = time(|| Ok(net.voxel_head.forward(&x14, false).map(|_| ())?))?;

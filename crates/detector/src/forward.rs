@@ -463,7 +463,7 @@ pub fn infer(
         return Ok(out);
     }
     let rois = rois_tensor(&rows, &dev)?;
-    let (logits, deltas, emb) = net.box_head.forward(&net.pool(&feats, &rois, 7)?)?;
+    let (logits, deltas, emb) = net.box_head.forward(&net.pool_eval(&feats, &rois, 7)?)?;
     let mut probs = softmax_last(&logits)?
         .to_dtype(DType::F32)?
         .to_vec2::<f32>()?;

@@ -604,18 +604,31 @@ impl DetectorNet {
 
     /// RoIAlign of `rois` `(K, 5)` over the FPN levels at `size`×`size`.
     pub fn pool(&self, feats: &[Tensor], rois: &Tensor, size: usize) -> Result<Tensor> {
-        let cfg = RoiAlignConfig {
+        nn_ops::multi_level_roi_align(feats, rois, &self.levels, &Self::roi_config(size))
+    }
+
+    /// [`Self::pool`] through `nn_ops::multi_level_roi_align_eval`: the
+    /// same values bit for bit, one box per rayon task, no gradient.
+    pub fn pool_eval(&self, feats: &[Tensor], rois: &Tensor, size: usize) -> Result<Tensor> {
+        nn_ops::multi_level_roi_align_eval(feats, rois, &self.levels, &Self::roi_config(size))
+    }
+
+    fn roi_config(size: usize) -> RoiAlignConfig {
+        RoiAlignConfig {
             output_size: (size, size),
             sampling_ratio: 2,
             aligned: true,
             spatial_scale: 1.0,
-        };
-        nn_ops::multi_level_roi_align(feats, rois, &self.levels, &cfg)
+        }
     }
 
     /// Mask, NOCS and voxel heads on `rois` `(K, 5)`.
     pub fn mask_heads(&self, feats: &[Tensor], rois: &Tensor, train: bool) -> Result<MaskOutputs> {
-        let x = self.pool(feats, rois, 14)?;
+        let x = if train {
+            self.pool(feats, rois, 14)?
+        } else {
+            self.pool_eval(feats, rois, 14)?
+        };
         Ok(MaskOutputs {
             mask_logits: self.mask_head.forward(&x, train)?,
             nocs: candle_nn::ops::sigmoid(&self.nocs_head.forward(&x, train)?)?,

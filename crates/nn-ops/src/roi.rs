@@ -11,8 +11,10 @@
 //! boxes, as in torchvision).
 
 use crate::error::bail_shape;
+use crate::eval::with_f32;
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
 
 /// RoIAlign parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -187,85 +189,102 @@ impl CustomOp1 for TapSum {
 /// torchvision's `roi_align_forward_kernel`, recording the taps instead of
 /// summing them.
 fn taps(rois: &[[f64; 5]], h: usize, w: usize, cfg: &RoiAlignConfig) -> Taps {
-    let (ph_n, pw_n) = cfg.output_size;
-    let offset = if cfg.aligned { 0.5 } else { 0.0 };
     let mut t = Taps {
         src: Vec::new(),
         tgt: Vec::new(),
         w: Vec::new(),
     };
-    let (hf, wf) = (h as f64, w as f64);
+    let bins = cfg.output_size.0 * cfg.output_size.1;
     for (k, r) in rois.iter().enumerate() {
-        let batch = r[0] as usize;
-        let x0 = r[1] * cfg.spatial_scale - offset;
-        let y0 = r[2] * cfg.spatial_scale - offset;
-        let mut roi_w = r[3] * cfg.spatial_scale - offset - x0;
-        let mut roi_h = r[4] * cfg.spatial_scale - offset - y0;
-        if !cfg.aligned {
-            roi_w = roi_w.max(1.0);
-            roi_h = roi_h.max(1.0);
-        }
-        let bin_h = roi_h / ph_n as f64;
-        let bin_w = roi_w / pw_n as f64;
-        let (gh, gw) = if cfg.sampling_ratio > 0 {
-            (cfg.sampling_ratio, cfg.sampling_ratio)
-        } else {
-            (
-                (roi_h / ph_n as f64).ceil().max(0.0) as usize,
-                (roi_w / pw_n as f64).ceil().max(0.0) as usize,
-            )
-        };
-        let count = (gh * gw).max(1) as f64;
-        for ph in 0..ph_n {
-            for pw in 0..pw_n {
-                let bin = ((k * ph_n + ph) * pw_n + pw) as u32;
-                for iy in 0..gh {
-                    let y = y0 + ph as f64 * bin_h + (iy as f64 + 0.5) * bin_h / gh as f64;
-                    for ix in 0..gw {
-                        let x = x0 + pw as f64 * bin_w + (ix as f64 + 0.5) * bin_w / gw as f64;
-                        if y < -1.0 || y > hf || x < -1.0 || x > wf {
-                            continue;
-                        }
-                        let (mut y, mut x) = (y.max(0.0), x.max(0.0));
-                        let mut y_lo = y.floor() as usize;
-                        let mut x_lo = x.floor() as usize;
-                        let y_hi;
-                        let x_hi;
-                        if y_lo >= h - 1 {
-                            y_lo = h - 1;
-                            y_hi = h - 1;
-                            y = y_lo as f64;
-                        } else {
-                            y_hi = y_lo + 1;
-                        }
-                        if x_lo >= w - 1 {
-                            x_lo = w - 1;
-                            x_hi = w - 1;
-                            x = x_lo as f64;
-                        } else {
-                            x_hi = x_lo + 1;
-                        }
-                        let (ly, lx) = (y - y_lo as f64, x - x_lo as f64);
-                        let (hy, hx) = (1.0 - ly, 1.0 - lx);
-                        let base = batch * h * w;
-                        for (yy, xx, wt) in [
-                            (y_lo, x_lo, hy * hx),
-                            (y_lo, x_hi, hy * lx),
-                            (y_hi, x_lo, ly * hx),
-                            (y_hi, x_hi, ly * lx),
-                        ] {
-                            if wt != 0.0 {
-                                t.src.push((base + yy * w + xx) as u32);
-                                t.tgt.push(bin);
-                                t.w.push(wt / count);
-                            }
+        for_each_tap(r, h, w, cfg, |bin, src, wt| {
+            t.src.push(src as u32);
+            t.tgt.push((k * bins + bin) as u32);
+            t.w.push(wt);
+        });
+    }
+    t
+}
+
+/// The taps of one box `r` (batch, x1, y1, x2, y2) over an `h`×`w` map, in
+/// torchvision's order: `emit(bin, source pixel, weight)` with the bin
+/// row-major in the output and the pixel `(batch·h + y)·w + x`. Every
+/// caller visits them in this order, so they all sum alike.
+fn for_each_tap(
+    r: &[f64; 5],
+    h: usize,
+    w: usize,
+    cfg: &RoiAlignConfig,
+    mut emit: impl FnMut(usize, usize, f64),
+) {
+    let (ph_n, pw_n) = cfg.output_size;
+    let offset = if cfg.aligned { 0.5 } else { 0.0 };
+    let (hf, wf) = (h as f64, w as f64);
+    let batch = r[0] as usize;
+    let x0 = r[1] * cfg.spatial_scale - offset;
+    let y0 = r[2] * cfg.spatial_scale - offset;
+    let mut roi_w = r[3] * cfg.spatial_scale - offset - x0;
+    let mut roi_h = r[4] * cfg.spatial_scale - offset - y0;
+    if !cfg.aligned {
+        roi_w = roi_w.max(1.0);
+        roi_h = roi_h.max(1.0);
+    }
+    let bin_h = roi_h / ph_n as f64;
+    let bin_w = roi_w / pw_n as f64;
+    let (gh, gw) = if cfg.sampling_ratio > 0 {
+        (cfg.sampling_ratio, cfg.sampling_ratio)
+    } else {
+        (
+            (roi_h / ph_n as f64).ceil().max(0.0) as usize,
+            (roi_w / pw_n as f64).ceil().max(0.0) as usize,
+        )
+    };
+    let count = (gh * gw).max(1) as f64;
+    for ph in 0..ph_n {
+        for pw in 0..pw_n {
+            let bin = ph * pw_n + pw;
+            for iy in 0..gh {
+                let y = y0 + ph as f64 * bin_h + (iy as f64 + 0.5) * bin_h / gh as f64;
+                for ix in 0..gw {
+                    let x = x0 + pw as f64 * bin_w + (ix as f64 + 0.5) * bin_w / gw as f64;
+                    if y < -1.0 || y > hf || x < -1.0 || x > wf {
+                        continue;
+                    }
+                    let (mut y, mut x) = (y.max(0.0), x.max(0.0));
+                    let mut y_lo = y.floor() as usize;
+                    let mut x_lo = x.floor() as usize;
+                    let y_hi;
+                    let x_hi;
+                    if y_lo >= h - 1 {
+                        y_lo = h - 1;
+                        y_hi = h - 1;
+                        y = y_lo as f64;
+                    } else {
+                        y_hi = y_lo + 1;
+                    }
+                    if x_lo >= w - 1 {
+                        x_lo = w - 1;
+                        x_hi = w - 1;
+                        x = x_lo as f64;
+                    } else {
+                        x_hi = x_lo + 1;
+                    }
+                    let (ly, lx) = (y - y_lo as f64, x - x_lo as f64);
+                    let (hy, hx) = (1.0 - ly, 1.0 - lx);
+                    let base = batch * h * w;
+                    for (yy, xx, wt) in [
+                        (y_lo, x_lo, hy * hx),
+                        (y_lo, x_hi, hy * lx),
+                        (y_hi, x_lo, ly * hx),
+                        (y_hi, x_hi, ly * lx),
+                    ] {
+                        if wt != 0.0 {
+                            emit(bin, base + yy * w + xx, wt / count);
                         }
                     }
                 }
             }
         }
     }
-    t
 }
 
 /// RoIAlign: bilinearly sampled, bin-averaged features of each box.
@@ -453,4 +472,121 @@ pub fn multi_level_roi_align(
     }
     let inv = Tensor::from_vec(inverse, order.len(), boxes.device())?;
     stacked.index_select(&inv, 0)
+}
+
+/// [`multi_level_roi_align`] for inference: the same values, bit for bit,
+/// and no gradient. Each level is transposed once to channels-last, then
+/// every box is pooled by one rayon task straight from its level (no tap
+/// list, no per-level gather and reordering), its bins summed in the same
+/// order as [`roi_align`]'s. Inputs that are not f32 on the CPU go to
+/// [`multi_level_roi_align`], detached.
+///
+/// # Shapes
+/// As [`multi_level_roi_align`].
+pub fn multi_level_roi_align_eval(
+    features: &[Tensor],
+    boxes: &Tensor,
+    levels: &FpnLevels,
+    cfg: &RoiAlignConfig,
+) -> Result<Tensor> {
+    const OP: &str = "multi_level_roi_align_eval";
+    let cpu = features
+        .iter()
+        .all(|f| f.device().is_cpu() && f.dtype() == DType::F32);
+    if !cpu || !boxes.device().is_cpu() {
+        return Ok(multi_level_roi_align(features, boxes, levels, cfg)?.detach());
+    }
+    let n_levels = (levels.max_level.saturating_sub(levels.min_level) + 1) as usize;
+    if levels.max_level < levels.min_level || features.len() != n_levels {
+        bail_shape!(
+            OP,
+            "levels {}..={} need {n_levels} feature maps, got {}",
+            levels.min_level,
+            levels.max_level,
+            features.len()
+        );
+    }
+    let Ok((n, c, _, _)) = features[0].dims4() else {
+        bail_shape!(
+            OP,
+            "expects features (N, C, H, W), got {:?}",
+            features[0].shape()
+        );
+    };
+    let (oh, ow) = cfg.output_size;
+    // Each level as (channels-last values, H, W).
+    let mut maps: Vec<(Vec<f32>, usize, usize)> = Vec::with_capacity(n_levels);
+    for f in features {
+        let Ok((fn_, fc, h, w)) = f.dims4() else {
+            bail_shape!(OP, "expects features (N, C, H, W), got {:?}", f.shape());
+        };
+        if fn_ != n || fc != c {
+            bail_shape!(
+                OP,
+                "all levels need the same (N, C): {:?} vs {:?}",
+                features[0].shape(),
+                f.shape()
+            );
+        }
+        if oh == 0 || ow == 0 || h == 0 || w == 0 {
+            bail_shape!(
+                OP,
+                "output size {:?} and feature size {:?} must be non-empty",
+                cfg.output_size,
+                f.shape()
+            );
+        }
+        let hw = h * w;
+        let nhwc = with_f32(OP, f, |v| {
+            // Blocks of 64 pixels, so that the block's channels-last rows
+            // stay in cache while every channel is written into them.
+            const BLOCK: usize = 64;
+            let mut t = vec![0f32; v.len()];
+            for b in 0..n {
+                for p0 in (0..hw).step_by(BLOCK) {
+                    let p1 = (p0 + BLOCK).min(hw);
+                    let rows = &mut t[(b * hw + p0) * c..(b * hw + p1) * c];
+                    for ch in 0..c {
+                        let plane = &v[(b * c + ch) * hw + p0..(b * c + ch) * hw + p1];
+                        for (row, &x) in rows.chunks_exact_mut(c).zip(plane) {
+                            row[ch] = x;
+                        }
+                    }
+                }
+            }
+            t
+        })?;
+        maps.push((nhwc, h, w));
+    }
+    let rois = read_rois(OP, boxes, n)?;
+    let bins = oh * ow;
+    let mut out = vec![0f32; rois.len() * c * bins];
+    if !out.is_empty() {
+        out.par_chunks_mut(c * bins)
+            .zip(rois.par_iter())
+            .for_each_init(Vec::new, |acc: &mut Vec<f32>, (o, r)| {
+                let level = levels.level(&[r[1] as f32, r[2] as f32, r[3] as f32, r[4] as f32]);
+                let (map, h, w) = &maps[(level - levels.min_level) as usize];
+                let level_cfg = RoiAlignConfig {
+                    spatial_scale: 0.5f64.powi(level as i32),
+                    ..*cfg
+                };
+                acc.clear();
+                acc.resize(bins * c, 0.0);
+                for_each_tap(r, *h, *w, &level_cfg, |bin, src, wt| {
+                    let wt = wt as f32;
+                    let from = &map[src * c..(src + 1) * c];
+                    for (d, s) in acc[bin * c..(bin + 1) * c].iter_mut().zip(from) {
+                        *d += wt * *s;
+                    }
+                });
+                // (bins, C) → (C, bins).
+                for (bin, vals) in acc.chunks_exact(c).enumerate() {
+                    for (ch, &v) in vals.iter().enumerate() {
+                        o[ch * bins + bin] = v;
+                    }
+                }
+            });
+    }
+    Tensor::from_vec(out, (rois.len(), c, oh, ow), features[0].device())
 }

@@ -4,7 +4,9 @@
 use crate::common::{grad_check, max_abs_diff, project, rand_t};
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
-use nn_ops::{multi_level_roi_align, roi_align, FpnLevels, RoiAlignConfig};
+use nn_ops::{
+    multi_level_roi_align, multi_level_roi_align_eval, roi_align, FpnLevels, RoiAlignConfig,
+};
 
 /// torchvision's bilinear_interpolate.
 fn bilinear(f: &[f64], h: usize, w: usize, y: f64, x: f64) -> f64 {
@@ -285,5 +287,70 @@ fn multi_level_matches_per_box_roi_align_and_has_grads() -> Result<()> {
         .unwrap_err()
         .to_string();
     assert!(e.contains("multi_level_roi_align"), "{e}");
+    Ok(())
+}
+
+/// The inference path gives the autodiff path's values bit for bit: two
+/// images, boxes on every level, partly and wholly outside, degenerate,
+/// two sampling settings; f64 takes the autodiff path; errors name the op.
+#[test]
+fn multi_level_eval_equals_autodiff_path_bit_for_bit() -> Result<()> {
+    let dev = Device::Cpu;
+    let levels = FpnLevels {
+        min_level: 2,
+        max_level: 4,
+        canonical_size: 32.0,
+        canonical_level: 3,
+    };
+    let feats64: Vec<Tensor> = (0..3)
+        .map(|i| rand_t(&[2, 5, 24 >> i, 32 >> i], 40 + i as u64, &dev))
+        .collect::<Result<_>>()?;
+    let feats: Vec<Tensor> = feats64
+        .iter()
+        .map(|f| f.to_dtype(candle_core::DType::F32))
+        .collect::<candle_core::Result<_>>()?;
+    let mut boxes = some_rois();
+    boxes.extend([
+        [1.0, 10.0, 10.0, 90.0, 80.0],
+        [0.0, 30.0, 5.0, 70.0, 50.0],
+        [1.0, 2.0, 3.0, 10.0, 12.0],
+    ]);
+    let bt = rois_tensor(&boxes, &dev)?.to_dtype(candle_core::DType::F32)?;
+    for (size, sampling_ratio, aligned) in
+        [((7, 7), 2, true), ((14, 14), 2, true), ((3, 4), 0, false)]
+    {
+        let cfg = RoiAlignConfig {
+            output_size: size,
+            sampling_ratio,
+            aligned,
+            ..Default::default()
+        };
+        let want = multi_level_roi_align(&feats, &bt, &levels, &cfg)?;
+        let got = multi_level_roi_align_eval(&feats, &bt, &levels, &cfg)?;
+        assert_eq!(got.dims(), want.dims());
+        let (g, w): (Vec<f32>, Vec<f32>) = (
+            got.flatten_all()?.to_vec1()?,
+            want.flatten_all()?.to_vec1()?,
+        );
+        assert_eq!(g, w, "{size:?} sampling {sampling_ratio}");
+        let b64 = rois_tensor(&boxes, &dev)?;
+        let got = multi_level_roi_align_eval(&feats64, &b64, &levels, &cfg)?;
+        let want = multi_level_roi_align(&feats64, &b64, &levels, &cfg)?;
+        assert_eq!(max_abs_diff(&got, &want)?, 0.0);
+    }
+    let cfg = RoiAlignConfig::default();
+    for bad in [
+        &feats[..2],
+        &[
+            feats[0].clone(),
+            feats[1].narrow(1, 0, 2)?,
+            feats[2].clone(),
+        ][..],
+    ] {
+        let e = multi_level_roi_align_eval(bad, &bt, &levels, &cfg)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("multi_level_roi_align_eval"), "{e}");
+    }
     Ok(())
 }
