@@ -14,6 +14,10 @@
 //!   detector's per-RoI head shapes, 10 RoIs: the mask/NOCS head's 3×3
 //!   conv `(10, 64, 14, 14)`, its 2× upsampling, and the voxel decoder
 //!   `(10, 49, 4³)` → `(10, 1, 32³)` (49 → 32 → 16 → 1 channels).
+//! - the image kernels against the autodiff path at the detector's P2
+//!   level, `(1, 64, 60, 80)`: the FPN's 3×3 output conv, a GroupNorm of
+//!   layer 1 `(1, 16, 80, 60)` with residual and ReLU, and RoIAlign of 200
+//!   proposals over four FPN levels to 7×7.
 //!
 //! Each forward, and forward plus backward of `sum(y · r)` for a fixed random
 //! `r` (a dense output gradient, as a real loss gives; `sum(y)` alone would
@@ -26,8 +30,9 @@
 use candle_core::{Device, Result, Tensor, Var};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use nn_ops::{
-    conv2d_eval, conv2d_im2col, conv3d, conv_transpose2d, conv_transpose2d_eval, conv_transpose3d,
-    conv_transpose3d_eval, roi_align, RoiAlignConfig,
+    conv2d_eval, conv2d_im2col, conv2d_image_eval, conv3d, conv_transpose2d, conv_transpose2d_eval,
+    conv_transpose3d, conv_transpose3d_eval, group_norm_eval, multi_level_roi_align,
+    multi_level_roi_align_eval, roi_align, FpnLevels, RoiAlignConfig,
 };
 
 /// conv3d as a sum over depth taps of candle conv2d calls (the alternative
@@ -248,5 +253,70 @@ fn eval_heads(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, encoder, decoder, roi, upsample, eval_heads);
+fn eval_image(c: &mut Criterion) {
+    let dev = Device::Cpu;
+    let mut g = c.benchmark_group("eval_image");
+    let x = Tensor::randn(0f32, 1., (1, 64, 60, 80), &dev).unwrap();
+    let w = Tensor::randn(0f32, 0.05, (64, 64, 3, 3), &dev).unwrap();
+    let b = Tensor::randn(0f32, 0.1, 64, &dev).unwrap();
+    g.bench_function("conv2d_3x3_64_60x80/autodiff", |bn| {
+        bn.iter(|| conv2d_im2col(&x, &w, Some(&b), 1, 1, 1).unwrap())
+    });
+    g.bench_function("conv2d_3x3_64_60x80/image_eval", |bn| {
+        bn.iter(|| conv2d_image_eval(&x, &w, Some(&b), 1, 1, 1).unwrap())
+    });
+    let xg = Tensor::randn(0f32, 1., (1, 16, 60, 80), &dev).unwrap();
+    let res = Tensor::randn(0f32, 1., (1, 16, 60, 80), &dev).unwrap();
+    let (gw, gb) = (
+        Tensor::randn(0f32, 1., 16, &dev).unwrap(),
+        Tensor::randn(0f32, 1., 16, &dev).unwrap(),
+    );
+    let gn = candle_nn::GroupNorm::new(gw.clone(), gb.clone(), 16, 8, 1e-5).unwrap();
+    g.bench_function("group_norm_16_60x80_residual_relu/candle_nn", |bn| {
+        bn.iter(|| {
+            use candle_core::Module;
+            (gn.forward(&xg).unwrap() + &res).unwrap().relu().unwrap()
+        })
+    });
+    g.bench_function("group_norm_16_60x80_residual_relu/eval", |bn| {
+        bn.iter(|| group_norm_eval(&xg, 8, &gw, &gb, 1e-5, Some(&res), true).unwrap())
+    });
+    let feats: Vec<Tensor> = (0..4)
+        .map(|l| Tensor::randn(0f32, 1., (1, 64, 60usize.div_ceil(1 << l), 80 >> l), &dev).unwrap())
+        .collect();
+    let mut seed = 7u64;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let boxes: Vec<f32> = (0..200)
+        .flat_map(|_| {
+            let (x, y) = (next() * 280.0, next() * 200.0);
+            let (w, h) = (8.0 + next() * 150.0, 8.0 + next() * 120.0);
+            [0.0, x, y, (x + w).min(320.0), (y + h).min(240.0)]
+        })
+        .collect();
+    let boxes = Tensor::from_vec(boxes, (200, 5), &dev).unwrap();
+    let levels = FpnLevels {
+        canonical_size: 112.0,
+        ..FpnLevels::default()
+    };
+    let cfg = RoiAlignConfig {
+        output_size: (7, 7),
+        spatial_scale: 1.0,
+        sampling_ratio: 2,
+        aligned: true,
+    };
+    g.bench_function("multi_level_roi_align_200_boxes_7x7/autodiff", |bn| {
+        bn.iter(|| multi_level_roi_align(&feats, &boxes, &levels, &cfg).unwrap())
+    });
+    g.bench_function("multi_level_roi_align_200_boxes_7x7/eval", |bn| {
+        bn.iter(|| multi_level_roi_align_eval(&feats, &boxes, &levels, &cfg).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, encoder, decoder, roi, upsample, eval_heads, eval_image);
 criterion_main!(benches);

@@ -13,6 +13,25 @@ use candle_core::{DType, ModuleT, Result, Tensor};
 use candle_nn::{BatchNormConfig, VarBuilder};
 use rayon::prelude::*;
 
+/// `Σ f(x)` over `xs` in f64, in eight lanes (element `i` to lane `i mod
+/// 8`, then the lanes in order), so that the sum vectorises instead of
+/// waiting on one running total.
+#[inline]
+fn lane_sum(xs: &[f32], f: impl Fn(f64) -> f64) -> f64 {
+    let mut lanes = [0f64; 8];
+    let chunks = xs.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for t in 0..8 {
+            lanes[t] += f(f64::from(c[t]));
+        }
+    }
+    for (t, &v) in rest.iter().enumerate() {
+        lanes[t] += f(f64::from(v));
+    }
+    lanes.iter().sum()
+}
+
 /// GroupNorm for inference, fused with what follows it in a residual
 /// network: `relu?(gn(x) + residual?)` in one pass over `x`.
 ///
@@ -93,12 +112,8 @@ pub fn group_norm_eval(
             .enumerate()
             .for_each(|(i, (yg, xg))| {
                 let len = xg.len() as f64;
-                let mean = xg.iter().map(|&v| f64::from(v)).sum::<f64>() / len;
-                let var = xg
-                    .iter()
-                    .map(|&v| (f64::from(v) - mean).powi(2))
-                    .sum::<f64>()
-                    / len;
+                let mean = lane_sum(xg, |v| v) / len;
+                let var = lane_sum(xg, |v| (v - mean) * (v - mean)) / len;
                 let inv = 1.0 / (var + eps).sqrt();
                 let first = (i % groups) * cg;
                 let rg = rv.map(|r| &r[i * glen..][..glen]);
