@@ -305,13 +305,36 @@ pub fn conv2d_eval(
     stride: usize,
     dilation: usize,
 ) -> Result<Tensor> {
-    const OP: &str = "conv2d_eval";
-    let (n, co, g) = conv2d_geom(OP, x, w, padding, stride, dilation)?;
+    conv2d_eval_with(
+        "conv2d_eval",
+        conv_cpu,
+        x,
+        w,
+        bias,
+        [padding, stride, dilation],
+    )
+}
+
+/// The signature of the CPU kernels behind the 2D eval convolutions:
+/// `(x, n, w, C_out, bias, geometry) → y`.
+type Conv2dKernel = fn(&[f32], usize, &[f32], usize, &[f32], &ColGeom) -> Vec<f32>;
+
+/// A 2D eval convolution through `kernel`, or the autodiff op (detached)
+/// when an operand is not f32 on the CPU.
+fn conv2d_eval_with(
+    op: &'static str,
+    kernel: Conv2dKernel,
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    [padding, stride, dilation]: [usize; 3],
+) -> Result<Tensor> {
+    let (n, co, g) = conv2d_geom(op, x, w, padding, stride, dilation)?;
     if !cpu_f32(x, w, bias) {
         return Ok(conv2d_im2col(x, w, bias, padding, stride, dilation)?.detach());
     }
-    let b = bias_values(OP, bias, co)?;
-    let y = with_f32_pair(OP, x, w, |xv, wv| conv_cpu(xv, n, wv, co, &b, &g))?;
+    let b = bias_values(op, bias, co)?;
+    let y = with_f32_pair(op, x, w, |xv, wv| kernel(xv, n, wv, co, &b, &g))?;
     let [_, oh, ow] = g.out;
     Tensor::from_vec(y, (n, co, oh, ow), x.device())
 }
@@ -338,15 +361,14 @@ pub fn conv2d_image_eval(
     stride: usize,
     dilation: usize,
 ) -> Result<Tensor> {
-    const OP: &str = "conv2d_image_eval";
-    let (n, co, g) = conv2d_geom(OP, x, w, padding, stride, dilation)?;
-    if !cpu_f32(x, w, bias) {
-        return Ok(conv2d_im2col(x, w, bias, padding, stride, dilation)?.detach());
-    }
-    let b = bias_values(OP, bias, co)?;
-    let y = with_f32_pair(OP, x, w, |xv, wv| conv_bands_cpu(xv, n, wv, co, &b, &g))?;
-    let [_, oh, ow] = g.out;
-    Tensor::from_vec(y, (n, co, oh, ow), x.device())
+    conv2d_eval_with(
+        "conv2d_image_eval",
+        conv_bands_cpu,
+        x,
+        w,
+        bias,
+        [padding, stride, dilation],
+    )
 }
 
 /// [`conv_transpose2d`] without autograd, one sample per task.

@@ -408,33 +408,7 @@ pub fn multi_level_roi_align(
     cfg: &RoiAlignConfig,
 ) -> Result<Tensor> {
     const OP: &str = "multi_level_roi_align";
-    let n_levels = (levels.max_level.saturating_sub(levels.min_level) + 1) as usize;
-    if levels.max_level < levels.min_level || features.len() != n_levels {
-        bail_shape!(
-            OP,
-            "levels {}..={} need {n_levels} feature maps, got {}",
-            levels.min_level,
-            levels.max_level,
-            features.len()
-        );
-    }
-    let Ok((n, c, _, _)) = features[0].dims4() else {
-        bail_shape!(
-            OP,
-            "expects features (N, C, H, W), got {:?}",
-            features[0].shape()
-        );
-    };
-    for f in features {
-        if f.rank() != 4 || f.dim(0)? != n || f.dim(1)? != c {
-            bail_shape!(
-                OP,
-                "all levels need the same (N, C): {:?} vs {:?}",
-                features[0].shape(),
-                f.shape()
-            );
-        }
-    }
+    let (n, c) = check_levels(OP, features, levels)?;
     let rois = read_rois(OP, boxes, n)?;
     let boxes5 = Tensor::from_vec(rois.concat(), (rois.len(), 5), boxes.device())?;
     let mut order: Vec<u32> = Vec::with_capacity(rois.len());
@@ -474,6 +448,43 @@ pub fn multi_level_roi_align(
     stacked.index_select(&inv, 0)
 }
 
+/// Checks that `features` hold one `(N, C, H, W)` map per level of
+/// `levels`, all with the same `N` and `C`; returns `(N, C)`.
+fn check_levels(
+    op: &'static str,
+    features: &[Tensor],
+    levels: &FpnLevels,
+) -> Result<(usize, usize)> {
+    let n_levels = (levels.max_level.saturating_sub(levels.min_level) + 1) as usize;
+    if levels.max_level < levels.min_level || features.len() != n_levels {
+        bail_shape!(
+            op,
+            "levels {}..={} need {n_levels} feature maps, got {}",
+            levels.min_level,
+            levels.max_level,
+            features.len()
+        );
+    }
+    let Ok((n, c, _, _)) = features[0].dims4() else {
+        bail_shape!(
+            op,
+            "expects features (N, C, H, W), got {:?}",
+            features[0].shape()
+        );
+    };
+    for f in features {
+        if f.rank() != 4 || f.dim(0)? != n || f.dim(1)? != c {
+            bail_shape!(
+                op,
+                "all levels need the same (N, C): {:?} vs {:?}",
+                features[0].shape(),
+                f.shape()
+            );
+        }
+    }
+    Ok((n, c))
+}
+
 /// [`multi_level_roi_align`] for inference: the same values, bit for bit,
 /// and no gradient. Each level is transposed once to channels-last, then
 /// every box is pooled by one rayon task straight from its level (no tap
@@ -496,38 +507,16 @@ pub fn multi_level_roi_align_eval(
     if !cpu || !boxes.device().is_cpu() {
         return Ok(multi_level_roi_align(features, boxes, levels, cfg)?.detach());
     }
-    let n_levels = (levels.max_level.saturating_sub(levels.min_level) + 1) as usize;
-    if levels.max_level < levels.min_level || features.len() != n_levels {
-        bail_shape!(
-            OP,
-            "levels {}..={} need {n_levels} feature maps, got {}",
-            levels.min_level,
-            levels.max_level,
-            features.len()
-        );
-    }
-    let Ok((n, c, _, _)) = features[0].dims4() else {
-        bail_shape!(
-            OP,
-            "expects features (N, C, H, W), got {:?}",
-            features[0].shape()
-        );
-    };
+    let (n, c) = check_levels(OP, features, levels)?;
     let (oh, ow) = cfg.output_size;
+    if c == 0 {
+        let k = read_rois(OP, boxes, n)?.len();
+        return Tensor::zeros((k, 0, oh, ow), DType::F32, features[0].device());
+    }
     // Each level as (channels-last values, H, W).
-    let mut maps: Vec<(Vec<f32>, usize, usize)> = Vec::with_capacity(n_levels);
+    let mut maps: Vec<(Vec<f32>, usize, usize)> = Vec::with_capacity(features.len());
     for f in features {
-        let Ok((fn_, fc, h, w)) = f.dims4() else {
-            bail_shape!(OP, "expects features (N, C, H, W), got {:?}", f.shape());
-        };
-        if fn_ != n || fc != c {
-            bail_shape!(
-                OP,
-                "all levels need the same (N, C): {:?} vs {:?}",
-                features[0].shape(),
-                f.shape()
-            );
-        }
+        let (_, _, h, w) = f.dims4()?;
         if oh == 0 || ow == 0 || h == 0 || w == 0 {
             bail_shape!(
                 OP,

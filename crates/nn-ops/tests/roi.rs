@@ -338,6 +338,13 @@ fn multi_level_eval_equals_autodiff_path_bit_for_bit() -> Result<()> {
         let want = multi_level_roi_align(&feats64, &b64, &levels, &cfg)?;
         assert_eq!(max_abs_diff(&got, &want)?, 0.0);
     }
+    // No channels: an empty result, not a panic.
+    let empty: Vec<Tensor> = feats
+        .iter()
+        .map(|f| f.narrow(1, 0, 0))
+        .collect::<candle_core::Result<_>>()?;
+    let got = multi_level_roi_align_eval(&empty, &bt, &levels, &RoiAlignConfig::default())?;
+    assert_eq!(got.dims(), &[boxes.len(), 0, 7, 7]);
     let cfg = RoiAlignConfig::default();
     for bad in [
         &feats[..2],
