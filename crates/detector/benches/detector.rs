@@ -17,7 +17,11 @@
 //! - `class_rescorer_100_rois`: the shipped class rescorer (when present)
 //!   on the 100 RoIs of one image, as `infer`'s hook runs it: each RoI's
 //!   depth features (`roi_features`) and the MLP (`ClassRescorer::apply`),
-//!   on a synthetic depth ramp.
+//!   on a synthetic depth ramp;
+//! - `select_proposals_small_320x240`: the RPN's proposal selection on one
+//!   image's four FPN levels (80×60, 40×30, 20×15, 10×8 positions, 3
+//!   anchors each, seeded random scores and boxes): the best 600 per
+//!   level, then NMS at 0.7, the best 200 kept.
 //!
 //! `cargo bench -p detector --bench detector -- --warm-up-time 1 --measurement-time 3`
 
@@ -291,5 +295,42 @@ fn class_rescorer(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, scene, inference, shape_prior, class_rescorer);
+fn proposal_selection(c: &mut Criterion) {
+    let mut seed = 11u64;
+    let mut next = move || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let levels: Vec<(Vec<f32>, Vec<[f32; 4]>)> = [(80usize, 60usize), (40, 30), (20, 15), (10, 8)]
+        .iter()
+        .map(|&(w, h)| {
+            let n = 3 * w * h;
+            let scores = (0..n).map(|_| next() * 8.0 - 4.0).collect();
+            let boxes = (0..n)
+                .map(|_| {
+                    let (x, y) = (next() * 300.0, next() * 220.0);
+                    [x, y, x + 8.0 + next() * 150.0, y + 8.0 + next() * 120.0]
+                })
+                .collect();
+            (scores, boxes)
+        })
+        .collect();
+    c.bench_function("select_proposals_small_320x240", |b| {
+        b.iter(|| {
+            detector::rpn::select_proposals(black_box(&levels), 320.0, 240.0, 600, 200, 0.7)
+                .expect("finite boxes")
+        })
+    });
+}
+
+criterion_group!(
+    benches,
+    scene,
+    inference,
+    shape_prior,
+    class_rescorer,
+    proposal_selection
+);
 criterion_main!(benches);

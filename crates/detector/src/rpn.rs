@@ -124,8 +124,17 @@ pub fn select_proposals(
     let mut lvl = Vec::new();
     for (l, (s, b)) in levels.iter().enumerate() {
         let mut idx: Vec<usize> = (0..s.len()).filter(|&i| s[i].is_finite()).collect();
-        idx.sort_by(|&a, &c| s[c].total_cmp(&s[a]).then(a.cmp(&c)));
-        idx.truncate(pre_nms);
+        // By descending score, ties by index: a total order, so selecting
+        // the best `pre_nms` first and sorting only those gives the same
+        // list as sorting them all.
+        let order = |&a: &usize, &c: &usize| s[c].total_cmp(&s[a]).then(a.cmp(&c));
+        if pre_nms == 0 {
+            idx.clear();
+        } else if idx.len() > pre_nms {
+            idx.select_nth_unstable_by(pre_nms - 1, order);
+            idx.truncate(pre_nms);
+        }
+        idx.sort_by(order);
         for i in idx {
             let bb = clip(&b[i], w, h);
             if bb[2] - bb[0] >= 1.0 && bb[3] - bb[1] >= 1.0 {
@@ -214,6 +223,47 @@ mod tests {
         assert_eq!(p.len(), 2);
         assert_eq!(p[0].0, [0.0, 0.0, 10.0, 10.0]);
         assert_eq!(p[1].0, [20.0, 20.0, 30.0, 30.0]);
+        Ok(())
+    }
+
+    /// The partial selection keeps exactly what sorting every score would:
+    /// random scores with many ties and a few NaNs, every cut-off around
+    /// the list's length.
+    #[test]
+    fn top_scores_match_a_full_sort() -> anyhow::Result<()> {
+        use rand::Rng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let n = 300;
+        let scores: Vec<f32> = (0..n)
+            .map(|i| {
+                if i % 37 == 0 {
+                    f32::NAN
+                } else {
+                    (rng.random_range(0..40) as f32) / 40.0
+                }
+            })
+            .collect();
+        let boxes: Vec<Box4> = (0..n)
+            .map(|i| {
+                let (x, y) = ((i % 20) as f32 * 15.0, (i / 20) as f32 * 15.0);
+                [x, y, x + 10.0, y + 10.0]
+            })
+            .collect();
+        for pre in [0, 1, 2, 50, 290, 291, 292, 299, 300, 301, 1000] {
+            let got = select_proposals(
+                &[(scores.clone(), boxes.clone())],
+                400.0,
+                400.0,
+                pre,
+                n,
+                0.7,
+            )?;
+            let mut idx: Vec<usize> = (0..n).filter(|&i| scores[i].is_finite()).collect();
+            idx.sort_by(|&a, &c| scores[c].total_cmp(&scores[a]).then(a.cmp(&c)));
+            idx.truncate(pre);
+            let want: Vec<(Box4, f32)> = idx.iter().map(|&i| (boxes[i], scores[i])).collect();
+            assert_eq!(got, want, "pre_nms {pre}");
+        }
         Ok(())
     }
 }
