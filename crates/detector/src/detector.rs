@@ -892,6 +892,9 @@ pub(crate) fn paste(
         }
     };
     let plane = S * S;
+    if pw == 0 || ph == 0 || ch == 0 {
+        return;
+    }
     // The column taps are the same on every row.
     let columns: Vec<Option<(usize, usize, f64)>> =
         (0..pw).map(|x| axis(window[0], window[2], pw, x)).collect();
@@ -957,6 +960,10 @@ mod tests {
             [30.0, 30.0, 40.0, 40.0],
             [5.5, 6.5, 5.9, 7.0],
         ];
+        // An empty patch writes nothing and does not panic.
+        for (pw, ph) in [(0, 5), (5, 0), (0, 0)] {
+            paste(&src, windows[0], pw, ph, ch, &mut []);
+        }
         for (k, win) in windows.into_iter().enumerate() {
             let (pw, ph) = (13 + 4 * k, 9 + 3 * k);
             let mut got = vec![0f32; pw * ph * ch];

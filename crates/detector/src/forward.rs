@@ -90,8 +90,8 @@ pub(crate) fn rois_tensor(rows: &[(usize, Box4)], dev: &Device) -> Result<Tensor
     Ok(Tensor::from_vec(v, (rows.len(), 5), dev)?)
 }
 
-/// RPN outputs over all levels: objectness `(N, T)`, deltas `(N, T, 4)`.
-/// The RPN's outputs over every level; `eval` runs the inference kernels.
+/// RPN outputs over all levels: objectness `(N, T)`, deltas `(N, T, 4)`;
+/// `eval` runs the inference kernels.
 fn rpn_outputs(net: &DetectorNet, feats: &[Tensor], eval: bool) -> Result<(Tensor, Tensor)> {
     let mut objs = Vec::new();
     let mut dels = Vec::new();

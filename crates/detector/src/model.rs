@@ -159,7 +159,9 @@ impl Block {
             Some(d) => d.forward_eval(x, None, false)?,
             None => x.clone(),
         };
-        let (last, inner) = self.convs.split_last().expect("a block has convs");
+        let Some((last, inner)) = self.convs.split_last() else {
+            candle_core::bail!("internal: a residual block without convolutions");
+        };
         let mut y = x.clone();
         for c in inner {
             y = c.forward_eval(&y, None, true)?;

@@ -220,6 +220,14 @@ fn conv_bands_cpu(
     if n * co * l == 0 {
         return vec![0f32; n * co * l];
     }
+    if ck == 0 {
+        // No input channels: every output is its channel's bias.
+        let mut y = vec![0f32; n * co * l];
+        for (i, block) in y.chunks_mut(l).enumerate() {
+            block.fill(bias[i % co]);
+        }
+        return y;
+    }
     // Each band's output channels, `(co, rows·W_o)`, band after band.
     let mut tmp = vec![0f32; n * bands * band_len];
     tmp.par_chunks_mut(band_len).enumerate().for_each_init(

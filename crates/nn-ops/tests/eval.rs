@@ -85,6 +85,16 @@ fn conv2d_image_eval_equals_conv2d_im2col() -> Result<()> {
             assert!(rel_err(&got, &want)? < 1e-5, "transposed input k{k}");
         }
     }
+    // No input channels: the bias alone, not a panic.
+    let x0 = Tensor::zeros((1, 0, 30, 40), DType::F32, &Device::Cpu)?;
+    let w0 = Tensor::zeros((2, 0, 1, 1), DType::F32, &Device::Cpu)?;
+    let b0 = Tensor::new(&[1.5f32, -2.0], &Device::Cpu)?;
+    let got = conv2d_image_eval(&x0, &w0, Some(&b0), 0, 1, 1)?;
+    assert_eq!(got.dims(), &[1, 2, 30, 40]);
+    assert_eq!(
+        max_abs_diff(&got, &conv2d_im2col(&x0, &w0, Some(&b0), 0, 1, 1)?)?,
+        0.0
+    );
     let e = conv2d_image_eval(
         &f32_t(&[1, 3, 4, 4], 1)?,
         &f32_t(&[2, 4, 3, 3], 2)?,
