@@ -104,7 +104,6 @@ fn main() -> anyhow::Result<()> {
     let box_fc = time(|| Ok(net.box_head.forward(&x7).map(|_| ())?))?;
     let first = rois.narrow(0, 0, 1)?;
     let pool1 = time(|| Ok(net.pool_eval(&feats, &first, 7).map(|_| ())?))?;
-    println!("  RoIAlign of 1 box: {pool1:.2} ms");
     let pool = time(|| Ok(net.pool_eval(&feats, &rois, 14).map(|_| ())?))?;
     let x14 = net.pool_eval(&feats, &rois, 14)?;
     let mask = time(|| Ok(net.mask_head.forward(&x14, false).map(|_| ())?))?;
@@ -117,6 +116,7 @@ fn main() -> anyhow::Result<()> {
     println!("  backbone+FPN alone (inference kernels): {backbone:.1} ms");
     println!("  RPN head on every level: {rpn:.1} ms");
     println!("  on 200 proposals: RoIAlign 7x7 {pool7:.1} ms, box head {box_fc:.1} ms");
+    println!("  RoIAlign of 1 box (mostly transposing the levels): {pool1:.2} ms");
     println!("per-detection heads on {k} boxes: RoIAlign {pool:.1} ms, mask {mask:.1} ms, NOCS {nocs:.1} ms, voxel {vox:.1} ms");
     println!(
         "detect with {k} detections end to end: {full:.1} ms ({:.1} frames/s)",

@@ -116,16 +116,7 @@ fn with_f32_pair<R>(
     w: &Tensor,
     f: impl FnOnce(&[f32], &[f32]) -> R,
 ) -> Result<R> {
-    let (x, w) = (x.contiguous()?, w.contiguous()?);
-    let (xs, xl) = x.storage_and_layout();
-    let (ws, wl) = w.storage_and_layout();
-    match (&*xs, &*ws) {
-        (Storage::Cpu(CpuStorage::F32(xv)), Storage::Cpu(CpuStorage::F32(wv))) => Ok(f(
-            contiguous_slice(op, xv, xl)?,
-            contiguous_slice(op, wv, wl)?,
-        )),
-        _ => bail_shape!(op, "expects f32 CPU tensors"),
-    }
+    with_f32(op, x, |xv| with_f32(op, w, |wv| f(xv, wv)))?
 }
 
 /// The f32 CPU data of `t` (made contiguous), handed to `f`.
@@ -138,12 +129,17 @@ pub(crate) fn with_f32<R>(op: &'static str, t: &Tensor, f: impl FnOnce(&[f32]) -
     }
 }
 
+/// Whether `t` is f32 on the CPU, which the CPU kernels read directly.
+pub(crate) fn is_cpu_f32(t: &Tensor) -> bool {
+    t.device().is_cpu() && t.dtype() == DType::F32
+}
+
 /// Whether every operand is f32 on the CPU.
 pub(crate) fn cpu_f32(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> bool {
     [Some(x), Some(w), bias]
         .into_iter()
         .flatten()
-        .all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
+        .all(is_cpu_f32)
 }
 
 /// The bias values, checked against `c` output channels (zeros if none).

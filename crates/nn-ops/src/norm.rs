@@ -8,8 +8,8 @@
 //! module and the shape rather than a silently wrong normalisation.
 
 use crate::error::bail_shape;
-use crate::eval::{cpu_f32, with_f32};
-use candle_core::{DType, ModuleT, Result, Tensor};
+use crate::eval::{is_cpu_f32, with_f32};
+use candle_core::{Module, ModuleT, Result, Tensor};
 use candle_nn::{BatchNormConfig, VarBuilder};
 use rayon::prelude::*;
 
@@ -41,8 +41,8 @@ fn lane_sum(xs: &[f32], f: impl Fn(f64) -> f64) -> f64 {
 /// affine `weight`, `bias`. The statistics are summed in f64 by one task
 /// per (sample, group), so the result does not depend on the thread
 /// count; it agrees with `candle_nn::GroupNorm` to float rounding. Records
-/// no gradient. Operands that are not f32 on the CPU go through the same
-/// map in candle ops, detached.
+/// no gradient. Operands that are not f32 on the CPU go through
+/// `candle_nn::GroupNorm` and candle ops, detached.
 ///
 /// # Shapes
 /// `x`: `(N, C, ...)` (rank ≥ 3), `weight`, `bias`: `(C)`, `residual`: as
@@ -79,20 +79,13 @@ pub fn group_norm_eval(
             bail_shape!(OP, "residual {:?} must match x {:?}", r.shape(), x.shape());
         }
     }
-    let cpu = cpu_f32(x, weight, Some(bias)) && residual.is_none_or(|r| cpu_f32(r, r, None));
+    let cpu = [x, weight, bias]
+        .into_iter()
+        .chain(residual)
+        .all(is_cpu_f32);
     if !cpu {
-        let (x, rest) = (x.detach(), x.elem_count() / (n * groups));
-        let xg = x.reshape((n, groups, rest))?;
-        let mean = (xg.sum_keepdim(2)? / rest as f64)?;
-        let xc = xg.broadcast_sub(&mean)?;
-        let var = (xc.sqr()?.sum_keepdim(2)? / rest as f64)?;
-        let mut shape = vec![1; dims.len()];
-        shape[1] = c;
-        let mut y = xc
-            .broadcast_div(&(var + eps)?.sqrt()?)?
-            .reshape(dims)?
-            .broadcast_mul(&weight.detach().reshape(shape.clone())?)?
-            .broadcast_add(&bias.detach().reshape(shape)?)?;
+        let gn = candle_nn::GroupNorm::new(weight.detach(), bias.detach(), c, groups, eps)?;
+        let mut y = gn.forward(&x.detach())?;
         if let Some(r) = residual {
             y = (y + r.detach())?;
         }
@@ -150,7 +143,6 @@ pub fn group_norm_eval(
             Ok(())
         }
     })??;
-    debug_assert_eq!(x.dtype(), DType::F32);
     Tensor::from_vec(y, dims, x.device())
 }
 

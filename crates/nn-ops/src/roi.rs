@@ -11,7 +11,7 @@
 //! boxes, as in torchvision).
 
 use crate::error::bail_shape;
-use crate::eval::with_f32;
+use crate::eval::{is_cpu_f32, with_f32};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
@@ -287,6 +287,22 @@ fn for_each_tap(
     }
 }
 
+/// An error unless the output bins and the feature map `(N, C, H, W)`
+/// are non-empty.
+fn check_sizes(op: &'static str, cfg: &RoiAlignConfig, features: &Tensor) -> Result<()> {
+    let (_, _, h, w) = features.dims4()?;
+    let (oh, ow) = cfg.output_size;
+    if oh == 0 || ow == 0 || h == 0 || w == 0 {
+        bail_shape!(
+            op,
+            "output size {:?} and feature size {:?} must be non-empty",
+            cfg.output_size,
+            features.shape()
+        );
+    }
+    Ok(())
+}
+
 /// RoIAlign: bilinearly sampled, bin-averaged features of each box.
 ///
 /// # Shapes
@@ -307,14 +323,7 @@ pub fn roi_align(features: &Tensor, boxes: &Tensor, cfg: &RoiAlignConfig) -> Res
         );
     };
     let (oh, ow) = cfg.output_size;
-    if oh == 0 || ow == 0 || h == 0 || w == 0 {
-        bail_shape!(
-            OP,
-            "output size {:?} and feature size {:?} must be non-empty",
-            cfg.output_size,
-            features.shape()
-        );
-    }
+    check_sizes(OP, cfg, features)?;
     if n * h * w > u32::MAX as usize {
         bail_shape!(OP, "feature map {:?} too large", features.shape());
     }
@@ -418,19 +427,14 @@ pub fn multi_level_roi_align(
         let idx: Vec<u32> = rois
             .iter()
             .enumerate()
-            .filter(|(_, r)| {
-                levels.level(&[r[1] as f32, r[2] as f32, r[3] as f32, r[4] as f32]) == level
-            })
+            .filter(|(_, r)| box_level(levels, r) == level)
             .map(|(k, _)| k as u32)
             .collect();
         if idx.is_empty() {
             continue;
         }
         let sel = Tensor::from_vec(idx.clone(), idx.len(), boxes.device())?;
-        let level_cfg = RoiAlignConfig {
-            spatial_scale: 0.5f64.powi(level as i32),
-            ..*cfg
-        };
+        let level_cfg = at_level(cfg, level);
         pooled.push(roi_align(f, &boxes5.index_select(&sel, 0)?, &level_cfg)?);
         order.extend(idx);
     }
@@ -446,6 +450,19 @@ pub fn multi_level_roi_align(
     }
     let inv = Tensor::from_vec(inverse, order.len(), boxes.device())?;
     stacked.index_select(&inv, 0)
+}
+
+/// The FPN level of box `r` (batch, x1, y1, x2, y2).
+fn box_level(levels: &FpnLevels, r: &[f64; 5]) -> u32 {
+    levels.level(&[r[1] as f32, r[2] as f32, r[3] as f32, r[4] as f32])
+}
+
+/// `cfg` for pooling from FPN level `level` (scale `2^-level`).
+fn at_level(cfg: &RoiAlignConfig, level: u32) -> RoiAlignConfig {
+    RoiAlignConfig {
+        spatial_scale: 0.5f64.powi(level as i32),
+        ..*cfg
+    }
 }
 
 /// Checks that `features` hold one `(N, C, H, W)` map per level of
@@ -501,9 +518,7 @@ pub fn multi_level_roi_align_eval(
     cfg: &RoiAlignConfig,
 ) -> Result<Tensor> {
     const OP: &str = "multi_level_roi_align_eval";
-    let cpu = features
-        .iter()
-        .all(|f| f.device().is_cpu() && f.dtype() == DType::F32);
+    let cpu = features.iter().all(is_cpu_f32);
     if !cpu || !boxes.device().is_cpu() {
         return Ok(multi_level_roi_align(features, boxes, levels, cfg)?.detach());
     }
@@ -517,14 +532,7 @@ pub fn multi_level_roi_align_eval(
     let mut maps: Vec<(Vec<f32>, usize, usize)> = Vec::with_capacity(features.len());
     for f in features {
         let (_, _, h, w) = f.dims4()?;
-        if oh == 0 || ow == 0 || h == 0 || w == 0 {
-            bail_shape!(
-                OP,
-                "output size {:?} and feature size {:?} must be non-empty",
-                cfg.output_size,
-                f.shape()
-            );
-        }
+        check_sizes(OP, cfg, f)?;
         let hw = h * w;
         let nhwc = with_f32(OP, f, |v| {
             // Blocks of 64 pixels, so that the block's channels-last rows
@@ -554,12 +562,9 @@ pub fn multi_level_roi_align_eval(
         out.par_chunks_mut(c * bins)
             .zip(rois.par_iter())
             .for_each_init(Vec::new, |acc: &mut Vec<f32>, (o, r)| {
-                let level = levels.level(&[r[1] as f32, r[2] as f32, r[3] as f32, r[4] as f32]);
+                let level = box_level(levels, r);
                 let (map, h, w) = &maps[(level - levels.min_level) as usize];
-                let level_cfg = RoiAlignConfig {
-                    spatial_scale: 0.5f64.powi(level as i32),
-                    ..*cfg
-                };
+                let level_cfg = at_level(cfg, level);
                 acc.clear();
                 acc.resize(bins * c, 0.0);
                 for_each_tap(r, *h, *w, &level_cfg, |bin, src, wt| {
