@@ -217,23 +217,19 @@ impl VoxelEncoder {
                 c_in * res.pow(3)
             );
         }
-        let zeros = |n| vec![0f32; n];
+        // A linear layer's bias, or zeros where it has none.
+        let bias = |l: &Linear, n: usize| -> candle_core::Result<Vec<f32>> {
+            Ok(l.bias()
+                .map(vals)
+                .transpose()?
+                .unwrap_or_else(|| vec![0f32; n]))
+        };
         let node_dim = self.fc2.weight().dim(0)?;
         Ok(PackedEncoder {
             fc1_w: PackedEncoder::permute_fc1(&vals(self.fc1.weight())?, hidden, c_in, res),
-            fc1_b: self
-                .fc1
-                .bias()
-                .map(vals)
-                .transpose()?
-                .unwrap_or_else(|| zeros(hidden)),
+            fc1_b: bias(&self.fc1, hidden)?,
             fc2_w: vals(self.fc2.weight())?,
-            fc2_b: self
-                .fc2
-                .bias()
-                .map(vals)
-                .transpose()?
-                .unwrap_or_else(|| zeros(node_dim)),
+            fc2_b: bias(&self.fc2, node_dim)?,
             convs,
             slope: self.slope as f32,
         })
