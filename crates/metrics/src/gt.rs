@@ -33,7 +33,33 @@ pub fn gt_from_sequence(seq: &Sequence) -> Vec<TrackRecord> {
 /// only those of `split`, one of `train`, `val`, `test`) or from one scene
 /// folder (`scene.json`; `split` must then be `None`).
 pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackRecord>> {
-    let scenes: Vec<std::path::PathBuf> = if is_dataset_root(path) {
+    let mut out = Vec::new();
+    for dir in scene_dirs(path, split)? {
+        let seq = SceneDir::new(dir).read_sequence()?;
+        out.extend(gt_from_sequence(&seq));
+    }
+    Ok(out)
+}
+
+/// The sequence names [`gt_from_dataset`] reads, in its order: the scenes
+/// of the dataset root (or of its `split`), or the one scene folder's.
+/// Also the sequences whose frames hold no visible object, and so give no
+/// ground-truth record.
+pub fn dataset_sequences(path: &Path, split: Option<&str>) -> Result<Vec<String>> {
+    Ok(scene_dirs(path, split)?
+        .iter()
+        .map(|d| {
+            // A scene's name is its folder's (the scene reader checks it).
+            d.file_name()
+                .unwrap_or(d.as_os_str())
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect())
+}
+
+fn scene_dirs(path: &Path, split: Option<&str>) -> Result<Vec<std::path::PathBuf>> {
+    Ok(if is_dataset_root(path) {
         let idx = read_dataset_index(path)?;
         let names = match split {
             None => &idx.scenes,
@@ -58,12 +84,10 @@ pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackReco
                 ),
             });
         }
-        vec![path.to_path_buf()]
-    };
-    let mut out = Vec::new();
-    for dir in scenes {
-        let seq = SceneDir::new(dir).read_sequence()?;
-        out.extend(gt_from_sequence(&seq));
-    }
-    Ok(out)
+        // `scene/.` or `.` has no folder name of its own.
+        match path.file_name() {
+            Some(_) => vec![path.to_path_buf()],
+            None => vec![path.canonicalize().unwrap_or_else(|_| path.to_path_buf())],
+        }
+    })
 }

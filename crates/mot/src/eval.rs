@@ -1,5 +1,6 @@
 //! `mot eval`: CLEAR-MOT, IDF1 and per-class tables for a tracks CSV.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -12,7 +13,11 @@ pub struct Args {
     /// scene folder) whose annotations are used.
     #[arg(long)]
     pub gt: PathBuf,
-    /// Predictions: a tracks CSV file.
+    /// Predictions: a tracks CSV file. Only the ground truth's sequences
+    /// are scored (a dataset's scenes, those of `--split`, the one scene
+    /// folder's, or the sequences of a ground-truth CSV); rows of other
+    /// sequences are left out with a note, and a file none of whose
+    /// sequences has ground truth is an error.
     #[arg(long)]
     pub pred: PathBuf,
     /// Match gate: maximum centre distance in metres [default: 0.4].
@@ -72,11 +77,84 @@ pub fn read_gt(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<metrics::
     }
 }
 
+/// The sequences scored: a dataset's scenes (those of `split`), the one
+/// scene folder's, or those of a ground-truth CSV.
+fn gt_sequences(
+    path: &Path,
+    split: Option<&str>,
+    gt: &[metrics::TrackRecord],
+) -> anyhow::Result<BTreeSet<String>> {
+    Ok(if path.is_dir() {
+        metrics::dataset_sequences(path, split)?
+            .into_iter()
+            .collect()
+    } else {
+        gt.iter().map(|r| r.sequence.clone()).collect()
+    })
+}
+
+/// The predictions of the ground truth's sequences; the others are dropped,
+/// with a note naming them (a tracks file of a whole dataset scored on one
+/// split or scene). An error when predictions exist but none is of a
+/// ground-truth sequence: the wrong file, or misspelt sequence names.
+fn restrict_to(
+    pred: Vec<metrics::TrackRecord>,
+    sequences: &BTreeSet<String>,
+    pred_path: &Path,
+) -> anyhow::Result<Vec<metrics::TrackRecord>> {
+    let total = pred.len();
+    let mut dropped = BTreeSet::new();
+    let kept: Vec<metrics::TrackRecord> = pred
+        .into_iter()
+        .filter(|r| {
+            let keep = sequences.contains(&r.sequence);
+            if !keep {
+                dropped.insert(r.sequence.clone());
+            }
+            keep
+        })
+        .collect();
+    if kept.is_empty() && total > 0 {
+        bail!(
+            "{}: none of its {} sequences ({}) is a ground-truth sequence ({})",
+            pred_path.display(),
+            dropped.len(),
+            name_list(&dropped),
+            name_list(sequences)
+        );
+    }
+    if !dropped.is_empty() {
+        eprintln!(
+            "note: {}: {} rows of {} sequences without ground truth here are not scored: {}",
+            pred_path.display(),
+            total - kept.len(),
+            dropped.len(),
+            name_list(&dropped)
+        );
+    }
+    Ok(kept)
+}
+
+/// At most five names, then how many more.
+fn name_list(names: &BTreeSet<String>) -> String {
+    let mut s: Vec<&str> = names.iter().take(5).map(String::as_str).collect();
+    let more = format!("… and {} more", names.len().saturating_sub(5));
+    if names.len() > 5 {
+        s.push(&more);
+    }
+    if s.is_empty() {
+        "none".into()
+    } else {
+        s.join(", ")
+    }
+}
+
 /// Evaluates, prints the tables and writes the JSON report.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let cfg = a.to_config()?;
     let gt = read_gt(&a.gt, a.split.as_deref())?;
-    let pred = metrics::read_tracks(&a.pred)?;
+    let sequences = gt_sequences(&a.gt, a.split.as_deref(), &gt)?;
+    let pred = restrict_to(metrics::read_tracks(&a.pred)?, &sequences, &a.pred)?;
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
     print!("{report}");
     if let Some(p) = &a.json {
@@ -142,21 +220,41 @@ mod tests {
             assert!(v["per_class"].as_object().is_some_and(|m| !m.is_empty()));
             assert!(v["per_sequence"].as_object().is_some_and(|m| m.len() == 2));
         }
-        // The test split only: the other scene's rows are false positives.
-        run(&[
-            "mot",
-            "eval",
-            "--gt",
-            ds,
-            "--split",
-            "test",
-            "--pred",
-            gs,
-            "--json",
-            js.to_str().unwrap(),
-        ])?;
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
-        assert!(v["overall"]["false_positives"].as_u64().unwrap() > 0);
+        // The test split only, or one scene folder: the other scene's
+        // predictions are not scored (not counted as false positives).
+        let scene = d.join("scene_00001");
+        let test_scene = motfront::io::read_dataset_index(&d)?.splits.test;
+        assert_eq!(test_scene.len(), 1);
+        for (g, split) in [(ds, Some("test")), (scene.to_str().unwrap(), None)] {
+            let mut args = vec!["mot", "eval", "--gt", g, "--pred", gs];
+            if let Some(s) = split {
+                args.extend(["--split", s]);
+            }
+            args.extend(["--json", js.to_str().unwrap()]);
+            run(&args)?;
+            let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
+            assert_eq!(v["overall"]["false_positives"], 0, "{g} {split:?}");
+            assert_eq!(v["overall"]["mota"], 1.0, "{g} {split:?}");
+            let seqs = v["per_sequence"].as_object().expect("per-sequence table");
+            let want = if split.is_some() {
+                test_scene[0].as_str()
+            } else {
+                "scene_00001"
+            };
+            assert_eq!(seqs.keys().collect::<Vec<_>>(), [want]);
+        }
+        // Predictions of no ground-truth sequence at all: an error that
+        // names both sides' sequences.
+        let typo = t.0.join("typo.csv");
+        std::fs::write(&typo, text.replace("\nscene_", "\nScene_"))?;
+        let e = run(&["mot", "eval", "--gt", ds, "--pred", typo.to_str().unwrap()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("none of its 2 sequences (Scene_00000, Scene_00001)")
+                && e.contains("scene_00000, scene_00001"),
+            "{e}"
+        );
         Ok(())
     }
 
