@@ -41,6 +41,26 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
     }
 }
 
+/// Refuses to start a new run into `out` when it already holds a model
+/// (`model.safetensors`) or a run's state file `state_name`: a new run
+/// would overwrite it. The error names the file and says how to go on.
+pub(crate) fn refuse_overwrite(out: &Path, state_name: &str) -> Result<()> {
+    for name in [crate::detector::WEIGHTS_FILE, state_name] {
+        let path = out.join(name);
+        if path.exists() {
+            return Err(Error::input(
+                "out",
+                format!(
+                    "{} already exists: a new run would overwrite that model; continue its run \
+                     with --resume, or train into another folder (nothing was changed)",
+                    path.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Writes a checkpoint into `out`: `write` fills a fresh staging folder
 /// (its argument) with every file but the state, then the state file
 /// `state_name` (contents `state`) goes in last, and [`finish`] moves

@@ -377,6 +377,7 @@ impl Trainer {
             let c = state.config.clone();
             (Detector::load(out, device)?, state, c)
         } else {
+            crate::checkpoint::refuse_overwrite(out, STATE_FILE)?;
             let state = TrainState {
                 config: cfg.clone(),
                 epoch: 0,

@@ -159,6 +159,7 @@ impl VoxelStage {
             }
             (Detector::load(out, device)?, state)
         } else {
+            crate::checkpoint::refuse_overwrite(out, STAGE_STATE_FILE)?;
             let mut cfg = cfg;
             let loaded = Detector::load(init, device)?;
             let detector = if cfg.warm_start {

@@ -39,6 +39,25 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
     assert_eq!(t.steps_per_epoch(), 3);
     let state = t.run(&never, &mut |_| {}, &mut |_| {})?;
     assert!(state.finished && state.global_step == 6 && state.history.len() == 2);
+    // A new run into the finished one's folder is refused, and nothing
+    // there changes.
+    let before = weights(full.path())?;
+    let err = Trainer::new(
+        data.path(),
+        Config::tiny(),
+        tc.clone(),
+        full.path(),
+        false,
+        &dev,
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(
+        err.contains("already exists") && err.contains("--resume"),
+        "{err}"
+    );
+    assert_eq!(weights(full.path())?, before);
 
     // Stop after step 4 (inside the second epoch), then resume.
     let part = tempfile::tempdir()?;
@@ -232,7 +251,8 @@ fn init_starts_from_the_given_model() -> anyhow::Result<()> {
         init: Some(data.path().join("nope")),
         ..Default::default()
     };
-    let err = Trainer::new(data.path(), Config::tiny(), tc, out.path(), false, &dev)
+    let fresh = tempfile::tempdir()?;
+    let err = Trainer::new(data.path(), Config::tiny(), tc, fresh.path(), false, &dev)
         .err()
         .expect("missing init model");
     assert!(err.to_string().contains("nope"), "{err}");

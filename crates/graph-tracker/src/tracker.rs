@@ -172,7 +172,13 @@ impl GraphTracker {
             .validate(&dir.join(CONFIG_FILE).display().to_string())?;
         let weights = dir.join(WEIGHTS_FILE);
         let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
-        let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)?;
+        let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device).map_err(|e| {
+            Error::invalid(
+                weights.display().to_string(),
+                "safetensors",
+                format!("not a readable weights file: {e}"),
+            )
+        })?;
         let net = TrackerNet::new(&file.model, vb).map_err(|e| {
             Error::invalid(
                 weights.display().to_string(),
@@ -193,6 +199,7 @@ impl GraphTracker {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let tmp = dir.join(format!(".{WEIGHTS_FILE}.tmp{}", std::process::id()));
         varmap.save(&tmp)?;
+        motfront::io::give_default_mode(&tmp)?;
         std::fs::rename(&tmp, dir.join(WEIGHTS_FILE))
             .map_err(|e| Error::io(dir.join(WEIGHTS_FILE), e))?;
         motfront::io::write_json(&dir.join(CONFIG_FILE), file)?;
@@ -563,6 +570,79 @@ mod tests {
         let w1 = std::fs::read(dir.path().join(WEIGHTS_FILE)).unwrap();
         let w2 = std::fs::read(dir2.path().join(WEIGHTS_FILE)).unwrap();
         assert_eq!(w1, w2);
+
+        // Resuming with other settings is refused, naming each with both
+        // values, and changes nothing.
+        let geometry = ModelFile {
+            model: crate::model::ModelConfig {
+                use_geometry: true,
+                ..file_model()
+            },
+            ..Default::default()
+        };
+        let lr = crate::train::TrainConfig {
+            lr: 0.5,
+            ..tc4.clone()
+        };
+        for (f, t, want) in [
+            (
+                &geometry,
+                &tc4,
+                "model.use_geometry: false in the run, true now",
+            ),
+            (
+                &file_with_model(),
+                &lr,
+                "train.lr: 0.003 in the run, 0.5 now",
+            ),
+        ] {
+            let e = crate::train::train(
+                f.clone(),
+                t,
+                &src,
+                &train_sc,
+                &val_sc,
+                dir.path(),
+                false,
+                &mut |_| {},
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains(want) && e.contains("config.json"), "{e}");
+        }
+        assert_eq!(std::fs::read(dir.path().join(WEIGHTS_FILE)).unwrap(), w1);
+        // A folder with a model but no run to resume (a finished or
+        // shipped model, another stage's folder) is not overwritten.
+        std::fs::remove_file(dir2.path().join("checkpoint.safetensors")).unwrap();
+        let e = crate::train::train(
+            file_with_model(),
+            &tc4,
+            &src,
+            &train_sc,
+            &val_sc,
+            dir2.path(),
+            false,
+            &mut |_| {},
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("would overwrite"), "{e}");
+        assert_eq!(std::fs::read(dir2.path().join(WEIGHTS_FILE)).unwrap(), w1);
+    }
+
+    /// The tiny network of [`training_lowers_the_loss_and_resumes`].
+    fn file_model() -> crate::model::ModelConfig {
+        crate::model::ModelConfig {
+            use_geometry: false,
+            ..crate::model::ModelConfig::tiny()
+        }
+    }
+
+    fn file_with_model() -> ModelFile {
+        ModelFile {
+            model: file_model(),
+            ..Default::default()
+        }
     }
 
     #[test]

@@ -37,7 +37,7 @@ use crate::geom::nocs_half_extent;
 use crate::graph::{BatchGraph, Nodes};
 use crate::model::{weighted_bce, GraphTensors};
 use crate::source::{DetectionSource, SceneData};
-use crate::tracker::{GraphTracker, ModelFile};
+use crate::tracker::{GraphTracker, ModelFile, CONFIG_FILE, WEIGHTS_FILE};
 use crate::{Error, Result};
 
 /// Training settings.
@@ -278,6 +278,7 @@ impl Adam {
             .unwrap_or("checkpoint");
         let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
         candle_core::safetensors::save(&ts, &tmp)?;
+        motfront::io::give_default_mode(&tmp)?;
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
         Ok(())
     }
@@ -289,7 +290,13 @@ impl Adam {
             .first()
             .map(|(_, v)| v.device().clone())
             .unwrap_or(Device::Cpu);
-        let ts = candle_core::safetensors::load(path, &dev)?;
+        let ts = candle_core::safetensors::load(path, &dev).map_err(|e| {
+            Error::invalid(
+                path.display().to_string(),
+                "safetensors",
+                format!("not a readable checkpoint: {e}"),
+            )
+        })?;
         let get = |k: &str| {
             ts.get(k).ok_or_else(|| {
                 Error::invalid(path.display().to_string(), k, "missing from the checkpoint")
@@ -434,8 +441,83 @@ pub fn validate(
     Ok((f1, mota))
 }
 
+/// Refuses to resume the run whose `config.json` is `path` with other
+/// settings than it was started with (more epochs excepted): its weights
+/// would no longer match the config written beside them. The error lists
+/// each differing setting with both values.
+fn same_run(path: &Path, file: &ModelFile, tc: &TrainConfig) -> Result<()> {
+    let context = path.display().to_string();
+    let saved: ModelFile = motfront::io::read_json(path).map_err(|e| {
+        Error::invalid(
+            &context,
+            "(document)",
+            format!("not the config of a graph-tracker run to resume: {e}"),
+        )
+    })?;
+    let mut diffs = Vec::new();
+    for (name, run, now) in [
+        ("model", json(&saved.model), json(&file.model)),
+        ("graph", json(&saved.graph), json(&file.graph)),
+        ("assembly", json(&saved.assembly), json(&file.assembly)),
+        ("post", json(&saved.post), json(&file.post)),
+    ] {
+        value_diffs(name, &run, &now, &mut diffs);
+    }
+    if let Some(train) = saved.info.get("train") {
+        let mut now = json(tc);
+        if let (Some(n), Some(e)) = (now.as_object_mut(), train.get("epochs")) {
+            // More epochs may be asked for.
+            n.insert("epochs".into(), e.clone());
+        }
+        value_diffs("train", train, &now, &mut diffs);
+    }
+    if diffs.is_empty() {
+        return Ok(());
+    }
+    Err(Error::invalid(
+        context,
+        diffs[0].split(':').next().unwrap_or("settings"),
+        format!(
+            "the run to resume was started with other settings ({}); resume it with the \
+             settings it was started with, or train into another folder",
+            diffs.join("; ")
+        ),
+    ))
+}
+
+/// `v` as JSON (`Null` if it cannot be).
+fn json<T: Serialize>(v: &T) -> serde_json::Value {
+    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+}
+
+/// The leaves where `run` and `now` differ, as `path: run → now`.
+fn value_diffs(
+    path: &str,
+    run: &serde_json::Value,
+    now: &serde_json::Value,
+    out: &mut Vec<String>,
+) {
+    match (run, now) {
+        (serde_json::Value::Object(a), serde_json::Value::Object(b)) => {
+            let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+            let null = serde_json::Value::Null;
+            for k in keys {
+                value_diffs(
+                    &format!("{path}.{k}"),
+                    a.get(k).unwrap_or(&null),
+                    b.get(k).unwrap_or(&null),
+                    out,
+                );
+            }
+        }
+        (a, b) if a != b => out.push(format!("{path}: {a} in the run, {b} now")),
+        _ => {}
+    }
+}
+
 /// Trains a graph tracker into `out` (resuming from its checkpoint when
-/// one is there) and returns the final state. `log` receives one line per
+/// one is there, with the settings it was started with) and returns the
+/// final state. `log` receives one line per
 /// epoch; `progress` shows a progress bar on stderr.
 #[allow(clippy::too_many_arguments)]
 pub fn train(
@@ -457,7 +539,26 @@ pub fn train(
     let ckpt = out.join("checkpoint.safetensors");
     let state_path = out.join("state.json");
     let mut state = TrainState::default();
-    if ckpt.is_file() && state_path.is_file() {
+    let resuming = ckpt.is_file() && state_path.is_file();
+    if !resuming {
+        // A finished model (the shipped one, say) or another stage's
+        // folder: training would overwrite it.
+        for name in [CONFIG_FILE, WEIGHTS_FILE] {
+            if out.join(name).exists() {
+                return Err(Error::invalid(
+                    out.display().to_string(),
+                    "out",
+                    format!(
+                        "already holds {name} but no checkpoint.safetensors and state.json of a \
+                         run to resume: training would overwrite it; choose another folder \
+                         (nothing was changed)"
+                    ),
+                ));
+            }
+        }
+    }
+    if resuming {
+        same_run(&out.join(CONFIG_FILE), &file, tc)?;
         state = motfront::io::read_json(&state_path)?;
         let e = adam.load(&ckpt)?;
         if e != state.epoch {
