@@ -16,6 +16,7 @@ use crate::{Error, Result};
 pub(crate) fn save_tensors(tensors: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
     let tmp = path.with_extension("safetensors.tmp");
     candle_core::safetensors::save(tensors, &tmp)?;
+    motfront::io::give_default_mode(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|source| Error::Io {
         path: path.into(),
         source,

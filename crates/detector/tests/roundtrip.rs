@@ -79,6 +79,16 @@ fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
     );
     assert!(!x.is_empty());
     assert_eq!(x, y);
+    // The weights are as readable as the JSON beside them (safetensors
+    // writes through a 0o600 temporary file).
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = |n: &str| -> std::io::Result<u32> {
+            Ok(std::fs::metadata(dir.path().join(n))?.permissions().mode() & 0o777)
+        };
+        assert_eq!(mode(detector::WEIGHTS_FILE)?, mode(detector::CONFIG_FILE)?);
+    }
     // Another seed gives another network.
     let z = outputs(&tiny_keeping_all(6)?, &a.images.rgb)?;
     assert_ne!(x, z);

@@ -35,6 +35,30 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Gives `path` the permissions a file newly created beside it gets (on
+/// Unix `0o666` less the umask; elsewhere nothing changes). Writers that
+/// go through `tempfile` (safetensors' own atomic save) leave `0o600`
+/// files, which other users cannot read, where the JSON written with
+/// [`write_atomic`] beside them is `0o644` under the usual umask. Call it
+/// on the temporary file before the rename.
+pub fn give_default_mode(path: &Path) -> Result<()> {
+    #[cfg(unix)]
+    {
+        let dir = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        let probe = dir.join(format!(".mode-probe.tmp{}", std::process::id()));
+        let mode = fs::File::create(&probe).and_then(|f| f.metadata().map(|m| m.permissions()));
+        let _ = fs::remove_file(&probe);
+        let mode = mode.map_err(|e| Error::io(&probe, e))?;
+        fs::set_permissions(path, mode).map_err(|e| Error::io(path, e))?;
+    }
+    #[cfg(not(unix))]
+    let _ = path;
+    Ok(())
+}
+
 fn read_bytes(path: &Path) -> Result<Vec<u8>> {
     fs::read(path).map_err(|e| Error::io(path, e))
 }
@@ -56,7 +80,12 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = read_bytes(path)?;
     let de = &mut serde_json::Deserializer::from_slice(&bytes);
     serde_path_to_error::deserialize(de).map_err(|e| {
-        let field = e.path().to_string();
+        // At the top level (an empty or cut-short file) the path is `.`
+        // or `?`, which names nothing.
+        let field = match e.path().to_string() {
+            p if p == "." || p == "?" => "(document)".to_string(),
+            p => p,
+        };
         Error::Json {
             path: path.into(),
             field,

@@ -304,3 +304,23 @@ fn dataset_split_naming_unknown_scene_is_named() -> R {
     );
     Ok(())
 }
+
+/// A file another writer left `0o600` gets the mode of a newly created
+/// file, the one `write_atomic` gives the JSON beside it.
+#[cfg(unix)]
+#[test]
+fn give_default_mode_matches_a_new_file() -> R {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir()?;
+    let (a, b) = (dir.path().join("a.bin"), dir.path().join("b.json"));
+    std::fs::write(&a, b"x")?;
+    std::fs::set_permissions(&a, std::fs::Permissions::from_mode(0o600))?;
+    io::write_atomic(&b, b"{}")?;
+    io::give_default_mode(&a)?;
+    let mode = |p: &std::path::Path| -> std::io::Result<u32> {
+        Ok(std::fs::metadata(p)?.permissions().mode() & 0o777)
+    };
+    assert_eq!(mode(&a)?, mode(&b)?);
+    assert_eq!(std::fs::read_dir(dir.path())?.count(), 2, "no probe left");
+    Ok(())
+}
