@@ -718,13 +718,20 @@ fn save_or_remove<T>(
     }
 }
 
-/// Where the default model is, if anywhere.
+/// Where the default model is, if anywhere: `$MOT_DETECTOR_MODEL` when it
+/// is set (as it is, so that loading a folder that holds no model is an
+/// error naming it rather than a quiet fall-back to the shipped model),
+/// else `models/default/detector` up to four folders above the
+/// executable, else in the source tree.
 pub fn default_model_dir() -> Option<PathBuf> {
+    model_dir_from(std::env::var_os("MOT_DETECTOR_MODEL"))
+}
+
+/// [`default_model_dir`] with `env` for the variable's value.
+fn model_dir_from(env: Option<std::ffi::OsString>) -> Option<PathBuf> {
     let ok = |p: &Path| p.join(WEIGHTS_FILE).is_file() && p.join(CONFIG_FILE).is_file();
-    if let Some(p) = std::env::var_os("MOT_DETECTOR_MODEL").map(PathBuf::from) {
-        if ok(&p) {
-            return Some(p);
-        }
+    if let Some(p) = env.filter(|v| !v.is_empty()) {
+        return Some(PathBuf::from(p));
     }
     let rel = Path::new("models").join("default").join("detector");
     if let Ok(exe) = std::env::current_exe() {
@@ -749,6 +756,7 @@ pub const VOXEL_HEAD_PREFIX: &str = "voxel_head.";
 pub fn save_varmap_atomic(varmap: &VarMap, path: &Path) -> Result<()> {
     let tmp = path.with_extension("safetensors.tmp");
     varmap.save(&tmp)?;
+    motfront::io::give_default_mode(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|source| Error::Io {
         path: path.into(),
         source,
@@ -944,6 +952,23 @@ pub fn evaluation_only_gt_iou_filter(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `$MOT_DETECTOR_MODEL`, when set, is taken as it is: a folder that
+    /// holds no model is then a load error naming it, not the shipped one.
+    #[test]
+    fn the_model_variable_is_used_even_when_it_holds_no_model() {
+        let bad = PathBuf::from("/nonexistent/detector");
+        assert_eq!(model_dir_from(Some(bad.clone().into())), Some(bad.clone()));
+        let err = Detector::load(&bad, &Device::Cpu)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("/nonexistent/detector"), "{err}");
+        // Unset or empty: the shipped model of this source tree.
+        let shipped = model_dir_from(None).expect("the shipped model");
+        assert!(shipped.join(WEIGHTS_FILE).is_file());
+        assert_eq!(model_dir_from(Some("".into())), Some(shipped));
+    }
 
     #[test]
     fn paste_equals_roi_align_with_one_sample_per_pixel() -> Result<()> {

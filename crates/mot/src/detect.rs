@@ -198,13 +198,23 @@ pub fn report(total: &DetectStats, seconds: f64) {
 }
 
 /// Loads the detector from `dir`, or the shipped default model, onto `dev`.
+/// It names the folder on stderr.
 pub fn load_detector(dir: Option<&Path>, dev: &candle_core::Device) -> anyhow::Result<Detector> {
-    match dir {
-        Some(d) => {
-            Detector::load(d, dev).with_context(|| format!("loading the detector from {}", d.display()))
-        }
-        None => Detector::load_default(dev).context(
-            "loading the default detector (models/default/detector; set $MOT_DETECTOR_MODEL or pass --detector-model)",
-        ),
-    }
+    let (d, what) = match dir {
+        Some(d) => (d.to_path_buf(), "--detector-model"),
+        None => match std::env::var_os("MOT_DETECTOR_MODEL").filter(|v| !v.is_empty()) {
+            Some(v) => (PathBuf::from(v), "$MOT_DETECTOR_MODEL"),
+            None => (
+                detector::default_model_dir().context(
+                    "the default detector (models/default/detector) was not found; \
+                     set $MOT_DETECTOR_MODEL or pass --detector-model",
+                )?,
+                "the default",
+            ),
+        },
+    };
+    let det = Detector::load(&d, dev)
+        .with_context(|| format!("loading the detector from {} ({what})", d.display()))?;
+    eprintln!("detector: {} ({what})", d.display());
+    Ok(det)
 }

@@ -69,3 +69,13 @@ fn run_here(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Demo(a) => demo::run(&a),
     }
 }
+
+/// Parses a count that must be at least 1 (`--epochs`): 0 would train
+/// nothing and write no model, yet report success.
+pub(crate) fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
+}

@@ -99,7 +99,7 @@ pub struct SourceSettings {
     #[arg(long, default_value_t = 0)]
     pub oracle_seed: u64,
     /// Detector model folder for `--detections model` [default:
-    /// models/default/detector, or $MOT_DETECTOR_MODEL].
+    /// $MOT_DETECTOR_MODEL when set, else models/default/detector].
     #[arg(long)]
     pub detector_model: Option<PathBuf>,
     /// Detector score threshold for `--detections model`. The default,

@@ -48,7 +48,7 @@ pub struct TrackerArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Epochs.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = crate::at_least_one)]
     pub epochs: usize,
     /// Learning rate.
     #[arg(long, default_value_t = 1e-3)]
@@ -151,6 +151,13 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     if a.no_geometry && a.no_pose {
         anyhow::bail!("--no-geometry and --no-pose together leave the network no features");
     }
+    if !motfront::io::is_dataset_root(&a.data) {
+        anyhow::bail!(
+            "--data {}: training needs a dataset root (dataset.json with train and val splits), \
+             not a scene folder or another folder",
+            a.data.display()
+        );
+    }
     let mut train_dirs = scene_dirs(&a.data, Some("train"))?;
     if let Some(m) = a.max_scenes {
         train_dirs.truncate(m);
@@ -250,6 +257,39 @@ mod tests {
         assert_eq!(smooth(&["--smooth", "3"])?, SmoothConfig::with_sigma(3.0));
         assert!(smooth(&["--smooth", "-1"]).is_err());
         assert!(smooth(&["--smooth", "NaN"]).is_err());
+        Ok(())
+    }
+
+    /// `--epochs 0` would train nothing, write no model and report
+    /// success; a scene folder as `--data` has no splits to train on.
+    #[test]
+    fn zero_epochs_and_a_scene_folder_are_refused() -> anyhow::Result<()> {
+        let base = ["x", "--data", "d", "--out", "o"];
+        let e = Wrap::try_parse_from(base.iter().chain(&["--epochs", "0"]))
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("--epochs") && e.contains("at least 1"), "{e}");
+        let dir = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(dir.path(), 2, 2)?;
+        let scene = dir.path().join("scene_00000");
+        let out = dir.path().join("out");
+        let w = Wrap::try_parse_from([
+            "x",
+            "--data",
+            scene.to_str().unwrap_or_default(),
+            "--out",
+            out.to_str().unwrap_or_default(),
+        ])?;
+        let e = run_tracker(&w.t)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            e.contains("needs a dataset root") && !e.contains("--split"),
+            "{e}"
+        );
+        assert!(!out.exists());
         Ok(())
     }
 }

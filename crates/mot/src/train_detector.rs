@@ -39,7 +39,7 @@ pub struct DetectorArgs {
     #[arg(long, value_enum, default_value = "rgb")]
     pub input: Input,
     /// Epochs.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = crate::at_least_one)]
     pub epochs: usize,
     /// Output model folder.
     #[arg(long)]

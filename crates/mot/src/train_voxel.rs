@@ -30,7 +30,7 @@ pub struct VoxelHeadArgs {
     #[arg(long)]
     pub resume: bool,
     /// Epochs over the cached RoIs.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = crate::at_least_one)]
     pub epochs: usize,
     /// RoIs per step.
     #[arg(long, default_value_t = 32)]
