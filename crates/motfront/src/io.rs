@@ -535,17 +535,48 @@ pub fn is_dataset_root(dir: &Path) -> bool {
 pub fn read_dataset_index(root: &Path) -> Result<DatasetIndex> {
     let path = dataset_json(root);
     let idx: DatasetIndex = read_json(&path)?;
+    if idx.format_version != crate::FORMAT_VERSION {
+        return Err(Error::invalid(
+            &path,
+            "format_version",
+            format!(
+                "{} is not a version this reader knows ({})",
+                idx.format_version,
+                crate::FORMAT_VERSION
+            ),
+        ));
+    }
+    let mut seen = std::collections::HashSet::new();
+    for (i, n) in idx.scenes.iter().enumerate() {
+        if !seen.insert(n) {
+            return Err(Error::invalid(
+                &path,
+                format!("scenes[{i}]"),
+                format!("scene `{n}` is listed twice"),
+            ));
+        }
+    }
+    // Each scene in at most one split: a scene in two would leak training
+    // scenes into validation or testing.
+    let mut split_of: std::collections::HashMap<&str, &str> = std::collections::HashMap::new();
     for (split, names) in [
         ("train", &idx.splits.train),
         ("val", &idx.splits.val),
         ("test", &idx.splits.test),
     ] {
         for (i, n) in names.iter().enumerate() {
-            if !idx.scenes.contains(n) {
+            if !seen.contains(n) {
                 return Err(Error::invalid(
                     &path,
                     format!("splits.{split}[{i}]"),
                     format!("scene `{n}` is not in `scenes`"),
+                ));
+            }
+            if let Some(other) = split_of.insert(n, split) {
+                return Err(Error::invalid(
+                    &path,
+                    format!("splits.{split}[{i}]"),
+                    format!("scene `{n}` is also in splits.{other}"),
                 ));
             }
         }

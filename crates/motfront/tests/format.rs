@@ -305,6 +305,56 @@ fn dataset_split_naming_unknown_scene_is_named() -> R {
     Ok(())
 }
 
+/// dataset.json: an unknown format version, a scene listed twice and a
+/// scene in two splits are errors naming the field.
+#[test]
+fn dataset_index_version_duplicates_and_overlapping_splits_are_named() -> R {
+    let tmp = tempfile::tempdir()?;
+    write_tiny_dataset(tmp.path(), 2, 1)?;
+    let p = tmp.path().join("dataset.json");
+    let good: serde_json::Value = serde_json::from_slice(&fs::read(&p)?)?;
+    let train0 = good["splits"]["train"][0].clone();
+    let scene0 = good["scenes"][0].clone();
+    let cases: [(&str, Box<dyn Fn(&mut serde_json::Value)>, &str); 3] = [
+        (
+            "format_version",
+            Box::new(|v| v["format_version"] = serde_json::json!(3)),
+            "3 is not a version",
+        ),
+        (
+            "scenes[2]",
+            Box::new(move |v| {
+                v["scenes"]
+                    .as_array_mut()
+                    .expect("scenes")
+                    .push(scene0.clone())
+            }),
+            "listed twice",
+        ),
+        (
+            "splits.val[",
+            Box::new(move |v| {
+                v["splits"]["val"]
+                    .as_array_mut()
+                    .expect("val")
+                    .push(train0.clone())
+            }),
+            "also in splits.train",
+        ),
+    ];
+    for (field, edit, msg) in cases {
+        let mut v = good.clone();
+        edit(&mut v);
+        fs::write(&p, serde_json::to_vec(&v)?)?;
+        let e = io::read_dataset_index(tmp.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("dataset.json") && e.contains(field) && e.contains(msg),
+            "{field}: {e}"
+        );
+    }
+    Ok(())
+}
+
 /// A file another writer left `0o600` gets the mode of a newly created
 /// file, the one `write_atomic` gives the JSON beside it.
 #[cfg(unix)]
