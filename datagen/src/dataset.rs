@@ -190,9 +190,51 @@ pub fn generate(
     assets: &crate::assets::AssetLibrary,
     opts: &GenerateOptions,
 ) -> Result<Summary> {
+    check_complete_scenes_match(opts, &cfg.to_json())?;
     generate_with(opts, &cfg.render, |index| {
         crate::sample::sample_scene(cfg, assets, opts.seed, index as u64)
     })
+}
+
+/// The complete scenes already in `opts.out` that this run would keep must
+/// be the ones it would generate: the same seed and generator config.
+/// Otherwise a dataset of mixed seeds or settings would result (and be
+/// reported as complete), so it is an error naming the first such scene
+/// and what differs; nothing is written.
+fn check_complete_scenes_match(
+    opts: &GenerateOptions,
+    generator: &serde_json::Value,
+) -> Result<()> {
+    #[derive(serde::Deserialize)]
+    struct Made {
+        seed: u64,
+        #[serde(default)]
+        generator: serde_json::Value,
+    }
+    for i in opts.indices() {
+        let dir = opts.out.join(scene_name(i));
+        if !scene_is_complete(&dir) {
+            continue;
+        }
+        let made: Made = motfront::io::read_json(&dir.join("scene.json"))?;
+        let what = if made.seed != opts.seed {
+            format!("seed {} (this run: {})", made.seed, opts.seed)
+        } else if &made.generator != generator {
+            "another generator config (--config / --set)".to_string()
+        } else {
+            continue;
+        };
+        return Err(Error::Config {
+            field: "out".into(),
+            message: format!(
+                "{} is complete but was generated with {what}: keeping it would mix two \
+                 datasets; generate into another folder, or remove the old scenes (nothing \
+                 was written)",
+                dir.display()
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// [`generate`] with any scene source: `sample(index)` must depend only on
@@ -466,6 +508,38 @@ mod tests {
         for bad in ["5/5", "1", "a/2", "1/0"] {
             assert!(parse_shard(bad).is_err(), "{bad}");
         }
+    }
+
+    /// A complete scene of another seed or generator config in the output
+    /// folder is refused before anything is written; a matching one passes.
+    #[test]
+    fn complete_scenes_of_another_seed_or_config_are_refused() -> Result<()> {
+        let tmp = tempfile::tempdir().map_err(|e| Error::Io {
+            path: "tempdir".into(),
+            source: e,
+        })?;
+        let out = tmp.path();
+        // The fixture scene says seed 7 and has no generator config.
+        motfront::fixture::write_tiny_scene(out, &scene_name(0), 2)?;
+        let cfg = crate::config::GenConfig::default();
+        let e = check_complete_scenes_match(&GenerateOptions::new(out, 2, 5), &cfg.to_json())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            e.contains("scene_00000") && e.contains("seed 7 (this run: 5)"),
+            "{e}"
+        );
+        let e = check_complete_scenes_match(&GenerateOptions::new(out, 2, 7), &cfg.to_json())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("another generator config"), "{e}");
+        let made: serde_json::Value =
+            motfront::io::read_json(&out.join(scene_name(0)).join("scene.json"))?;
+        check_complete_scenes_match(&GenerateOptions::new(out, 2, 7), &made["generator"])?;
+        assert!(!out.join("dataset.json").exists());
+        Ok(())
     }
 
     #[test]
