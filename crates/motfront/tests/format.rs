@@ -315,7 +315,8 @@ fn dataset_index_version_duplicates_and_overlapping_splits_are_named() -> R {
     let good: serde_json::Value = serde_json::from_slice(&fs::read(&p)?)?;
     let train0 = good["splits"]["train"][0].clone();
     let scene0 = good["scenes"][0].clone();
-    let cases: [(&str, Box<dyn Fn(&mut serde_json::Value)>, &str); 3] = [
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: [(&str, Edit, &str); 3] = [
         (
             "format_version",
             Box::new(|v| v["format_version"] = serde_json::json!(3)),
