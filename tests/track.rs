@@ -106,6 +106,27 @@ fn track_reports_bad_input_clearly() -> anyhow::Result<()> {
         a.extend_from_slice(extra);
         mot::run(mot::Cli::try_parse_from(a).expect("parses")).unwrap_err()
     };
+    // An output path that cannot be written is found before the detector
+    // runs: here its folder would have to be made inside a file.
+    let blocked = dir.path().join("a-file");
+    std::fs::write(&blocked, b"x")?;
+    let bad_out = blocked.join("t.csv");
+    let args = [
+        "mot",
+        "track",
+        r,
+        "--detections",
+        "model",
+        "--detector-model",
+        "/nonexistent/detector",
+        "--out",
+        bad_out.to_str().unwrap_or_default(),
+    ];
+    let e = mot::run(mot::Cli::try_parse_from(args)?).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("--out") && format!("{e:#}").contains("a-file/t.csv"),
+        "{e:#}"
+    );
     let e = run(&["--detector-model", "/nonexistent/detector"]);
     assert!(format!("{e:#}").contains("/nonexistent/detector"), "{e:#}");
     let e = run(&["--detector-threshold", "2"]);

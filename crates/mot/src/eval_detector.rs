@@ -168,6 +168,9 @@ pub fn render(m: &ValMetrics, cfg: &EvalConfig) -> String {
 /// Runs `mot eval-detector`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let cfg = a.to_config()?;
+    if let Some(p) = &a.json {
+        motfront::io::check_writable(p).context("--json")?;
+    }
     let dirs = crate::track::scene_dirs(&a.data, a.split.as_deref())?;
     if dirs.is_empty() {
         bail!("{}: no scenes to evaluate", a.data.display());

@@ -506,6 +506,8 @@ fn check_annotated(scenes: &[SceneData]) -> anyhow::Result<()> {
 
 /// Runs `mot track`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    // Before minutes of detection, not after.
+    motfront::io::check_writable(&a.out).context("--out")?;
     let kind: TrackerKind = a.tracker.parse()?;
     let tracker = load_tracker(
         kind,

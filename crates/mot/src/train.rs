@@ -44,7 +44,10 @@ pub struct TrackerArgs {
     /// Detection source settings.
     #[command(flatten)]
     pub det: DetectionArgs,
-    /// Output model folder (resumes from its checkpoint when present).
+    /// Output model folder. A run's checkpoint there is resumed, with the
+    /// settings it was started with (other settings are an error listing
+    /// them); a folder holding a model but no run to resume is refused
+    /// rather than overwritten.
     #[arg(long)]
     pub out: PathBuf,
     /// Epochs.

@@ -35,6 +35,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Checks, before a long job, that [`write_atomic`] will be able to write
+/// `path` at its end: its folder is created (as `write_atomic` would) and
+/// a probe file is created in it and removed. An error names the path.
+pub fn check_writable(path: &Path) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).map_err(|e| Error::io(path, e))?;
+    if path.is_dir() {
+        return Err(Error::io(
+            path,
+            std::io::Error::other("is a folder, not a file path"),
+        ));
+    }
+    let probe = dir.join(format!(".write-probe.tmp{}", std::process::id()));
+    fs::File::create(&probe).map_err(|e| Error::io(path, e))?;
+    let _ = fs::remove_file(&probe);
+    Ok(())
+}
+
 /// Gives `path` the permissions a file newly created beside it gets (on
 /// Unix `0o666` less the umask; elsewhere nothing changes). Writers that
 /// go through `tempfile` (safetensors' own atomic save) leave `0o600`
