@@ -106,6 +106,23 @@ fn track_reports_bad_input_clearly() -> anyhow::Result<()> {
         a.extend_from_slice(extra);
         mot::run(mot::Cli::try_parse_from(a).expect("parses")).unwrap_err()
     };
+    // A split that lists no scene is an error naming it, not an empty CSV.
+    let idx = motfront::io::read_dataset_index(&root)?;
+    let empty = ["train", "val", "test"]
+        .into_iter()
+        .find(|s| match *s {
+            "train" => idx.splits.train.is_empty(),
+            "val" => idx.splits.val.is_empty(),
+            _ => idx.splits.test.is_empty(),
+        })
+        .expect("a one-scene dataset has an empty split");
+    let args = ["mot", "track", r, "--split", empty, "--out", o];
+    let e = mot::run(mot::Cli::try_parse_from(args)?).unwrap_err();
+    assert!(
+        format!("{e:#}").contains(&format!("the {empty} split lists no scenes")),
+        "{e:#}"
+    );
+    assert!(!out.exists());
     // An output path that cannot be written is found before the detector
     // runs: here its folder would have to be made inside a file.
     let blocked = dir.path().join("a-file");

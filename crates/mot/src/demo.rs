@@ -11,7 +11,7 @@ use graph_tracker::post::SmoothConfig;
 use graph_tracker::TrackerKind;
 
 use crate::track::{
-    load_tracker, read_scenes, scene_dirs, track_scenes, DetectionArgs, DetectionsArg,
+    load_tracker, read_scenes, some_scene_dirs, track_scenes, DetectionArgs, DetectionsArg,
     SourceSettings,
 };
 
@@ -30,7 +30,7 @@ pub enum DemoDetections {
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Number of scenes to generate.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = crate::at_least_one)]
     pub scenes: usize,
     /// Dataset seed.
     #[arg(long, default_value_t = 2024)]
@@ -111,7 +111,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         }
     };
     let t_gen = t0.elapsed().as_secs_f64();
-    let dirs = scene_dirs(&root, a.split.as_deref())?;
+    let dirs = some_scene_dirs(&root, a.split.as_deref())?;
     let scenes = read_scenes(&dirs)?;
     let gt: Vec<metrics::TrackRecord> = scenes
         .iter()

@@ -171,10 +171,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if let Some(p) = &a.json {
         motfront::io::check_writable(p).context("--json")?;
     }
-    let dirs = crate::track::scene_dirs(&a.data, a.split.as_deref())?;
-    if dirs.is_empty() {
-        bail!("{}: no scenes to evaluate", a.data.display());
-    }
+    let dirs = crate::track::some_scene_dirs(&a.data, a.split.as_deref())?;
     let mut det = crate::detect::load_detector(a.detector_model.as_deref(), &a.dev.open()?)?;
     if a.no_rescorer {
         det.set_rescorer(None);

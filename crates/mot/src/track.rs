@@ -430,6 +430,20 @@ pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBu
     }
 }
 
+/// [`scene_dirs`], but an empty selection (a split that lists no scene, a
+/// dataset of none) is an error naming it: tracking or scoring nothing
+/// would otherwise succeed with an empty output.
+pub fn some_scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBuf>> {
+    let dirs = scene_dirs(path, split)?;
+    if dirs.is_empty() {
+        match split {
+            Some(s) => bail!("{}: the {s} split lists no scenes", path.display()),
+            None => bail!("{}: the dataset lists no scenes", path.display()),
+        }
+    }
+    Ok(dirs)
+}
+
 /// Reads scene folders.
 pub fn read_scenes(dirs: &[PathBuf]) -> anyhow::Result<Vec<SceneData>> {
     dirs.iter()
@@ -516,7 +530,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         a.no_pose,
         a.det.detections,
     )?;
-    let dirs = scene_dirs(&a.path, a.split.as_deref())?;
+    let dirs = some_scene_dirs(&a.path, a.split.as_deref())?;
     let scenes = read_scenes(&dirs)?;
     if a.det.detections == DetectionsArg::Oracle {
         check_annotated(&scenes)?;
