@@ -148,8 +148,32 @@ fn track_reports_bad_input_clearly() -> anyhow::Result<()> {
     assert!(format!("{e:#}").contains("/nonexistent/detector"), "{e:#}");
     let e = run(&["--detector-threshold", "2"]);
     assert!(format!("{e:#}").contains("--detector-threshold 2"), "{e:#}");
-    let idx = motfront::io::read_dataset_index(&root)?;
-    let depth = motfront::io::SceneDir::new(root.join(&idx.scenes[0])).depth(1);
+    // A corrupt ground-truth voxel file stops oracle tracking, naming the
+    // file, but not tracking on the detector's output, which reads none.
+    let sd = motfront::io::SceneDir::new(root.join(&idx.scenes[0]));
+    let seq = sd.read_sequence()?;
+    let vox = sd.voxels(seq.objects[0].instance_id);
+    std::fs::write(&vox, b"not a npy")?;
+    let oracle = ["mot", "track", r, "--tracker", "l2", "--out", o];
+    let e = mot::run(mot::Cli::try_parse_from(oracle)?).unwrap_err();
+    assert!(
+        format!("{e:#}").contains(&vox.display().to_string()),
+        "{e:#}"
+    );
+    assert_eq!(
+        mot::run(mot::Cli::try_parse_from(base)?)?,
+        std::process::ExitCode::SUCCESS
+    );
+    std::fs::remove_file(&out)?;
+    // A missing one too (no stand-in grid that would change the output).
+    std::fs::remove_file(&vox)?;
+    let e = mot::run(mot::Cli::try_parse_from(oracle)?).unwrap_err();
+    let msg = format!("{e:#}");
+    assert!(
+        msg.contains(&vox.display().to_string()) && msg.contains("missing"),
+        "{msg}"
+    );
+    let depth = sd.depth(1);
     std::fs::write(&depth, b"not an exr")?;
     let e = run(&[]);
     assert!(

@@ -96,18 +96,28 @@ impl OracleConfig {
     }
 }
 
-/// Reads the voxel grid of every object of a scene from its folder, using a
-/// box-filling fixture ([`box_voxels`]) for objects without a voxel file.
+/// Reads the voxel grid of every object of a scene from its folder. A
+/// missing voxel file is an error naming it: the dataset format requires
+/// one per object, and a stand-in grid would change the oracle's output
+/// unseen. (Hand-made sequences without a folder use
+/// [`fixture_voxels`].)
 pub fn scene_voxels(dir: &Path, seq: &Sequence) -> Result<HashMap<u32, VoxelGrid>> {
     let sd = SceneDir::new(dir);
     let mut out = HashMap::new();
     for o in &seq.objects {
-        let g = if sd.voxels(o.instance_id).is_file() {
-            sd.read_voxels(o.instance_id)?
-        } else {
-            box_voxels(o.nocs_extent)
-        };
-        out.insert(o.instance_id, g);
+        let path = sd.voxels(o.instance_id);
+        if !path.is_file() {
+            return Err(crate::Error::invalid(
+                path.display().to_string(),
+                "voxels",
+                format!(
+                    "missing: object {} needs its voxel grid for oracle detections \
+                     (docs/dataset-format.md); `--detections model` reads none",
+                    o.instance_id
+                ),
+            ));
+        }
+        out.insert(o.instance_id, sd.read_voxels(o.instance_id)?);
     }
     Ok(out)
 }

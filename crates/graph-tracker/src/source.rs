@@ -25,13 +25,26 @@ pub struct SceneData {
 }
 
 impl SceneData {
-    /// Reads a scene folder.
+    /// Reads a scene folder, with every object's ground-truth voxel grid
+    /// (what oracle detections are built from).
     pub fn read(dir: &Path) -> Result<Self> {
         let seq = SceneDir::new(dir).read_sequence()?;
         let voxels = scene_voxels(dir, &seq)?;
         Ok(Self {
             seq,
             voxels,
+            dir: Some(dir.to_path_buf()),
+        })
+    }
+
+    /// Reads a scene folder without its ground-truth voxel grids (`voxels`
+    /// stays empty): for detections computed elsewhere
+    /// ([`DetectionSource::Precomputed`]), which never read them, so that
+    /// a missing or corrupt voxel file does not stop such tracking.
+    pub fn read_without_voxels(dir: &Path) -> Result<Self> {
+        Ok(Self {
+            seq: SceneDir::new(dir).read_sequence()?,
+            voxels: HashMap::new(),
             dir: Some(dir.to_path_buf()),
         })
     }

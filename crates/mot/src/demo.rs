@@ -112,16 +112,17 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     };
     let t_gen = t0.elapsed().as_secs_f64();
     let dirs = some_scene_dirs(&root, a.split.as_deref())?;
-    let scenes = read_scenes(&dirs)?;
-    let gt: Vec<metrics::TrackRecord> = scenes
-        .iter()
-        .flat_map(|s| metrics::gt_from_sequence(&s.seq))
-        .collect();
     let kinds: &[DetectionsArg] = match a.detections {
         DemoDetections::Both => &[DetectionsArg::Oracle, DetectionsArg::Model],
         DemoDetections::Oracle => &[DetectionsArg::Oracle],
         DemoDetections::Model => &[DetectionsArg::Model],
     };
+    // The ground-truth voxel grids only when an oracle table needs them.
+    let scenes = read_scenes(&dirs, kinds[0])?;
+    let gt: Vec<metrics::TrackRecord> = scenes
+        .iter()
+        .flat_map(|s| metrics::gt_from_sequence(&s.seq))
+        .collect();
     for &detections in kinds {
         let det = DetectionArgs {
             detections,

@@ -444,10 +444,17 @@ pub fn some_scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<P
     Ok(dirs)
 }
 
-/// Reads scene folders.
-pub fn read_scenes(dirs: &[PathBuf]) -> anyhow::Result<Vec<SceneData>> {
+/// Reads scene folders; with `detections` model, without their
+/// ground-truth voxel grids, which only oracle detections use.
+pub fn read_scenes(dirs: &[PathBuf], detections: DetectionsArg) -> anyhow::Result<Vec<SceneData>> {
     dirs.iter()
-        .map(|d| SceneData::read(d).with_context(|| format!("reading {}", d.display())))
+        .map(|d| {
+            match detections {
+                DetectionsArg::Oracle => SceneData::read(d),
+                DetectionsArg::Model => SceneData::read_without_voxels(d),
+            }
+            .with_context(|| format!("reading {}", d.display()))
+        })
         .collect()
 }
 
@@ -531,7 +538,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         a.det.detections,
     )?;
     let dirs = some_scene_dirs(&a.path, a.split.as_deref())?;
-    let scenes = read_scenes(&dirs)?;
+    let scenes = read_scenes(&dirs, a.det.detections)?;
     if a.det.detections == DetectionsArg::Oracle {
         check_annotated(&scenes)?;
     }
@@ -675,7 +682,7 @@ mod tests {
     fn oracle_detections_need_annotated_objects() -> anyhow::Result<()> {
         let tmp = tempfile::tempdir()?;
         motfront::fixture::write_tiny_dataset(tmp.path(), 1, 2)?;
-        let mut scenes = read_scenes(&[tmp.path().join("scene_00000")])?;
+        let mut scenes = read_scenes(&[tmp.path().join("scene_00000")], DetectionsArg::Oracle)?;
         check_annotated(&scenes)?;
         for f in &mut scenes[0].seq.frames {
             f.objects.clear();

@@ -166,8 +166,8 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         train_dirs.truncate(m);
     }
     let val_dirs = scene_dirs(&a.data, Some("val"))?;
-    let train_sc = read_scenes(&train_dirs)?;
-    let val_sc = read_scenes(&val_dirs)?;
+    let train_sc = read_scenes(&train_dirs, a.det.detections)?;
+    let val_sc = read_scenes(&val_dirs, a.det.detections)?;
     let model = ModelConfig {
         use_geometry: !a.no_geometry,
         use_pose: !a.no_pose,
