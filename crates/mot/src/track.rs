@@ -286,7 +286,8 @@ pub struct PostArgs {
     pub no_fill_gaps: bool,
     /// Smooth each track's centres with a Gaussian-weighted local linear
     /// fit of this standard deviation, in frames (the default of the graph
-    /// tracker trained on model detections: 8; docs/tracker.md).
+    /// tracker trained on model detections: 8; docs/tracker.md); 0 for
+    /// none, as in `mot train tracker --smooth`.
     #[arg(long, value_name = "SIGMA", conflicts_with = "no_smooth")]
     pub smooth: Option<f64>,
     /// Do not smooth.
@@ -320,6 +321,8 @@ impl PostArgs {
         }
         if let Some(sigma) = self.smooth {
             p.smooth = graph_tracker::post::SmoothConfig::with_sigma(sigma);
+            // 0 is none, as for `mot train tracker --smooth`.
+            p.smooth.enabled = sigma != 0.0;
             p.smooth.validate(&format!("--smooth {sigma}"))?;
         }
         if self.no_smooth {
@@ -672,8 +675,9 @@ mod tests {
         assert!(!apply(&["x"])?.smooth.enabled);
         let s = apply(&["x", "--smooth", "5"])?.smooth;
         assert!(s.enabled && s.sigma == 5.0);
-        let e = apply(&["x", "--smooth", "0"]).unwrap_err();
-        assert!(format!("{e:#}").contains("--smooth 0"), "{e:#}");
+        assert!(!apply(&["x", "--smooth", "0"])?.smooth.enabled);
+        let e = apply(&["x", "--smooth=-1"]).unwrap_err();
+        assert!(format!("{e:#}").contains("--smooth -1"), "{e:#}");
         assert!(apply(&["x", "--smooth", "5", "--no-smooth"]).is_err());
         Ok(())
     }

@@ -256,9 +256,10 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
                     sd.scene_json(),
                     format!("frames[{fi}].objects[id={id}].visible_pixels/bbox_2d"),
                     format!(
-                        "annotation says {} px, {:?}; mask {} has {n} px, {bbox:?}",
+                        "annotation says {} px, bbox_2d {}; mask {} has {n} px, bbox {bbox:?}",
                         o.visible_pixels,
-                        o.bbox_2d,
+                        o.bbox_2d
+                            .map_or_else(|| "none".to_string(), |b| format!("{b:?}")),
                         ipath.display()
                     ),
                 ));
