@@ -29,6 +29,13 @@ pub enum Error {
         /// What was wrong.
         message: String,
     },
+    /// Training was stopped by the caller (e.g. Ctrl-C) before finishing;
+    /// the checkpoint of the last completed epoch is kept.
+    #[error("training interrupted; the checkpoint after epoch {completed} is kept")]
+    Interrupted {
+        /// Epochs completed and saved (0: none).
+        completed: usize,
+    },
     /// A detection lacks an input the tracker needs.
     #[error("sequence `{sequence}`, frame {frame}, detection {index}: {message}")]
     Detection {

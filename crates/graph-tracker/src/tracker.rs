@@ -571,6 +571,42 @@ mod tests {
         let w2 = std::fs::read(dir2.path().join(WEIGHTS_FILE)).unwrap();
         assert_eq!(w1, w2);
 
+        // Stopped (Ctrl-C) during epoch 2: the epoch-1 checkpoint is kept,
+        // and running again ends with the uninterrupted run's weights.
+        let dir3 = tempfile::tempdir().unwrap();
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let r = crate::train::train_until(
+            file_with_model(),
+            &tc4,
+            &src,
+            &train_sc,
+            &val_sc,
+            dir3.path(),
+            false,
+            &mut |l| {
+                if l.starts_with("epoch 1/") {
+                    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+                }
+            },
+            &stop,
+        );
+        assert!(
+            matches!(r, Err(crate::Error::Interrupted { completed: 1 })),
+            "{r:?}"
+        );
+        crate::train::train(
+            file_with_model(),
+            &tc4,
+            &src,
+            &train_sc,
+            &val_sc,
+            dir3.path(),
+            false,
+            &mut |_| {},
+        )
+        .unwrap();
+        assert_eq!(std::fs::read(dir3.path().join(WEIGHTS_FILE)).unwrap(), w1);
+
         // Resuming with other settings is refused, naming each with both
         // values, and changes nothing.
         let geometry = ModelFile {

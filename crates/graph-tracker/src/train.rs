@@ -21,6 +21,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use candle_core::{backprop::GradStore, DType, Device, Tensor, Var};
@@ -530,6 +531,37 @@ pub fn train(
     progress: bool,
     log: &mut dyn FnMut(&str),
 ) -> Result<TrainState> {
+    let never = AtomicBool::new(false);
+    train_until(
+        file,
+        tc,
+        source,
+        train_scenes,
+        val_scenes,
+        out,
+        progress,
+        log,
+        &never,
+    )
+}
+
+/// [`train`] that stops when `stop` is set (e.g. by Ctrl-C), before the
+/// next step: the epoch in progress is dropped, the checkpoint of the last
+/// completed one stays as it was, and the result is
+/// [`Error::Interrupted`]. Running again resumes after that epoch, with
+/// the same weights as an uninterrupted run.
+#[allow(clippy::too_many_arguments)]
+pub fn train_until(
+    file: ModelFile,
+    tc: &TrainConfig,
+    source: &DetectionSource,
+    train_scenes: &[SceneData],
+    val_scenes: &[SceneData],
+    out: &Path,
+    progress: bool,
+    log: &mut dyn FnMut(&str),
+    stop: &AtomicBool,
+) -> Result<TrainState> {
     if train_scenes.is_empty() {
         return Err(Error::invalid("training", "data", "no training scenes"));
     }
@@ -623,6 +655,12 @@ pub fn train(
         bar.set_prefix(format!("{epoch}/{}", tc.epochs));
         let (mut sum, mut count) = (0.0, 0usize);
         for chunk in order.chunks(tc.batch_scenes.max(1)) {
+            if stop.load(Ordering::SeqCst) {
+                bar.finish_and_clear();
+                return Err(Error::Interrupted {
+                    completed: state.epoch,
+                });
+            }
             let parts: Vec<&Prepared> = chunk.iter().map(|&k| &prepared[k]).collect();
             if let Some(loss) = loss_of(&tracker, &parts, state.w_act, tc)? {
                 let grads = loss.backward()?;

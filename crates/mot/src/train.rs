@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use graph_tracker::model::ModelConfig;
 use graph_tracker::post::{FillConfig, PostConfig, SmoothConfig};
-use graph_tracker::train::{train, TrainConfig};
+use graph_tracker::train::{train_until, TrainConfig};
 use graph_tracker::ModelFile;
 
 use crate::track::{read_scenes, scene_dirs, DetectionArgs, DetectionsArg};
@@ -195,7 +195,8 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     let all_dirs: Vec<_> = train_dirs.iter().chain(&val_dirs).cloned().collect();
     let all_sc: Vec<_> = train_sc.iter().chain(&val_sc).collect();
     let source = a.det.source(&all_dirs, &all_sc)?;
-    let state = train(
+    let stop = crate::train_detector::stop_on_ctrl_c();
+    let res = train_until(
         file,
         &tc,
         &source,
@@ -204,8 +205,19 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         &a.out,
         !a.quiet,
         &mut |l| eprintln!("{l}"),
-    )
-    .with_context(|| format!("training into {}", a.out.display()))?;
+        &stop,
+    );
+    let state = match res {
+        Err(graph_tracker::Error::Interrupted { completed }) => {
+            eprintln!(
+                "interrupted; the checkpoint after epoch {completed} is kept in {} \
+                 (run the same command again to resume from it)",
+                a.out.display()
+            );
+            return Ok(ExitCode::from(130));
+        }
+        r => r.with_context(|| format!("training into {}", a.out.display()))?,
+    };
     eprintln!(
         "done: {} epochs, {} steps, {:.1} s -> {}",
         state.epoch,
