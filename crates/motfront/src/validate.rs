@@ -186,18 +186,22 @@ impl fmt::Display for Report {
         if let Some((tr, va, te)) = self.splits {
             writeln!(f, "splits: train {tr}, val {va}, test {te}")?;
         }
-        writeln!(f, "frames: {}", self.frames)?;
-        writeln!(f, "{:<18}{:>9}{:>9}", "class", "objects", "moving")?;
-        for c in Class::ALL {
-            let n = self.objects_per_class.get(&c).copied().unwrap_or(0);
-            let m = self.moving_per_class.get(&c).copied().unwrap_or(0);
-            writeln!(f, "{:<18}{n:>9}{m:>9}", format!("num {}s", c.name()))?;
+        // Statistics only of something: without a valid scene the table
+        // would be all zeros above the problems.
+        if self.valid_scenes > 0 {
+            writeln!(f, "frames: {}", self.frames)?;
+            writeln!(f, "{:<18}{:>9}{:>9}", "class", "objects", "moving")?;
+            for c in Class::ALL {
+                let n = self.objects_per_class.get(&c).copied().unwrap_or(0);
+                let m = self.moving_per_class.get(&c).copied().unwrap_or(0);
+                writeln!(f, "{:<18}{n:>9}{m:>9}", format!("num {}s", c.name()))?;
+            }
+            writeln!(
+                f,
+                "avg. moving obj. per scene: {:.2}",
+                self.avg_moving_per_scene()
+            )?;
         }
-        writeln!(
-            f,
-            "avg. moving obj. per scene: {:.2}",
-            self.avg_moving_per_scene()
-        )?;
         if self.problems.is_empty() {
             writeln!(f, "problems: none")?;
         } else {

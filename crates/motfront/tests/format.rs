@@ -375,3 +375,15 @@ fn give_default_mode_matches_a_new_file() -> R {
     assert_eq!(std::fs::read_dir(dir.path())?.count(), 2, "no probe left");
     Ok(())
 }
+
+/// Without a valid scene the report is the problems, not a table of zeros.
+#[test]
+fn inspect_of_nothing_valid_prints_no_statistics() {
+    let rep = inspect(Path::new("/nonexistent/dataset"));
+    let text = rep.to_string();
+    assert!(!rep.ok() && rep.valid_scenes == 0, "{text}");
+    assert!(
+        !text.contains("num chairs") && text.contains("problems: 1"),
+        "{text}"
+    );
+}
