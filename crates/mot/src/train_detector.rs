@@ -112,7 +112,8 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         })?;
     let stop = stop_on_ctrl_c();
     let spe = trainer.steps_per_epoch() as u64;
-    let total = spe * trainer.state.config.epochs as u64;
+    let epochs = trainer.state.config.epochs;
+    let total = spe * epochs as u64;
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
@@ -146,8 +147,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
             bar.set_message(msg);
         },
         &mut |e| {
-            let v = e.val.as_ref().map(|v| serde_json::to_string(v).unwrap_or_default()).unwrap_or_default();
-            log_line(&bar, format!("epoch {} mean loss {:.4} val {v}", e.epoch, e.losses.total));
+            log_line(&bar, epoch_line(e.epoch, epochs, "mean loss", e.losses.total, e.val.as_ref()));
         },
     );
     bar.finish_and_clear();
@@ -171,6 +171,24 @@ pub(crate) fn stop_on_ctrl_c() -> Arc<AtomicBool> {
         eprintln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
     }
     stop
+}
+
+/// The line logged after an epoch (`epoch`: 0-based, as in the state file;
+/// printed 1-based out of `epochs`, like the tracker's): its mean loss and,
+/// when there was validation, its metrics as JSON.
+pub(crate) fn epoch_line(
+    epoch: usize,
+    epochs: usize,
+    what: &str,
+    loss: f64,
+    val: Option<&ValMetrics>,
+) -> String {
+    let mut line = format!("epoch {}/{epochs}: {what} {loss:.4}", epoch + 1);
+    if let Some(v) = val {
+        line.push_str(", val ");
+        line.push_str(&serde_json::to_string(v).unwrap_or_default());
+    }
+    line
 }
 
 /// Prints `line` above the bar, or to stderr when the bar is hidden
@@ -213,6 +231,20 @@ pub(crate) fn report_outcome(
 #[cfg(test)]
 mod tests {
     use clap::Parser;
+
+    #[test]
+    fn epoch_lines_count_from_one_and_omit_missing_validation() {
+        assert_eq!(
+            super::epoch_line(0, 5, "mean loss", 1.23456, None),
+            "epoch 1/5: mean loss 1.2346"
+        );
+        let v = detector::eval::ValMetrics::default();
+        let line = super::epoch_line(4, 5, "mean voxel loss", 0.5, Some(&v));
+        assert!(
+            line.starts_with("epoch 5/5: mean voxel loss 0.5000, val {"),
+            "{line}"
+        );
+    }
 
     #[test]
     fn trains_a_tiny_detector_and_resumes() -> anyhow::Result<()> {

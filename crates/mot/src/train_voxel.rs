@@ -168,16 +168,14 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
             bar.set_message(msg);
         },
         &mut |e| {
-            let v = e
-                .val
-                .as_ref()
-                .map(|v| serde_json::to_string(v).unwrap_or_default())
-                .unwrap_or_default();
             log_line(
                 &bar,
-                format!(
-                    "epoch {} mean voxel loss {:.4} val {v}",
-                    e.epoch, e.losses.voxel
+                crate::train_detector::epoch_line(
+                    e.epoch,
+                    epochs,
+                    "mean voxel loss",
+                    e.losses.voxel,
+                    e.val.as_ref(),
                 ),
             );
         },
