@@ -197,7 +197,9 @@ pub fn generate(
 }
 
 /// The complete scenes already in `opts.out` that this run would keep must
-/// be the ones it would generate: the same seed and generator config.
+/// be the ones it would generate: the same seed and generator config
+/// (`scene.json`'s `seed` and `generator`; the asset folder is not
+/// recorded there, so resuming with other `--assets` is not caught).
 /// Otherwise a dataset of mixed seeds or settings would result (and be
 /// reported as complete), so it is an error naming the first such scene
 /// and what differs; nothing is written.
@@ -217,10 +219,17 @@ fn check_complete_scenes_match(
             continue;
         }
         let made: Made = motfront::io::read_json(&dir.join("scene.json"))?;
+        let diffs = motfront::io::json_diffs("generator", &made.generator, generator);
         let what = if made.seed != opts.seed {
             format!("seed {} (this run: {})", made.seed, opts.seed)
-        } else if &made.generator != generator {
-            "another generator config (--config / --set)".to_string()
+        } else if let Some(d) = diffs.first() {
+            format!(
+                "another generator config ({d}{})",
+                match diffs.len() {
+                    1 => String::new(),
+                    n => format!(", and {} more", n - 1),
+                }
+            )
         } else {
             continue;
         };
@@ -534,7 +543,7 @@ mod tests {
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();
-        assert!(e.contains("another generator config"), "{e}");
+        assert!(e.contains("another generator config (generator."), "{e}");
         let made: serde_json::Value =
             motfront::io::read_json(&out.join(scene_name(0)).join("scene.json"))?;
         check_complete_scenes_match(&GenerateOptions::new(out, 2, 7), &made["generator"])?;

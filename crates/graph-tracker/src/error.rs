@@ -31,7 +31,7 @@ pub enum Error {
     },
     /// Training was stopped by the caller (e.g. Ctrl-C) before finishing;
     /// the checkpoint of the last completed epoch is kept.
-    #[error("training interrupted; the checkpoint after epoch {completed} is kept")]
+    #[error("training interrupted after {completed} completed epoch(s), whose checkpoint (if any) is kept")]
     Interrupted {
         /// Epochs completed and saved (0: none).
         completed: usize,

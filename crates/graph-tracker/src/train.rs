@@ -445,8 +445,12 @@ pub fn validate(
 /// Refuses to resume the run whose `config.json` is `path` with other
 /// settings than it was started with (more epochs excepted): its weights
 /// would no longer match the config written beside them. The error lists
-/// each differing setting with both values.
+/// each differing setting with both values. A run cut short before its
+/// first `config.json` (written last each epoch) has nothing to compare.
 fn same_run(path: &Path, file: &ModelFile, tc: &TrainConfig) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
     let context = path.display().to_string();
     let saved: ModelFile = motfront::io::read_json(path).map_err(|e| {
         Error::invalid(
@@ -462,15 +466,19 @@ fn same_run(path: &Path, file: &ModelFile, tc: &TrainConfig) -> Result<()> {
         ("assembly", json(&saved.assembly), json(&file.assembly)),
         ("post", json(&saved.post), json(&file.post)),
     ] {
-        value_diffs(name, &run, &now, &mut diffs);
+        diffs.extend(motfront::io::json_diffs(name, &run, &now));
     }
     if let Some(train) = saved.info.get("train") {
-        let mut now = json(tc);
-        if let (Some(n), Some(e)) = (now.as_object_mut(), train.get("epochs")) {
+        // Read back as the type (a field added since defaults, as for the
+        // sections above); as it is when that fails.
+        let mut run = serde_json::from_value::<TrainConfig>(train.clone())
+            .map(|t| json(&t))
+            .unwrap_or_else(|_| train.clone());
+        if let Some(r) = run.as_object_mut() {
             // More epochs may be asked for.
-            n.insert("epochs".into(), e.clone());
+            r.insert("epochs".into(), json(&tc.epochs));
         }
-        value_diffs("train", train, &now, &mut diffs);
+        diffs.extend(motfront::io::json_diffs("train", &run, &json(tc)));
     }
     if diffs.is_empty() {
         return Ok(());
@@ -489,31 +497,6 @@ fn same_run(path: &Path, file: &ModelFile, tc: &TrainConfig) -> Result<()> {
 /// `v` as JSON (`Null` if it cannot be).
 fn json<T: Serialize>(v: &T) -> serde_json::Value {
     serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
-}
-
-/// The leaves where `run` and `now` differ, as `path: run → now`.
-fn value_diffs(
-    path: &str,
-    run: &serde_json::Value,
-    now: &serde_json::Value,
-    out: &mut Vec<String>,
-) {
-    match (run, now) {
-        (serde_json::Value::Object(a), serde_json::Value::Object(b)) => {
-            let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-            let null = serde_json::Value::Null;
-            for k in keys {
-                value_diffs(
-                    &format!("{path}.{k}"),
-                    a.get(k).unwrap_or(&null),
-                    b.get(k).unwrap_or(&null),
-                    out,
-                );
-            }
-        }
-        (a, b) if a != b => out.push(format!("{path}: {a} in the run, {b} now")),
-        _ => {}
-    }
 }
 
 /// Trains a graph tracker into `out` (resuming from its checkpoint when

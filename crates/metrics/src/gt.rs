@@ -41,21 +41,16 @@ pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackReco
     Ok(out)
 }
 
-/// The sequence names [`gt_from_dataset`] reads, in its order: the scenes
-/// of the dataset root (or of its `split`), or the one scene folder's.
+/// The sequence names [`gt_from_dataset`] reads, in its order: the
+/// `name` in `scene.json` of each scene of the dataset root (or of its
+/// `split`), or of the one scene folder (whatever the folder is called).
 /// Also the sequences whose frames hold no visible object, and so give no
 /// ground-truth record.
 pub fn dataset_sequences(path: &Path, split: Option<&str>) -> Result<Vec<String>> {
-    Ok(scene_dirs(path, split)?
-        .iter()
-        .map(|d| {
-            // A scene's name is its folder's (the scene reader checks it).
-            d.file_name()
-                .unwrap_or(d.as_os_str())
-                .to_string_lossy()
-                .into_owned()
-        })
-        .collect())
+    scene_dirs(path, split)?
+        .into_iter()
+        .map(|d| Ok(SceneDir::new(d).read_sequence()?.name))
+        .collect()
 }
 
 fn scene_dirs(path: &Path, split: Option<&str>) -> Result<Vec<std::path::PathBuf>> {
@@ -84,10 +79,6 @@ fn scene_dirs(path: &Path, split: Option<&str>) -> Result<Vec<std::path::PathBuf
                 ),
             });
         }
-        // `scene/.` or `.` has no folder name of its own.
-        match path.file_name() {
-            Some(_) => vec![path.to_path_buf()],
-            None => vec![path.canonicalize().unwrap_or_else(|_| path.to_path_buf())],
-        }
+        vec![path.to_path_buf()]
     })
 }

@@ -184,6 +184,20 @@ mod tests {
         }
     }
 
+    fn copy_dir(from: &std::path::Path, to: &std::path::Path) -> std::io::Result<()> {
+        std::fs::create_dir_all(to)?;
+        for e in std::fs::read_dir(from)? {
+            let e = e?;
+            let dst = to.join(e.file_name());
+            if e.file_type()?.is_dir() {
+                copy_dir(&e.path(), &dst)?;
+            } else {
+                std::fs::copy(e.path(), dst)?;
+            }
+        }
+        Ok(())
+    }
+
     fn run(args: &[&str]) -> anyhow::Result<std::process::ExitCode> {
         crate::run(crate::Cli::try_parse_from(args)?)
     }
@@ -243,6 +257,23 @@ mod tests {
             };
             assert_eq!(seqs.keys().collect::<Vec<_>>(), [want]);
         }
+        // A copy of the scene under another folder name is still scene
+        // `scene_00001` (the name in its scene.json).
+        let renamed = t.0.join("renamed");
+        copy_dir(&scene, &renamed)?;
+        run(&[
+            "mot",
+            "eval",
+            "--gt",
+            renamed.to_str().unwrap(),
+            "--pred",
+            gs,
+            "--json",
+            js.to_str().unwrap(),
+        ])?;
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
+        assert_eq!(v["overall"]["mota"], 1.0);
+        assert!(v["per_sequence"]["scene_00001"].is_object(), "{v}");
         // Predictions of no ground-truth sequence at all: an error that
         // names both sides' sequences.
         let typo = t.0.join("typo.csv");

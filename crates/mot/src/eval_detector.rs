@@ -21,7 +21,8 @@ pub struct Args {
     /// test). Default: every scene.
     #[arg(long)]
     pub split: Option<String>,
-    /// The detector's model folder [default: models/default/detector].
+    /// The detector's model folder [default: $MOT_DETECTOR_MODEL when set,
+    /// else models/default/detector].
     #[arg(long)]
     pub detector_model: Option<PathBuf>,
     /// Drop the model's class rescorer (what `mot track` does unless

@@ -16,8 +16,8 @@ use motfront::io::{is_dataset_root, read_dataset_index};
 pub enum DetectionsArg {
     /// Ground truth with corruption (`--oracle-noise`).
     Oracle,
-    /// The detector (`--detector-model`, default models/default/detector)
-    /// on the RGB and depth images, with poses from the `pose` stage. No
+    /// The detector (`--detector-model`, default $MOT_DETECTOR_MODEL when
+    /// set, else models/default/detector) on the RGB and depth images, with poses from the `pose` stage. No
     /// ground truth is read.
     Model,
 }

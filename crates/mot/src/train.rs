@@ -208,6 +208,10 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         &stop,
     );
     let state = match res {
+        Err(graph_tracker::Error::Interrupted { completed: 0 }) => {
+            eprintln!("interrupted during the first epoch; nothing was saved");
+            return Ok(ExitCode::from(130));
+        }
         Err(graph_tracker::Error::Interrupted { completed }) => {
             eprintln!(
                 "interrupted; the checkpoint after epoch {completed} is kept in {} \

@@ -24,7 +24,8 @@ pub struct CentreArgs {
     /// trained on. Repeat or separate by commas.
     #[arg(long, required = true, value_delimiter = ',')]
     pub data: Vec<PathBuf>,
-    /// The trained detector [default: the shipped model].
+    /// The trained detector [default: $MOT_DETECTOR_MODEL when set, else
+    /// the shipped model].
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Output model folder: the detector with its new refiner, and a report.

@@ -26,7 +26,8 @@ pub struct RescorerArgs {
     /// trained on: freshly generated seeds. Repeat or separate by commas.
     #[arg(long, required = true, value_delimiter = ',')]
     pub data: Vec<PathBuf>,
-    /// The trained detector [default: the shipped model].
+    /// The trained detector [default: $MOT_DETECTOR_MODEL when set, else
+    /// the shipped model].
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Output model folder: the detector with its new rescorer, and a report.

@@ -17,8 +17,8 @@ pub struct VoxelHeadArgs {
     /// Dataset root (with `dataset.json`).
     #[arg(long)]
     pub data: PathBuf,
-    /// The trained detector whose voxel head is replaced [default: the
-    /// shipped model].
+    /// The trained detector whose voxel head is replaced [default:
+    /// $MOT_DETECTOR_MODEL when set, else the shipped model].
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Output model folder (a complete detector, plus the stage's checkpoint).

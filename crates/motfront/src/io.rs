@@ -35,6 +35,34 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// The leaves where two JSON values differ, each as `path: a in the run,
+/// b now` (`path` starts at `root`; keys in order, a missing key reads as
+/// `null`). For comparing the settings a run was started with to a
+/// resume's, naming each difference.
+pub fn json_diffs(root: &str, run: &serde_json::Value, now: &serde_json::Value) -> Vec<String> {
+    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                let null = serde_json::Value::Null;
+                for k in keys {
+                    walk(
+                        &format!("{path}.{k}"),
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                        out,
+                    );
+                }
+            }
+            (a, b) if a != b => out.push(format!("{path}: {a} in the run, {b} now")),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk(root, run, now, &mut out);
+    out
+}
+
 /// Checks, before a long job, that [`write_atomic`] will be able to write
 /// `path` at its end: its folder is created (as `write_atomic` would) and
 /// a probe file is created in it and removed. An error names the path.
