@@ -304,12 +304,6 @@ def main():
                 json.dump({"config": cfg, "expected": exp}, f, indent=1, sort_keys=True)
                 f.write("\n")
         if args.mot:
-            # `mot eval` scores the ground truth's sequences only: it leaves
-            # a sequence with predictions only out (with a note), where the
-            # `metrics` crate and the golden cases count its rows as false
-            # positives.
-            gt_seqs = {r[0] for r in gt}
-            exp = reference(gt, [p for p in pred if p[0] in gt_seqs], cfg)
             with tempfile.TemporaryDirectory() as t:
                 gp, pp, jp = (os.path.join(t, x) for x in ("gt.csv", "pred.csv", "out.json"))
                 write_csv(gp, gt, rng)

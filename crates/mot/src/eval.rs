@@ -13,11 +13,12 @@ pub struct Args {
     /// scene folder) whose annotations are used.
     #[arg(long)]
     pub gt: PathBuf,
-    /// Predictions: a tracks CSV file. Only the ground truth's sequences
-    /// are scored (a dataset's scenes, those of `--split`, the one scene
-    /// folder's, or the sequences of a ground-truth CSV); rows of other
-    /// sequences are left out with a note, and a file none of whose
-    /// sequences has ground truth is an error.
+    /// Predictions: a tracks CSV file. Against a dataset only its scenes
+    /// are scored (those of `--split`, or the one scene folder's); rows of
+    /// other sequences are left out with a note. Against a ground-truth
+    /// CSV every row is, those of sequences the file has no row for as
+    /// false positives (with a note). A file none of whose sequences is in
+    /// the ground truth is an error.
     #[arg(long)]
     pub pred: PathBuf,
     /// Match gate: maximum centre distance in metres [default: 0.4].
@@ -77,62 +78,85 @@ pub fn read_gt(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<metrics::
     }
 }
 
-/// The sequences scored: a dataset's scenes (those of `split`), the one
-/// scene folder's, or those of a ground-truth CSV.
+/// The ground truth's sequences: those of a dataset (its scenes, or those
+/// of the split, or the one scene folder's: known even when they hold no
+/// object), or those a ground-truth CSV has rows for.
+enum GtSequences {
+    Dataset(BTreeSet<String>),
+    Csv(BTreeSet<String>),
+}
+
 fn gt_sequences(
     path: &Path,
     split: Option<&str>,
     gt: &[metrics::TrackRecord],
-) -> anyhow::Result<BTreeSet<String>> {
+) -> anyhow::Result<GtSequences> {
     Ok(if path.is_dir() {
-        metrics::dataset_sequences(path, split)?
-            .into_iter()
-            .collect()
+        GtSequences::Dataset(
+            metrics::dataset_sequences(path, split)?
+                .into_iter()
+                .collect(),
+        )
     } else {
-        gt.iter().map(|r| r.sequence.clone()).collect()
+        GtSequences::Csv(gt.iter().map(|r| r.sequence.clone()).collect())
     })
 }
 
-/// The predictions of the ground truth's sequences; the others are dropped,
-/// with a note naming them (a tracks file of a whole dataset scored on one
-/// split or scene). An error when predictions exist but none is of a
-/// ground-truth sequence: the wrong file, or misspelt sequence names.
-fn restrict_to(
+/// The predictions to score. Against a dataset, those of its (split's)
+/// scenes: other sequences' rows are left out with a note (a tracks file
+/// of a whole dataset scored on one split or scene). Against a CSV, every
+/// row: a sequence the file has no row for may just hold no object, so its
+/// rows count as false positives, with a note naming them. Either way an
+/// error when predictions exist and none of their sequences is one of the
+/// ground truth's (which has some): the wrong file, or misspelt names.
+fn select_predictions(
     pred: Vec<metrics::TrackRecord>,
-    sequences: &BTreeSet<String>,
+    gt: &GtSequences,
     pred_path: &Path,
 ) -> anyhow::Result<Vec<metrics::TrackRecord>> {
-    let total = pred.len();
-    let mut dropped = BTreeSet::new();
-    let kept: Vec<metrics::TrackRecord> = pred
-        .into_iter()
-        .filter(|r| {
-            let keep = sequences.contains(&r.sequence);
-            if !keep {
-                dropped.insert(r.sequence.clone());
-            }
-            keep
-        })
-        .collect();
-    if kept.is_empty() && total > 0 {
+    let (GtSequences::Dataset(sequences) | GtSequences::Csv(sequences)) = gt;
+    let pred_seqs: BTreeSet<String> = pred.iter().map(|r| r.sequence.clone()).collect();
+    let unknown: BTreeSet<String> = pred_seqs.difference(sequences).cloned().collect();
+    if !sequences.is_empty() && !pred_seqs.is_empty() && unknown.len() == pred_seqs.len() {
         bail!(
             "{}: none of its {} sequences ({}) is a ground-truth sequence ({})",
             pred_path.display(),
-            dropped.len(),
-            name_list(&dropped),
+            unknown.len(),
+            name_list(&unknown),
             name_list(sequences)
         );
     }
-    if !dropped.is_empty() {
-        eprintln!(
-            "note: {}: {} rows of {} sequences without ground truth here are not scored: {}",
-            pred_path.display(),
-            total - kept.len(),
-            dropped.len(),
-            name_list(&dropped)
-        );
+    if unknown.is_empty() {
+        return Ok(pred);
     }
-    Ok(kept)
+    let rows = pred
+        .iter()
+        .filter(|r| unknown.contains(&r.sequence))
+        .count();
+    match gt {
+        GtSequences::Dataset(_) => {
+            eprintln!(
+                "note: {}: {rows} rows of {} sequences not in the ground truth here are not scored: {}",
+                pred_path.display(),
+                unknown.len(),
+                name_list(&unknown)
+            );
+            Ok(pred
+                .into_iter()
+                .filter(|r| !unknown.contains(&r.sequence))
+                .collect())
+        }
+        GtSequences::Csv(_) => {
+            eprintln!(
+                "note: {}: {rows} rows of {} sequences without rows in the ground-truth file \
+                 count as false positives: {}",
+                pred_path.display(),
+                unknown.len(),
+                name_list(&unknown)
+            );
+            Ok(pred)
+        }
+    }
 }
 
 /// At most five names, then how many more.
@@ -154,7 +178,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let cfg = a.to_config()?;
     let gt = read_gt(&a.gt, a.split.as_deref())?;
     let sequences = gt_sequences(&a.gt, a.split.as_deref(), &gt)?;
-    let pred = restrict_to(metrics::read_tracks(&a.pred)?, &sequences, &a.pred)?;
+    let pred = select_predictions(metrics::read_tracks(&a.pred)?, &sequences, &a.pred)?;
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
     print!("{report}");
     if let Some(p) = &a.json {
@@ -323,6 +347,25 @@ mod tests {
         let e = run(&["mot", "eval", "--gt", g, "--pred", g, "--threshold", "nan"]).unwrap_err();
         assert!(e.to_string().contains("--threshold"), "{e}");
         assert!(run(&["mot", "eval", "--gt", g, "--pred", g, "--split", "test"]).is_err());
+        // Against a CSV, a sequence the ground-truth file has no row for is
+        // scored (its rows are false positives); only a file of such
+        // sequences alone is refused.
+        let extra = t.0.join("extra.csv");
+        std::fs::write(
+            &extra,
+            "sequence,frame,id,class,x,y,z\ns,0,1,chair,0,0,0\nz,0,1,chair,0,0,0\n",
+        )?;
+        let js = t.0.join("r.json");
+        let (x, j) = (extra.to_str().unwrap(), js.to_str().unwrap());
+        run(&["mot", "eval", "--gt", g, "--pred", x, "--json", j])?;
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
+        assert_eq!(v["overall"]["false_positives"], 1, "{v}");
+        let only = t.0.join("only.csv");
+        std::fs::write(&only, "sequence,frame,id,class,x,y,z\nz,0,1,chair,0,0,0\n")?;
+        let e = run(&["mot", "eval", "--gt", g, "--pred", only.to_str().unwrap()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("none of its 1 sequences (z)"), "{e}");
         Ok(())
     }
 }
