@@ -402,6 +402,9 @@ impl Config {
         pos("fpn_channels", self.fpn_channels)?;
         pos("roi.box_hidden", self.roi.box_hidden)?;
         pos("roi.voxel_reduce", self.roi.voxel_reduce)?;
+        for (i, &c) in self.roi.voxel_channels.iter().enumerate() {
+            pos(&format!("roi.voxel_channels[{i}]"), c)?;
+        }
         if self.roi.voxel_fc == 0 && self.roi.voxel_reduce % 16 != 0 {
             return Err(Error::config(
                 "roi.voxel_reduce",
@@ -522,6 +525,12 @@ mod tests {
         assert_eq!(bad.voxel_embed_channels(), 10);
         bad.roi.voxel_reduce = 0;
         assert!(bad.validate().is_err());
+        // A zero-width transposed conv is a config error, not a failure
+        // deep in candle.
+        let mut bad = Config::small();
+        bad.roi.voxel_channels = [32, 0];
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("roi.voxel_channels[1]"), "{e}");
         Ok(())
     }
 }

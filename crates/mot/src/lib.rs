@@ -79,3 +79,22 @@ pub(crate) fn at_least_one(s: &str) -> Result<usize, String> {
         Err(e) => Err(e.to_string()),
     }
 }
+
+/// Parses a positive, finite number (`--lr`): NaN, infinite, zero or
+/// negative learning rates would train nothing or write NaN weights.
+pub(crate) fn positive_finite(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a positive finite number")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Parses a finite number of at least 0 (`--weight-decay`).
+pub(crate) fn non_negative_finite(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a finite number of at least 0")),
+        Err(e) => Err(e.to_string()),
+    }
+}

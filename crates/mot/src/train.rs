@@ -54,10 +54,10 @@ pub struct TrackerArgs {
     #[arg(long, default_value_t = 20, value_parser = crate::at_least_one)]
     pub epochs: usize,
     /// Learning rate.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = crate::positive_finite)]
     pub lr: f64,
     /// L2 weight decay.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-4, value_parser = crate::non_negative_finite)]
     pub weight_decay: f64,
     /// Seed of weights, order and oracle corruption.
     #[arg(long, default_value_t = 0)]
@@ -113,6 +113,22 @@ impl TrackerArgs {
             ..PostConfig::default()
         })
     }
+}
+
+/// Refuses an `--out` folder that already holds a model (its weights
+/// file), unless `overwrite`: the fitting stages write a whole model there
+/// and would replace it.
+pub(crate) fn refuse_model_in(out: &std::path::Path, overwrite: bool) -> anyhow::Result<()> {
+    let w = out.join(detector::WEIGHTS_FILE);
+    if w.exists() && !overwrite {
+        anyhow::bail!(
+            "--out {}: {} already exists; pass --overwrite to replace that model, or choose \
+             another folder (nothing was changed)",
+            out.display(),
+            w.display()
+        );
+    }
+    Ok(())
 }
 
 /// The model folder a detector stage starts from: `--init`, or the
@@ -289,6 +305,19 @@ mod tests {
             .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(e.contains("--epochs") && e.contains("at least 1"), "{e}");
+        for (flag, v) in [
+            ("--lr", "nan"),
+            ("--lr", "-1"),
+            ("--lr", "inf"),
+            ("--weight-decay", "-0.1"),
+        ] {
+            let arg = format!("{flag}={v}");
+            let e = Wrap::try_parse_from(base.iter().copied().chain([arg.as_str()]))
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default();
+            assert!(e.contains(flag), "{flag} {v}: {e}");
+        }
         let dir = tempfile::tempdir()?;
         motfront::fixture::write_tiny_dataset(dir.path(), 2, 2)?;
         let scene = dir.path().join("scene_00000");

@@ -29,8 +29,13 @@ pub struct CentreArgs {
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Output model folder: the detector with its new refiner, and a report.
+    /// A folder that already holds a model is refused unless `--overwrite`.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace the model already in `--out` (which may be the `--init`
+    /// folder itself).
+    #[arg(long)]
+    pub overwrite: bool,
     /// Splits of `--data` to fit on.
     #[arg(long, value_delimiter = ',', default_values_t = ["train".to_string()])]
     pub splits: Vec<String>,
@@ -91,6 +96,7 @@ fn summary(r: &CentreReport) -> String {
 
 /// Runs `mot train centre-refiner`.
 pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
+    crate::train::refuse_model_in(&a.out, a.overwrite)?;
     let init = crate::train::init_model_dir(a.init.as_deref())?;
     let cfg = CentreFitConfig {
         gbdt: GbdtConfig {

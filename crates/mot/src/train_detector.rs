@@ -50,7 +50,7 @@ pub struct DetectorArgs {
     #[arg(long)]
     pub resume: bool,
     /// Peak learning rate (AdamW, linear warmup, cosine decay).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = crate::positive_finite)]
     pub lr: f64,
     /// Warmup steps.
     #[arg(long, default_value_t = 200)]

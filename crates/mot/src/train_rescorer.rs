@@ -31,8 +31,13 @@ pub struct RescorerArgs {
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Output model folder: the detector with its new rescorer, and a report.
+    /// A folder that already holds a model is refused unless `--overwrite`.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace the model already in `--out` (which may be the `--init`
+    /// folder itself).
+    #[arg(long)]
+    pub overwrite: bool,
     /// Dataset splits to collect RoIs from.
     #[arg(long, value_delimiter = ',', default_values_t = ["train".to_string(), "val".to_string(), "test".to_string()])]
     pub splits: Vec<String>,
@@ -62,10 +67,10 @@ pub struct RescorerArgs {
     #[arg(long, default_value_t = 512)]
     pub batch: usize,
     /// AdamW learning rate.
-    #[arg(long, default_value_t = 2e-3)]
+    #[arg(long, default_value_t = 2e-3, value_parser = crate::positive_finite)]
     pub lr: f64,
     /// AdamW weight decay.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = crate::non_negative_finite)]
     pub weight_decay: f64,
     /// Every 1/F-th scene validates and picks the epoch.
     #[arg(long, default_value_t = 0.2)]
@@ -80,6 +85,7 @@ pub struct RescorerArgs {
 
 /// Runs `mot train rescorer`.
 pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
+    crate::train::refuse_model_in(&a.out, a.overwrite)?;
     let init = crate::train::init_model_dir(a.init.as_deref())?;
     let dev = candle_core::Device::Cpu;
     let mut det = detector::Detector::load(&init, &dev)
@@ -241,17 +247,23 @@ mod tests {
         let r = det.rescorer().expect("a rescorer");
         assert_eq!((r.hidden, r.embedding), (8, det.config().roi.box_hidden));
         assert!(out.path().join(super::REPORT_FILE).is_file());
-        // A second run reads the cache and gives the same rescorer.
+        // A second run into the folder, now holding a model, is refused
+        // unless told to replace it; then it reads the cache and gives the
+        // same rescorer.
         assert!(std::path::Path::new(&cache).is_file());
-        crate::run(crate::Cli::try_parse_from(args)?)?;
+        let err = crate::run(crate::Cli::try_parse_from(args)?).expect_err("a model is there");
+        assert!(format!("{err:#}").contains("--overwrite"), "{err:#}");
+        let mut args = args.to_vec();
+        args.push("--overwrite");
+        crate::run(crate::Cli::try_parse_from(&args)?)?;
         let again = detector::Detector::load(out.path(), &candle_core::Device::Cpu)?;
         assert_eq!(again.rescorer(), det.rescorer());
         // Another detector does not match the cache.
         detector::Detector::new(detector::Config::tiny(), 1, &candle_core::Device::Cpu)?
             .save(init.path())?;
-        let err = crate::run(crate::Cli::try_parse_from(args)?).expect_err("stale cache");
+        let err = crate::run(crate::Cli::try_parse_from(&args)?).expect_err("stale cache");
         assert!(format!("{err:#}").contains("--cache"), "{err:#}");
-        let mut bad = args.to_vec();
+        let mut bad = args.clone();
         bad[6] = "/nonexistent/model";
         let err = crate::run(crate::Cli::try_parse_from(bad)?).expect_err("missing model");
         assert!(format!("{err:#}").contains("/nonexistent/model"), "{err:#}");

@@ -36,10 +36,10 @@ pub struct VoxelHeadArgs {
     #[arg(long, default_value_t = 32)]
     pub batch: usize,
     /// Peak learning rate (AdamW, linear warmup, cosine decay).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = crate::positive_finite)]
     pub lr: f64,
     /// Decoupled weight decay (AdamW) on the head's weights of rank ≥ 2.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-4, value_parser = crate::non_negative_finite)]
     pub weight_decay: f64,
     /// Warmup steps.
     #[arg(long, default_value_t = 100)]
