@@ -1,6 +1,6 @@
 //! The `motfront-gen` command line.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
@@ -194,6 +194,16 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
                     }
                 }
                 let dir = motfront::io::SceneDir::new(a.out.join(&s.spec.sequence.name));
+                // scene.json alone: a rendered scene's would no longer
+                // match its images.
+                let rgb = dir.rgb(0);
+                if rgb.parent().is_some_and(Path::exists) {
+                    anyhow::bail!(
+                        "{} holds rendered frames; `sample` writes scene.json alone and would \
+                         overwrite their annotations: sample into another folder",
+                        a.out.join(&s.spec.sequence.name).display()
+                    );
+                }
                 dir.write_sequence(&s.spec.sequence)?;
                 Ok(())
             })

@@ -504,3 +504,26 @@ fn contact_sheet_shows_every_tile() -> Result<()> {
     ensure!(motfront::io::read_rgb8(&png)?.0 == w);
     Ok(())
 }
+
+/// `motfront-gen sample` writes scene.json alone: into a rendered scene
+/// it would overwrite annotations that its images no longer match, so it
+/// refuses, and the scene is left as it was.
+#[test]
+fn sample_refuses_to_overwrite_a_rendered_scene() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let out = tmp.path().join("d");
+    generate_with(&opts(&out, 1), &RenderConfig::default(), sampler)?;
+    let json = out.join(scene_name(0)).join("scene.json");
+    let before = std::fs::read(&json)?;
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_motfront-gen"))
+        .args(["sample", "--scenes", "1", "--seed", "3", "--quiet", "--out"])
+        .arg(&out)
+        .output()?;
+    let err = String::from_utf8_lossy(&o.stderr);
+    ensure!(
+        !o.status.success() && err.contains("holds rendered frames"),
+        "{err}"
+    );
+    ensure!(std::fs::read(&json)? == before, "scene.json changed");
+    Ok(())
+}

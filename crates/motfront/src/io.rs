@@ -639,11 +639,18 @@ pub fn write_dataset_index(root: &Path, idx: &DatasetIndex) -> Result<()> {
 }
 
 #[derive(Deserialize)]
-struct Probe {}
+struct Probe {
+    num_frames: usize,
+}
 
-/// Whether a scene folder is complete: its `scene.json` exists and parses.
-/// Used by resumable writers to skip finished scenes.
+/// Whether a scene folder is complete: its `scene.json` exists and parses,
+/// and its last frame's RGB image is there (`scene.json` is written last;
+/// a folder of `motfront-gen sample`, which writes only `scene.json`, is
+/// not a complete scene). Used by resumable writers to skip finished
+/// scenes.
 pub fn scene_is_complete(dir: &Path) -> bool {
     let p = dir.join("scene.json");
-    p.is_file() && read_json::<Probe>(&p).is_ok()
+    p.is_file()
+        && read_json::<Probe>(&p)
+            .is_ok_and(|s| s.num_frames > 0 && SceneDir::new(dir).rgb(s.num_frames - 1).is_file())
 }

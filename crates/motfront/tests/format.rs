@@ -387,3 +387,16 @@ fn inspect_of_nothing_valid_prints_no_statistics() {
         "{text}"
     );
 }
+
+/// A folder with `scene.json` but no rendered frames (what `motfront-gen
+/// sample` writes) is not a complete scene: a generator resumes it.
+#[test]
+fn a_scene_json_without_frames_is_not_complete() -> R {
+    let tmp = tempfile::tempdir()?;
+    write_tiny_scene(tmp.path(), "s", 2)?;
+    let dir = tmp.path().join("s");
+    assert!(io::scene_is_complete(&dir));
+    fs::remove_dir_all(dir.join("rgb"))?;
+    assert!(!io::scene_is_complete(&dir));
+    Ok(())
+}
