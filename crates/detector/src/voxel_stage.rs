@@ -106,6 +106,10 @@ pub struct VoxelStageState {
     pub history: Vec<EpochRecord>,
     /// Whether every epoch is done.
     pub finished: bool,
+    /// The dataset root the RoIs are cached from (absent in states written
+    /// before 2026-12-15): a resume must read the same data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<PathBuf>,
 }
 
 /// The voxel stage: frozen detector, feature cache, optimizer of the head.
@@ -153,6 +157,23 @@ impl VoxelStage {
                     path: state_path.clone(),
                     source,
                 })?;
+            if let Some(run) = &state.data {
+                // The cache is rebuilt from `data`: other data would change
+                // the run halfway.
+                let same = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+                if same(run) != same(data) {
+                    return Err(Error::input(
+                        "data",
+                        format!(
+                            "{} was started on {}, not {}: resume it on the same data, or \
+                             start a new run in another folder",
+                            state_path.display(),
+                            run.display(),
+                            data.display()
+                        ),
+                    ));
+                }
+            }
             if cfg.train.epochs > state.config.train.epochs {
                 state.config.train.epochs = cfg.train.epochs;
                 state.finished = false;
@@ -185,6 +206,7 @@ impl VoxelStage {
                 elapsed_s: 0.0,
                 history: Vec::new(),
                 finished: false,
+                data: Some(data.canonicalize().unwrap_or_else(|_| data.to_path_buf())),
             };
             (detector, state)
         };

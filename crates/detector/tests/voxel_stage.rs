@@ -138,6 +138,29 @@ fn voxel_stage_trains_only_the_head_and_resumes_exactly() -> anyhow::Result<()> 
         "resumed weights differ"
     );
     assert_eq!(state.history, state2.history);
+    // A resume on other data (whose RoIs the cache would hold) is refused.
+    let other = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(other.path(), 2, 3)?;
+    let mut cfg2 = VoxelStageConfig {
+        voxel_reduce: 8,
+        voxel_fc: 16,
+        voxel_channels: [8, 4],
+        ..Default::default()
+    };
+    fixture_settings(&mut cfg2, 12);
+    let err = VoxelStage::new(
+        other.path(),
+        init.path(),
+        cfg2,
+        part.path(),
+        true,
+        &dev,
+        &mut |_, _| {},
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(err.contains("was started on"), "{err}");
     Ok(())
 }
 

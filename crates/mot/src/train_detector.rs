@@ -102,6 +102,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
     };
     tc.eval.max_frames = a.val_frames;
     let dev = a.dev.open()?;
+    let asked = tc.clone();
     let mut trainer =
         Trainer::new(&a.data, model, tc, &a.out, a.resume, &dev).with_context(|| {
             format!(
@@ -110,6 +111,11 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
                 a.out.display()
             )
         })?;
+    if a.resume {
+        if let Some(n) = resume_note(&trainer.state.config, &asked, &["epochs", "init"]) {
+            eprintln!("{n}");
+        }
+    }
     let stop = stop_on_ctrl_c();
     let spe = trainer.steps_per_epoch() as u64;
     let epochs = trainer.state.config.epochs;
@@ -173,6 +179,36 @@ pub(crate) fn stop_on_ctrl_c() -> Arc<AtomicBool> {
     stop
 }
 
+/// On `--resume` the run's own settings are used (more `--epochs`
+/// excepted): the settings asked for on the command line that differ from
+/// them (leaves named in `skip` aside), as one note; `None` when none do.
+pub(crate) fn resume_note<T: serde::Serialize>(
+    run: &T,
+    asked: &T,
+    skip: &[&str],
+) -> Option<String> {
+    let (r, q) = (
+        serde_json::to_value(run).ok()?,
+        serde_json::to_value(asked).ok()?,
+    );
+    let diffs: Vec<String> = motfront::io::json_diffs("", &r, &q)
+        .into_iter()
+        .map(|d| d.trim_start_matches('.').to_string())
+        .filter(|d| {
+            let path = d.split(':').next().unwrap_or_default();
+            !skip.contains(&path.rsplit('.').next().unwrap_or_default())
+        })
+        .map(|d| d.replace(" now", " asked"))
+        .collect();
+    (!diffs.is_empty()).then(|| {
+        format!(
+            "note: resuming with the run's own settings; the command line's differ and are \
+             ignored (only more --epochs is taken): {}",
+            diffs.join("; ")
+        )
+    })
+}
+
 /// The line logged after an epoch (`epoch`: 0-based, as in the state file;
 /// printed 1-based out of `epochs`, like the tracker's): its mean loss and,
 /// when there was validation, its metrics as JSON.
@@ -231,6 +267,29 @@ pub(crate) fn report_outcome(
 #[cfg(test)]
 mod tests {
     use clap::Parser;
+
+    #[test]
+    fn a_resume_notes_the_settings_it_ignores() {
+        let run = detector::train::TrainConfig {
+            lr: 3e-4,
+            epochs: 5,
+            ..Default::default()
+        };
+        let asked = detector::train::TrainConfig {
+            epochs: 9,
+            ..Default::default()
+        };
+        let n = super::resume_note(&run, &asked, &["epochs", "init"]).expect("a note");
+        assert!(
+            n.contains("lr: 0.0003 in the run, 0.001 asked") && !n.contains("epochs:"),
+            "{n}"
+        );
+        let same = detector::train::TrainConfig {
+            epochs: 9,
+            ..run.clone()
+        };
+        assert_eq!(super::resume_note(&run, &same, &["epochs"]), None);
+    }
 
     #[test]
     fn epoch_lines_count_from_one_and_omit_missing_validation() {

@@ -124,6 +124,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
     bar.set_style(style);
     bar.set_message("caching RoI features");
     let dev = a.dev.open()?;
+    let asked = cfg.clone();
     let mut stage = VoxelStage::new(
         &a.data,
         &init,
@@ -144,6 +145,24 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
             a.out.display()
         )
     })?;
+    if a.resume {
+        // A warm start took its widths from the init model, whatever the
+        // (default) width flags said.
+        let skip: &[&str] = if stage.state.config.warm_start {
+            &[
+                "epochs",
+                "init",
+                "voxel_reduce",
+                "voxel_fc",
+                "voxel_channels",
+            ]
+        } else {
+            &["epochs", "init"]
+        };
+        if let Some(n) = crate::train_detector::resume_note(&stage.state.config, &asked, skip) {
+            eprintln!("{n}");
+        }
+    }
     let stop = stop_on_ctrl_c();
     let spe = stage.steps_per_epoch() as u64;
     let epochs = stage.state.config.train.epochs;
