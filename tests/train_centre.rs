@@ -24,7 +24,7 @@ fn a_refiner_is_fitted_and_saved_with_the_model() -> anyhow::Result<()> {
         "--out",
         out.to_str().unwrap_or_default(),
         "--splits",
-        "train,val,test",
+        "train,test",
         "--frame-stride",
         "6",
         "--max-frames",
@@ -58,5 +58,23 @@ fn a_refiner_is_fitted_and_saved_with_the_model() -> anyhow::Result<()> {
     )?)?;
     assert!(report["train"]["n"].as_u64().unwrap_or(0) > 0, "{report}");
     assert_eq!(report["detector_proposals"], 100);
+    // Too few samples for any class: an error, and nothing is saved
+    // (before, an empty refiner was, with exit code 0).
+    let out2 = dir.path().join("model2");
+    let mut few = args.to_vec();
+    let o2 = out2.to_str().unwrap_or_default();
+    let at = |flag: &str| few.iter().position(|a| *a == flag).map_or(0, |i| i + 1);
+    let (o, m) = (at("--out"), at("--min-samples"));
+    few[o] = o2;
+    few[m] = "1000000";
+    let e = mot::run(mot::Cli::try_parse_from(&few)?).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("no class has --min-samples 1000000"),
+        "{e:#}"
+    );
+    assert!(!out2.join(detector::WEIGHTS_FILE).exists());
+    // The first model's folder is not replaced without --overwrite.
+    let e = mot::run(mot::Cli::try_parse_from(args)?).unwrap_err();
+    assert!(format!("{e:#}").contains("--overwrite"), "{e:#}");
     Ok(())
 }

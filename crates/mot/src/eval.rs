@@ -281,6 +281,29 @@ mod tests {
             };
             assert_eq!(seqs.keys().collect::<Vec<_>>(), [want]);
         }
+        // export-gt of a split that lists no scene is an error, not a
+        // header-only file.
+        let idx = motfront::io::read_dataset_index(&d)?;
+        // (Two scenes, one of them the test split's: train or val is empty.)
+        let empty = [("train", &idx.splits.train), ("val", &idx.splits.val)]
+            .into_iter()
+            .find_map(|(n, v)| v.is_empty().then_some(n))
+            .expect("an empty split");
+        {
+            let none = t.0.join("none.csv");
+            let e = run(&[
+                "mot",
+                "export-gt",
+                ds,
+                "--split",
+                empty,
+                "--out",
+                none.to_str().unwrap(),
+            ])
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("lists no scenes") && !none.exists(), "{e}");
+        }
         // A copy of the scene under another folder name is still scene
         // `scene_00001` (the name in its scene.json).
         let renamed = t.0.join("renamed");

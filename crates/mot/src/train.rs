@@ -142,14 +142,27 @@ pub(crate) fn init_model_dir(init: Option<&std::path::Path>) -> anyhow::Result<P
 }
 
 /// The scene folders of `splits` in each dataset root, root by root.
+/// A scene named twice (the same root or split given twice) is an error:
+/// it would count twice, and could leak into validation.
 pub(crate) fn split_dirs_of(roots: &[PathBuf], splits: &[String]) -> anyhow::Result<Vec<PathBuf>> {
     let mut dirs = Vec::new();
+    let mut seen = std::collections::HashSet::new();
     for root in roots {
         for s in splits {
-            dirs.extend(
-                detector::data::split_dirs(root, s)
-                    .with_context(|| format!("{}: split {s:?}", root.display()))?,
-            );
+            for d in detector::data::split_dirs(root, s)
+                .with_context(|| format!("{}: split {s:?}", root.display()))?
+            {
+                let key = d.canonicalize().unwrap_or_else(|_| d.clone());
+                if !seen.insert(key) {
+                    anyhow::bail!(
+                        "{} is selected twice (--data {} / split {s}): give each dataset and \
+                         split once",
+                        d.display(),
+                        root.display()
+                    );
+                }
+                dirs.push(d);
+            }
         }
     }
     Ok(dirs)

@@ -129,6 +129,15 @@ pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{:?}: the splits {:?} hold no scenes", a.data, a.splits);
     }
     let val_dirs = crate::train::split_dirs_of(&a.data, std::slice::from_ref(&a.val_split))?;
+    if let Some(d) = val_dirs.iter().find(|d| dirs.contains(d)) {
+        anyhow::bail!(
+            "{} is in --val-split {} and in the fitting splits (--splits {}): its figures \
+             would be in-sample, not validation",
+            d.display(),
+            a.val_split,
+            a.splits.join(",")
+        );
+    }
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
@@ -170,6 +179,15 @@ pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
     );
     let t1 = Instant::now();
     let refiner = CentreRefiner::fit(&samples, &cfg).context("fitting the centre refiner")?;
+    if !motfront::Class::ALL.iter().any(|&c| refiner.covers(c)) {
+        // A refiner for no class would be saved as if it were one.
+        anyhow::bail!(
+            "no class has --min-samples {} true positives ({} in all): nothing was saved; \
+             collect more frames or lower --min-samples",
+            a.min_samples,
+            samples.len()
+        );
+    }
     let fit_s = t1.elapsed().as_secs_f64();
     let train_report = report(&refiner, &samples);
     log_line(
@@ -264,9 +282,14 @@ mod tests {
         };
         let e = format!("{:#}", run(&["--depth", "0"]).unwrap_err());
         assert!(e.contains("depth 0"), "{e}");
+        // Validation on a fitting split, or a split given twice: refused.
+        let e = format!("{:#}", run(&["--val-split", "train"]).unwrap_err());
+        assert!(e.contains("in-sample"), "{e}");
+        let e = format!("{:#}", run(&["--splits", "train,train"]).unwrap_err());
+        assert!(e.contains("selected twice"), "{e}");
         // An untrained detector finds nothing to fit on: an error, and no
         // model is written.
-        let e = format!("{:#}", run(&["--splits", "train,val,test"]).unwrap_err());
+        let e = format!("{:#}", run(&["--splits", "train,test"]).unwrap_err());
         assert!(e.contains("no true positive"), "{e}");
         assert!(!t.out.path().join(detector::CENTRE_FILE).exists());
         Ok(())
