@@ -67,7 +67,9 @@ impl GenerateOptions {
         }
     }
 
-    fn validate(&self) -> Result<()> {
+    /// Checks the shard and the split fractions (each in [0, 1], summing
+    /// to at most 1).
+    pub fn validate(&self) -> Result<()> {
         if let Some((k, n)) = self.shard {
             if n == 0 || k >= n {
                 return Err(Error::Config {

@@ -12,11 +12,12 @@ pub struct IndexArgs {
     #[arg(long)]
     out: PathBuf,
     /// Total number of scenes of the dataset.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    scenes: u64,
+    /// Dataset seed (it offsets the split sequence) [default: the seed the
+    /// scenes were generated with, from their scene.json].
     #[arg(long)]
-    scenes: usize,
-    /// Dataset seed (it offsets the split sequence).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    seed: Option<u64>,
     /// Fraction of scenes in the validation split.
     #[arg(long, default_value_t = 0.1)]
     val_fraction: f64,
@@ -27,7 +28,39 @@ pub struct IndexArgs {
 
 /// Rebuilds `dataset.json` from the complete scenes (after sharded runs).
 pub fn index(a: &IndexArgs) -> anyhow::Result<()> {
-    let idx = dataset::write_index(&a.out, a.scenes, a.seed, a.val_fraction, a.test_fraction)?;
+    if !a.out.is_dir() {
+        anyhow::bail!("--out {}: no such dataset folder", a.out.display());
+    }
+    let scenes = usize::try_from(a.scenes)?;
+    let made = (0..scenes)
+        .map(|i| a.out.join(dataset::scene_name(i)))
+        .find(|d| motfront::io::scene_is_complete(d));
+    let Some(first) = made else {
+        anyhow::bail!(
+            "{}: none of its first {scenes} scenes is complete",
+            a.out.display()
+        );
+    };
+    #[derive(serde::Deserialize)]
+    struct Made {
+        seed: u64,
+    }
+    let made: Made = motfront::io::read_json(&first.join("scene.json"))?;
+    let seed = match a.seed {
+        // Another seed than the scenes' would give other splits than
+        // `generate` wrote.
+        Some(s) if s != made.seed => anyhow::bail!(
+            "--seed {s}: {} was generated with seed {}",
+            first.display(),
+            made.seed
+        ),
+        _ => made.seed,
+    };
+    let mut opts = dataset::GenerateOptions::new(&a.out, scenes, seed);
+    opts.val_fraction = a.val_fraction;
+    opts.test_fraction = a.test_fraction;
+    opts.validate()?;
+    let idx = dataset::write_index(&a.out, scenes, seed, a.val_fraction, a.test_fraction)?;
     eprintln!(
         "motfront-gen: dataset.json lists {} of {} scenes (train {}, val {}, test {})",
         idx.scenes.len(),

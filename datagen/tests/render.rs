@@ -527,3 +527,64 @@ fn sample_refuses_to_overwrite_a_rendered_scene() -> Result<()> {
     ensure!(std::fs::read(&json)? == before, "scene.json changed");
     Ok(())
 }
+
+/// `motfront-gen index` takes the split seed from the scenes, so it
+/// rebuilds exactly the dataset.json `generate` wrote; another seed, bad
+/// fractions, zero scenes and a missing folder are refused.
+#[test]
+fn index_rebuilds_the_generators_splits_and_checks_its_flags() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let out = tmp.path().join("d");
+    // Through `generate`'s own writer: 12 scenes of dataset seed 9, which
+    // scene.json records as the generator does.
+    let o = GenerateOptions {
+        quiet: true,
+        threads: Some(1),
+        ..GenerateOptions::new(&out, 12, 9)
+    };
+    generate_with(&o, &RenderConfig::default(), |i| {
+        let mut s = sampler(i)?;
+        s.sequence.seed = 9;
+        Ok(s)
+    })?;
+    let written = std::fs::read(out.join("dataset.json"))?;
+    let idx = motfront::io::read_dataset_index(&out)?;
+    ensure!(
+        !idx.splits.val.is_empty() || !idx.splits.test.is_empty(),
+        "{idx:?}"
+    );
+    let run = |extra: &[&str]| -> Result<std::process::Output> {
+        Ok(
+            std::process::Command::new(env!("CARGO_BIN_EXE_motfront-gen"))
+                .arg("index")
+                .arg("--out")
+                .arg(&out)
+                .args(extra)
+                .output()?,
+        )
+    };
+    std::fs::remove_file(out.join("dataset.json"))?;
+    ensure!(run(&["--scenes", "12"])?.status.success());
+    ensure!(std::fs::read(out.join("dataset.json"))? == written);
+    for bad in [
+        &["--scenes", "3", "--seed", "8"][..],
+        &["--scenes", "3", "--val-fraction=-0.5"],
+        &[
+            "--scenes",
+            "3",
+            "--val-fraction",
+            "0.7",
+            "--test-fraction",
+            "0.7",
+        ],
+        &["--scenes", "0"],
+    ] {
+        let o = run(bad)?;
+        ensure!(!o.status.success(), "{bad:?} accepted");
+    }
+    ensure!(
+        std::fs::read(out.join("dataset.json"))? == written,
+        "a refused run wrote"
+    );
+    Ok(())
+}
