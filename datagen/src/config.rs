@@ -321,6 +321,12 @@ impl GenConfig {
         if self.intrinsics.width == 0 || self.intrinsics.height == 0 {
             return Err(cfg_err("intrinsics", "empty image size"));
         }
+        if self.max_room_tries == 0 {
+            return Err(cfg_err("max_room_tries", "must be at least 1"));
+        }
+        // What `generate` checks of the renderer, checked with the rest
+        // (so `config` prints no config that `generate` then refuses).
+        self.render.validate()?;
         check_pos("intrinsics.fx", self.intrinsics.fx)?;
         check_pos("intrinsics.fy", self.intrinsics.fy)?;
         check_range("room.size", self.room.size, 2.5)?;
@@ -404,6 +410,17 @@ mod tests {
         let s = cfg.to_toml_string().unwrap();
         assert_eq!(GenConfig::from_toml_str(&s).unwrap(), cfg);
         assert_eq!(GenConfig::from_toml_str("").unwrap(), cfg);
+    }
+
+    /// The renderer's settings and the room tries are checked with the
+    /// rest, so no printed config is one `generate` refuses.
+    #[test]
+    fn render_settings_and_room_tries_are_validated() {
+        let mut c = GenConfig::default();
+        let e = c.set("render.supersample=0").unwrap_err().to_string();
+        assert!(e.contains("render.supersample"), "{e}");
+        let e = c.set("max_room_tries=0").unwrap_err().to_string();
+        assert!(e.contains("max_room_tries"), "{e}");
     }
 
     #[test]

@@ -32,7 +32,7 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
         /// Number of frames in the sheet.
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, default_value_t = 4, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         frames: usize,
     },
     /// Sample scenes (Algorithm 1) and write only their scene.json files,

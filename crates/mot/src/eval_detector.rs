@@ -78,6 +78,8 @@ struct Report<'a> {
     /// `(pre-NMS per level, post-NMS)` RPN proposals.
     proposals: (usize, usize),
     frame_stride: usize,
+    /// `--max-frames` (null: every selected frame).
+    max_frames: Option<usize>,
     paper_kappa_filter: Option<f32>,
     /// `"free"` or `"upright"` (null without the pose fits).
     pose_rotation: Option<&'a str>,
@@ -217,6 +219,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             score_threshold: det.options.score_threshold,
             proposals,
             frame_stride: cfg.frame_stride,
+            max_frames: a.max_frames,
             paper_kappa_filter: cfg.gt_iou_filter,
             pose_rotation: cfg
                 .pose

@@ -43,16 +43,16 @@ pub struct CentreArgs {
     #[arg(long, default_value = "val")]
     pub val_split: String,
     /// Use every N-th frame of each scene.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Fit on at most this many frames.
     #[arg(long)]
     pub max_frames: Option<usize>,
     /// Report on at most this many frames of the validation split.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = crate::at_least_one)]
     pub val_frames: usize,
     /// Boosting rounds per class and axis.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = crate::at_least_one)]
     pub trees: usize,
     /// Depth of each tree.
     #[arg(long, default_value_t = 4)]
@@ -64,7 +64,7 @@ pub struct CentreArgs {
     #[arg(long, default_value_t = 20)]
     pub min_leaf: usize,
     /// A class with fewer true positives gets no model (its fitted centres stay).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = crate::at_least_one)]
     pub min_samples: usize,
     /// RPN proposals per frame while collecting: the tracking default, so
     /// that the refiner learns from the detections `mot track

@@ -59,7 +59,7 @@ pub struct DetectorArgs {
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
     /// Use every N-th frame of each training scene.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Use at most this many training scenes.
     #[arg(long)]

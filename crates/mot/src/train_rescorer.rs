@@ -42,7 +42,7 @@ pub struct RescorerArgs {
     #[arg(long, value_delimiter = ',', default_values_t = ["train".to_string(), "val".to_string(), "test".to_string()])]
     pub splits: Vec<String>,
     /// Use every N-th frame of each scene.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Use at most this many scenes.
     #[arg(long)]
@@ -135,6 +135,10 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
     let samples = match cached {
         Some(s) => s,
         None => {
+            if let Some(p) = &a.cache {
+                // Before the collection, not after it.
+                motfront::io::check_writable(p).context("--cache")?;
+            }
             let mut total = 0usize;
             for d in &dirs {
                 let seq = motfront::io::SceneDir::new(d)

@@ -45,7 +45,7 @@ pub struct VoxelHeadArgs {
     #[arg(long, default_value_t = 100)]
     pub warmup: u64,
     /// Use every N-th frame of each training scene.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Use at most this many training scenes.
     #[arg(long)]
