@@ -329,6 +329,20 @@ impl GenConfig {
         self.render.validate()?;
         check_pos("intrinsics.fx", self.intrinsics.fx)?;
         check_pos("intrinsics.fy", self.intrinsics.fy)?;
+        // The principal point lies in the image (a far-off one leaves no
+        // camera pose with any object in view).
+        let k = &self.intrinsics;
+        for (name, v, size) in [
+            ("intrinsics.cx", k.cx, k.width),
+            ("intrinsics.cy", k.cy, k.height),
+        ] {
+            if !(v.is_finite() && (0.0..=f64::from(size)).contains(&v)) {
+                return Err(cfg_err(
+                    name,
+                    format!("{v} is outside the image (0 to {size})"),
+                ));
+            }
+        }
         check_range("room.size", self.room.size, 2.5)?;
         check_range("room.height", self.room.height, 2.2)?;
         let p = &self.placement;
@@ -421,6 +435,11 @@ mod tests {
         assert!(e.contains("render.supersample"), "{e}");
         let e = c.set("max_room_tries=0").unwrap_err().to_string();
         assert!(e.contains("max_room_tries"), "{e}");
+        let e = c.set("intrinsics.cx=1e6").unwrap_err().to_string();
+        assert!(
+            e.contains("intrinsics.cx") && e.contains("outside the image"),
+            "{e}"
+        );
     }
 
     #[test]

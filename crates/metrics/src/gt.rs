@@ -70,6 +70,15 @@ fn scene_dirs(path: &Path, split: Option<&str>) -> Result<Vec<std::path::PathBuf
         };
         names.iter().map(|n| path.join(n)).collect()
     } else {
+        if !path.join("scene.json").is_file() {
+            return Err(crate::Error::Config {
+                name: "gt",
+                message: format!(
+                    "{}: neither a dataset root (dataset.json) nor a scene folder (scene.json)",
+                    path.display()
+                ),
+            });
+        }
         if split.is_some() {
             return Err(crate::Error::Config {
                 name: "split",

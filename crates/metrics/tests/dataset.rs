@@ -30,5 +30,16 @@ fn ground_truth_from_dataset_root_and_scene() -> anyhow::Result<()> {
     let one = gt_from_dataset(&dir.path().join(&seqs[0].name), None)?;
     assert!(one.iter().all(|r| r.sequence == seqs[0].name) && !one.is_empty());
     assert!(gt_from_dataset(dir.path(), Some("bogus")).is_err());
+    // A folder that is neither (scene folders without dataset.json, say)
+    // is named as such, not as a missing scene.json.
+    let e = gt_from_dataset(&dir.path().join("nothing"), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("neither a dataset root"), "{e}");
+    let names = metrics::dataset_sequences(dir.path(), None)?;
+    assert_eq!(
+        names,
+        seqs.iter().map(|s| s.name.clone()).collect::<Vec<_>>()
+    );
     Ok(())
 }
