@@ -499,6 +499,9 @@ mod tests {
         let train_sc = scenes(6, 1000);
         let val_sc = scenes(1, 2000);
         let src = DetectionSource::Oracle(OracleConfig::default());
+        let train_into = |f: ModelFile, t: &crate::train::TrainConfig, d: &std::path::Path| {
+            crate::train::train(f, t, &src, &train_sc, &val_sc, d, false, &mut |_| {})
+        };
         let model = crate::model::ModelConfig {
             use_geometry: false,
             ..crate::model::ModelConfig::tiny()
@@ -512,17 +515,7 @@ mod tests {
             lr: 3e-3,
             ..Default::default()
         };
-        let state = crate::train::train(
-            file.clone(),
-            &tc,
-            &src,
-            &train_sc,
-            &val_sc,
-            dir.path(),
-            false,
-            &mut |_| {},
-        )
-        .unwrap();
+        let state = train_into(file.clone(), &tc, dir.path()).unwrap();
         assert_eq!(state.epoch, 3);
         let (first, last) = (state.history[0].train_loss, state.history[2].train_loss);
         assert!(last < first, "loss {first} -> {last}");
@@ -537,32 +530,12 @@ mod tests {
             epochs: 4,
             ..tc.clone()
         };
-        let s2 = crate::train::train(
-            file.clone(),
-            &tc4,
-            &src,
-            &train_sc,
-            &val_sc,
-            dir.path(),
-            false,
-            &mut |_| {},
-        )
-        .unwrap();
+        let s2 = train_into(file.clone(), &tc4, dir.path()).unwrap();
         assert_eq!(s2.epoch, 4);
         assert_eq!(s2.history[..3], state.history[..]);
         // Resuming gives the same weights as an uninterrupted run.
         let dir2 = tempfile::tempdir().unwrap();
-        let s3 = crate::train::train(
-            file,
-            &tc4,
-            &src,
-            &train_sc,
-            &val_sc,
-            dir2.path(),
-            false,
-            &mut |_| {},
-        )
-        .unwrap();
+        let s3 = train_into(file, &tc4, dir2.path()).unwrap();
         assert_eq!(
             s3.history.last().map(|h| h.train_loss),
             s2.history.last().map(|h| h.train_loss)
@@ -594,17 +567,7 @@ mod tests {
             matches!(r, Err(crate::Error::Interrupted { completed: 1 })),
             "{r:?}"
         );
-        crate::train::train(
-            file_with_model(),
-            &tc4,
-            &src,
-            &train_sc,
-            &val_sc,
-            dir3.path(),
-            false,
-            &mut |_| {},
-        )
-        .unwrap();
+        train_into(file_with_model(), &tc4, dir3.path()).unwrap();
         assert_eq!(std::fs::read(dir3.path().join(WEIGHTS_FILE)).unwrap(), w1);
 
         // Resuming with other settings is refused, naming each with both
@@ -632,36 +595,18 @@ mod tests {
                 "train.lr: 0.003 in the run, 0.5 now",
             ),
         ] {
-            let e = crate::train::train(
-                f.clone(),
-                t,
-                &src,
-                &train_sc,
-                &val_sc,
-                dir.path(),
-                false,
-                &mut |_| {},
-            )
-            .unwrap_err()
-            .to_string();
+            let e = train_into(f.clone(), t, dir.path())
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(want) && e.contains("config.json"), "{e}");
         }
         assert_eq!(std::fs::read(dir.path().join(WEIGHTS_FILE)).unwrap(), w1);
         // A folder with a model but no run to resume (a finished or
         // shipped model, another stage's folder) is not overwritten.
         std::fs::remove_file(dir2.path().join("checkpoint.safetensors")).unwrap();
-        let e = crate::train::train(
-            file_with_model(),
-            &tc4,
-            &src,
-            &train_sc,
-            &val_sc,
-            dir2.path(),
-            false,
-            &mut |_| {},
-        )
-        .unwrap_err()
-        .to_string();
+        let e = train_into(file_with_model(), &tc4, dir2.path())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("would overwrite"), "{e}");
         assert_eq!(std::fs::read(dir2.path().join(WEIGHTS_FILE)).unwrap(), w1);
     }
