@@ -33,24 +33,26 @@ pub fn gt_from_sequence(seq: &Sequence) -> Vec<TrackRecord> {
 /// only those of `split`, one of `train`, `val`, `test`) or from one scene
 /// folder (`scene.json`; `split` must then be `None`).
 pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackRecord>> {
+    Ok(dataset_ground_truth(path, split)?.0)
+}
+
+/// [`gt_from_dataset`]'s records, and the sequence names it read, in its
+/// order: the `name` in `scene.json` of each scene of the dataset root (or
+/// of its `split`), or of the one scene folder (whatever the folder is
+/// called). The names include the sequences whose frames hold no visible
+/// object, and so give no record. Each `scene.json` is read once.
+pub fn dataset_ground_truth(
+    path: &Path,
+    split: Option<&str>,
+) -> Result<(Vec<TrackRecord>, Vec<String>)> {
     let mut out = Vec::new();
+    let mut names = Vec::new();
     for dir in scene_dirs(path, split)? {
         let seq = SceneDir::new(dir).read_sequence()?;
         out.extend(gt_from_sequence(&seq));
+        names.push(seq.name);
     }
-    Ok(out)
-}
-
-/// The sequence names [`gt_from_dataset`] reads, in its order: the
-/// `name` in `scene.json` of each scene of the dataset root (or of its
-/// `split`), or of the one scene folder (whatever the folder is called).
-/// Also the sequences whose frames hold no visible object, and so give no
-/// ground-truth record.
-pub fn dataset_sequences(path: &Path, split: Option<&str>) -> Result<Vec<String>> {
-    scene_dirs(path, split)?
-        .into_iter()
-        .map(|d| Ok(SceneDir::new(d).read_sequence()?.name))
-        .collect()
+    Ok((out, names))
 }
 
 fn scene_dirs(path: &Path, split: Option<&str>) -> Result<Vec<std::path::PathBuf>> {

@@ -36,7 +36,8 @@ fn ground_truth_from_dataset_root_and_scene() -> anyhow::Result<()> {
         .unwrap_err()
         .to_string();
     assert!(e.contains("neither a dataset root"), "{e}");
-    let names = metrics::dataset_sequences(dir.path(), None)?;
+    let (records, names) = metrics::dataset_ground_truth(dir.path(), None)?;
+    assert_eq!(records, gt);
     assert_eq!(
         names,
         seqs.iter().map(|s| s.name.clone()).collect::<Vec<_>>()

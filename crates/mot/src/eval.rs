@@ -62,22 +62,6 @@ impl Args {
     }
 }
 
-/// Reads ground truth from a tracks CSV file or a dataset folder.
-pub fn read_gt(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<metrics::TrackRecord>> {
-    if path.is_dir() {
-        metrics::gt_from_dataset(path, split)
-            .with_context(|| format!("reading ground truth from dataset {}", path.display()))
-    } else {
-        if split.is_some() {
-            bail!(
-                "--split needs a dataset folder as --gt, not the file {}",
-                path.display()
-            );
-        }
-        Ok(metrics::read_tracks(path)?)
-    }
-}
-
 /// The ground truth's sequences: those of a dataset (its scenes, or those
 /// of the split, or the one scene folder's: known even when they hold no
 /// object), or those a ground-truth CSV has rows for.
@@ -86,20 +70,27 @@ enum GtSequences {
     Csv(BTreeSet<String>),
 }
 
-fn gt_sequences(
+/// Reads ground truth from a tracks CSV file or a dataset folder, with its
+/// sequences.
+fn read_gt(
     path: &Path,
     split: Option<&str>,
-    gt: &[metrics::TrackRecord],
-) -> anyhow::Result<GtSequences> {
-    Ok(if path.is_dir() {
-        GtSequences::Dataset(
-            metrics::dataset_sequences(path, split)?
-                .into_iter()
-                .collect(),
-        )
+) -> anyhow::Result<(Vec<metrics::TrackRecord>, GtSequences)> {
+    if path.is_dir() {
+        let (gt, names) = metrics::dataset_ground_truth(path, split)
+            .with_context(|| format!("reading ground truth from dataset {}", path.display()))?;
+        Ok((gt, GtSequences::Dataset(names.into_iter().collect())))
     } else {
-        GtSequences::Csv(gt.iter().map(|r| r.sequence.clone()).collect())
-    })
+        if split.is_some() {
+            bail!(
+                "--split needs a dataset folder as --gt, not the file {}",
+                path.display()
+            );
+        }
+        let gt = metrics::read_tracks(path)?;
+        let names = gt.iter().map(|r| r.sequence.clone()).collect();
+        Ok((gt, GtSequences::Csv(names)))
+    }
 }
 
 /// The predictions to score. Against a dataset, those of its (split's)
@@ -176,8 +167,7 @@ fn name_list(names: &BTreeSet<String>) -> String {
 /// Evaluates, prints the tables and writes the JSON report.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let cfg = a.to_config()?;
-    let gt = read_gt(&a.gt, a.split.as_deref())?;
-    let sequences = gt_sequences(&a.gt, a.split.as_deref(), &gt)?;
+    let (gt, sequences) = read_gt(&a.gt, a.split.as_deref())?;
     let pred = select_predictions(metrics::read_tracks(&a.pred)?, &sequences, &a.pred)?;
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
     print!("{report}");
