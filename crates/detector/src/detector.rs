@@ -891,13 +891,7 @@ pub(crate) fn paste(
         if !(-1.0..=S as f64).contains(&p) {
             return None;
         }
-        let p = p.max(0.0);
-        let a = p.floor() as usize;
-        if a >= S - 1 {
-            Some((S - 1, S - 1, 0.0))
-        } else {
-            Some((a, a + 1, p - a as f64))
-        }
+        Some(nn_ops::bilinear_axis(p, S))
     };
     let plane = S * S;
     if pw == 0 || ph == 0 || ch == 0 {

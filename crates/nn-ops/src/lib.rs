@@ -40,5 +40,6 @@ pub use error::{Error, Result};
 pub use eval::{conv2d_eval, conv2d_image_eval, conv_transpose2d_eval, conv_transpose3d_eval};
 pub use norm::{group_norm_eval, BatchNorm2d, BatchNorm3d};
 pub use roi::{
-    multi_level_roi_align, multi_level_roi_align_eval, roi_align, FpnLevels, RoiAlignConfig,
+    bilinear_axis, multi_level_roi_align, multi_level_roi_align_eval, roi_align, FpnLevels,
+    RoiAlignConfig,
 };

@@ -249,26 +249,8 @@ fn for_each_tap(
                     if y < -1.0 || y > hf || x < -1.0 || x > wf {
                         continue;
                     }
-                    let (mut y, mut x) = (y.max(0.0), x.max(0.0));
-                    let mut y_lo = y.floor() as usize;
-                    let mut x_lo = x.floor() as usize;
-                    let y_hi;
-                    let x_hi;
-                    if y_lo >= h - 1 {
-                        y_lo = h - 1;
-                        y_hi = h - 1;
-                        y = y_lo as f64;
-                    } else {
-                        y_hi = y_lo + 1;
-                    }
-                    if x_lo >= w - 1 {
-                        x_lo = w - 1;
-                        x_hi = w - 1;
-                        x = x_lo as f64;
-                    } else {
-                        x_hi = x_lo + 1;
-                    }
-                    let (ly, lx) = (y - y_lo as f64, x - x_lo as f64);
+                    let (y_lo, y_hi, ly) = bilinear_axis(y, h);
+                    let (x_lo, x_hi, lx) = bilinear_axis(x, w);
                     let (hy, hx) = (1.0 - ly, 1.0 - lx);
                     let base = batch * h * w;
                     for (yy, xx, wt) in [
@@ -284,6 +266,26 @@ fn for_each_tap(
                 }
             }
         }
+    }
+}
+
+/// One axis of a bilinear sample at `p` (already inside `[−1, n]`) over
+/// `n ≥ 1` cells, with RoIAlign's border rules: `p` below 0 reads cell 0,
+/// and from cell `n − 1` on both taps are the last cell with weight 0 on
+/// the second. Returns the two cell indices and the second's weight.
+///
+/// ```
+/// assert_eq!(nn_ops::bilinear_axis(2.25, 5), (2, 3, 0.25));
+/// assert_eq!(nn_ops::bilinear_axis(-0.5, 5), (0, 1, 0.0));
+/// assert_eq!(nn_ops::bilinear_axis(4.5, 5), (4, 4, 0.0));
+/// ```
+pub fn bilinear_axis(p: f64, n: usize) -> (usize, usize, f64) {
+    let p = p.max(0.0);
+    let lo = p.floor() as usize;
+    if lo >= n - 1 {
+        (n - 1, n - 1, 0.0)
+    } else {
+        (lo, lo + 1, p - lo as f64)
     }
 }
 
