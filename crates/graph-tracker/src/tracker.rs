@@ -500,7 +500,18 @@ mod tests {
         let val_sc = scenes(1, 2000);
         let src = DetectionSource::Oracle(OracleConfig::default());
         let train_into = |f: ModelFile, t: &crate::train::TrainConfig, d: &std::path::Path| {
-            crate::train::train(f, t, &src, &train_sc, &val_sc, d, false, &mut |_| {})
+            let never = std::sync::atomic::AtomicBool::new(false);
+            crate::train::train(
+                f,
+                t,
+                &src,
+                &train_sc,
+                &val_sc,
+                d,
+                false,
+                &mut |_| {},
+                &never,
+            )
         };
         let model = crate::model::ModelConfig {
             use_geometry: false,
@@ -548,7 +559,7 @@ mod tests {
         // and running again ends with the uninterrupted run's weights.
         let dir3 = tempfile::tempdir().unwrap();
         let stop = std::sync::atomic::AtomicBool::new(false);
-        let r = crate::train::train_until(
+        let r = crate::train::train(
             file_with_model(),
             &tc4,
             &src,

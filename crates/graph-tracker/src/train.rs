@@ -501,40 +501,14 @@ fn json<T: Serialize>(v: &T) -> serde_json::Value {
 
 /// Trains a graph tracker into `out` (resuming from its checkpoint when
 /// one is there, with the settings it was started with) and returns the
-/// final state. `log` receives one line per
-/// epoch; `progress` shows a progress bar on stderr.
+/// final state. `log` receives one line per epoch; `progress` shows a
+/// progress bar on stderr. When `stop` is set (e.g. by Ctrl-C) training
+/// stops before the next step: the epoch in progress is dropped, the
+/// checkpoint of the last completed one stays as it was, and the result is
+/// [`Error::Interrupted`]. Running again resumes after that epoch, with the
+/// same weights as an uninterrupted run.
 #[allow(clippy::too_many_arguments)]
 pub fn train(
-    file: ModelFile,
-    tc: &TrainConfig,
-    source: &DetectionSource,
-    train_scenes: &[SceneData],
-    val_scenes: &[SceneData],
-    out: &Path,
-    progress: bool,
-    log: &mut dyn FnMut(&str),
-) -> Result<TrainState> {
-    let never = AtomicBool::new(false);
-    train_until(
-        file,
-        tc,
-        source,
-        train_scenes,
-        val_scenes,
-        out,
-        progress,
-        log,
-        &never,
-    )
-}
-
-/// [`train`] that stops when `stop` is set (e.g. by Ctrl-C), before the
-/// next step: the epoch in progress is dropped, the checkpoint of the last
-/// completed one stays as it was, and the result is
-/// [`Error::Interrupted`]. Running again resumes after that epoch, with
-/// the same weights as an uninterrupted run.
-#[allow(clippy::too_many_arguments)]
-pub fn train_until(
     file: ModelFile,
     tc: &TrainConfig,
     source: &DetectionSource,

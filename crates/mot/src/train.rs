@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use graph_tracker::model::ModelConfig;
 use graph_tracker::post::{FillConfig, PostConfig, SmoothConfig};
-use graph_tracker::train::{train_until, TrainConfig};
+use graph_tracker::train::{train, TrainConfig};
 use graph_tracker::ModelFile;
 
 use crate::track::{read_scenes, scene_dirs, DetectionArgs, DetectionsArg};
@@ -225,7 +225,7 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     let all_sc: Vec<_> = train_sc.iter().chain(&val_sc).collect();
     let source = a.det.source(&all_dirs, &all_sc)?;
     let stop = crate::train_detector::stop_on_ctrl_c();
-    let res = train_until(
+    let res = train(
         file,
         &tc,
         &source,
