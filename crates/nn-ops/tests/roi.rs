@@ -237,18 +237,25 @@ fn fpn_levels() {
     assert_eq!(l.level(&[f32::NAN, 0.0, 1.0, 1.0]), 2);
 }
 
-#[test]
-fn multi_level_matches_per_box_roi_align_and_has_grads() -> Result<()> {
-    let dev = Device::Cpu;
+/// Levels P2–P4 of canonical size 32, and random f64 maps `(n, c)` of
+/// 24×32, 12×16 and 6×8 for them (seeds `seed`, `seed + 1`, `seed + 2`).
+fn three_levels(n: usize, c: usize, seed: u64, dev: &Device) -> Result<(FpnLevels, Vec<Tensor>)> {
     let levels = FpnLevels {
         min_level: 2,
         max_level: 4,
         canonical_size: 32.0,
         canonical_level: 3,
     };
-    let feats: Vec<Tensor> = (0..3)
-        .map(|i| rand_t(&[1, 2, 24 >> i, 32 >> i], 10 + i as u64, &dev))
+    let feats = (0..3)
+        .map(|i| rand_t(&[n, c, 24 >> i, 32 >> i], seed + i as u64, dev))
         .collect::<Result<_>>()?;
+    Ok((levels, feats))
+}
+
+#[test]
+fn multi_level_matches_per_box_roi_align_and_has_grads() -> Result<()> {
+    let dev = Device::Cpu;
+    let (levels, feats) = three_levels(1, 2, 10, &dev)?;
     let boxes = vec![
         [0.0, 10.0, 10.0, 90.0, 80.0], // big → level 4
         [0.0, 2.0, 3.0, 10.0, 12.0],   // small → level 2
@@ -296,15 +303,7 @@ fn multi_level_matches_per_box_roi_align_and_has_grads() -> Result<()> {
 #[test]
 fn multi_level_eval_equals_autodiff_path_bit_for_bit() -> Result<()> {
     let dev = Device::Cpu;
-    let levels = FpnLevels {
-        min_level: 2,
-        max_level: 4,
-        canonical_size: 32.0,
-        canonical_level: 3,
-    };
-    let feats64: Vec<Tensor> = (0..3)
-        .map(|i| rand_t(&[2, 5, 24 >> i, 32 >> i], 40 + i as u64, &dev))
-        .collect::<Result<_>>()?;
+    let (levels, feats64) = three_levels(2, 5, 40, &dev)?;
     let feats: Vec<Tensor> = feats64
         .iter()
         .map(|f| f.to_dtype(candle_core::DType::F32))
