@@ -26,33 +26,23 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
         ..Default::default()
     };
     let never = AtomicBool::new(false);
+    // A trainer on the fixture with these settings, into `out`.
+    let trainer = |out: &std::path::Path, resume: bool| {
+        Trainer::new(data.path(), Config::tiny(), tc.clone(), out, resume, &dev)
+    };
 
     let full = tempfile::tempdir()?;
-    let mut t = Trainer::new(
-        data.path(),
-        Config::tiny(),
-        tc.clone(),
-        full.path(),
-        false,
-        &dev,
-    )?;
+    let mut t = trainer(full.path(), false)?;
     assert_eq!(t.steps_per_epoch(), 3);
     let state = t.run(&never, &mut |_| {}, &mut |_| {})?;
     assert!(state.finished && state.global_step == 6 && state.history.len() == 2);
     // A new run into the finished one's folder is refused, and nothing
     // there changes.
     let before = weights(full.path())?;
-    let err = Trainer::new(
-        data.path(),
-        Config::tiny(),
-        tc.clone(),
-        full.path(),
-        false,
-        &dev,
-    )
-    .err()
-    .map(|e| e.to_string())
-    .unwrap_or_default();
+    let err = trainer(full.path(), false)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
     assert!(
         err.contains("already exists") && err.contains("--resume"),
         "{err}"
@@ -62,14 +52,7 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
     // Stop after step 4 (inside the second epoch), then resume.
     let part = tempfile::tempdir()?;
     let stop = AtomicBool::new(false);
-    let mut t = Trainer::new(
-        data.path(),
-        Config::tiny(),
-        tc.clone(),
-        part.path(),
-        false,
-        &dev,
-    )?;
+    let mut t = trainer(part.path(), false)?;
     let r = t.run(
         &stop,
         &mut |s| {
@@ -103,14 +86,7 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
     old["step_in_epoch"] = serde_json::json!(2);
     old["epoch"] = serde_json::json!(0);
     std::fs::write(&state_path, serde_json::to_vec(&old)?)?;
-    let mut t = Trainer::new(
-        data.path(),
-        Config::tiny(),
-        tc.clone(),
-        part.path(),
-        true,
-        &dev,
-    )?;
+    let mut t = trainer(part.path(), true)?;
     assert!(!staging.exists());
     assert_eq!(
         (t.state.epoch, t.state.step_in_epoch, t.state.global_step),
@@ -133,7 +109,7 @@ fn resume_continues_exactly_and_eval_runs() -> anyhow::Result<()> {
     json["global_step"] = serde_json::json!(5);
     json["finished"] = serde_json::json!(false);
     std::fs::write(&state_path, serde_json::to_vec(&json)?)?;
-    let err = Trainer::new(data.path(), Config::tiny(), tc, part.path(), true, &dev)
+    let err = trainer(part.path(), true)
         .err()
         .expect("moments from another step than the state");
     let msg = err.to_string();
