@@ -202,16 +202,17 @@ pub fn report(total: &DetectStats, seconds: f64) {
 pub fn load_detector(dir: Option<&Path>, dev: &candle_core::Device) -> anyhow::Result<Detector> {
     let (d, what) = match dir {
         Some(d) => (d.to_path_buf(), "--detector-model"),
-        None => match std::env::var_os("MOT_DETECTOR_MODEL").filter(|v| !v.is_empty()) {
-            Some(v) => (PathBuf::from(v), "$MOT_DETECTOR_MODEL"),
-            None => (
-                detector::default_model_dir().context(
-                    "the default detector (models/default/detector) was not found; \
-                     set $MOT_DETECTOR_MODEL or pass --detector-model",
-                )?,
-                "the default",
-            ),
-        },
+        // detector::default_model_dir takes the variable first.
+        None => (
+            detector::default_model_dir().context(
+                "the default detector (models/default/detector) was not found; \
+                 set $MOT_DETECTOR_MODEL or pass --detector-model",
+            )?,
+            match std::env::var_os("MOT_DETECTOR_MODEL") {
+                Some(v) if !v.is_empty() => "$MOT_DETECTOR_MODEL",
+                _ => "the default",
+            },
+        ),
     };
     let det = Detector::load(&d, dev)
         .with_context(|| format!("loading the detector from {} ({what})", d.display()))?;
