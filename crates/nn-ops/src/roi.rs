@@ -279,6 +279,7 @@ fn for_each_tap(
 /// assert_eq!(nn_ops::bilinear_axis(-0.5, 5), (0, 1, 0.0));
 /// assert_eq!(nn_ops::bilinear_axis(4.5, 5), (4, 4, 0.0));
 /// ```
+#[inline]
 pub fn bilinear_axis(p: f64, n: usize) -> (usize, usize, f64) {
     let p = p.max(0.0);
     let lo = p.floor() as usize;
