@@ -11,6 +11,7 @@ mod device;
 mod eval;
 mod eval_detector;
 mod export_gt;
+mod import;
 mod inspect;
 mod track;
 mod train;
@@ -42,6 +43,8 @@ pub enum Cmd {
     EvalDetector(eval_detector::Args),
     /// Export a dataset's ground truth as a tracks CSV.
     ExportGt(export_gt::Args),
+    /// Import a captured RGB-D sequence (TUM RGB-D, or RGB and depth folders) as a scene to track.
+    Import(import::Args),
     /// Train a learned stage (`mot train tracker ...`).
     Train(train::Args),
     /// Track a dataset or a scene and write a tracks CSV.
@@ -64,6 +67,7 @@ fn run_here(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Eval(a) => eval::run(&a),
         Cmd::EvalDetector(a) => eval_detector::run(&a),
         Cmd::ExportGt(a) => export_gt::run(&a),
+        Cmd::Import(a) => import::run(&a),
         Cmd::Train(a) => train::run(&a),
         Cmd::Track(a) => track::run(&a),
         Cmd::Demo(a) => demo::run(&a),

@@ -264,6 +264,13 @@ pub fn encode_depth_exr(path: &Path, w: u32, h: u32, depth: &[f32]) -> Result<Ve
 /// Reads a depth EXR written by [`encode_depth_exr`] (or any EXR with an
 /// f32 or f16 `Z` channel).
 pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
+    read_exr_channel(path, false)
+}
+
+/// Reads an EXR's f32 or f16 `Z` channel, or with `only_channel` also the
+/// single channel of a file that has no `Z` (sensor tools name it `Y`,
+/// `R` or `depth`).
+pub(crate) fn read_exr_channel(path: &Path, only_channel: bool) -> Result<(u32, u32, Vec<f32>)> {
     use exr::prelude::{read, FlatSamples, ReadChannels, ReadLayers};
     let bytes = read_bytes(path)?;
     let image = read()
@@ -282,6 +289,10 @@ pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
         .list
         .iter()
         .find(|c| c.name.eq(DEPTH_CHANNEL))
+        .or(match layer.channel_data.list.as_slice() {
+            [only] if only_channel => Some(only),
+            _ => None,
+        })
         .ok_or_else(|| Error::image(path, format!("no `{DEPTH_CHANNEL}` channel")))?;
     let data = match &ch.sample_data {
         FlatSamples::F32(v) => v.clone(),

@@ -19,6 +19,7 @@ mod class;
 mod error;
 pub mod fixture;
 pub mod geometry;
+pub mod import;
 pub mod io;
 mod scene;
 pub mod validate;

@@ -158,7 +158,9 @@ pub struct Sequence {
     pub format_version: u32,
     /// Scene name, equal to its folder name.
     pub name: String,
-    /// The seed the scene was generated from.
+    /// The seed the scene was generated from (0 for an imported capture,
+    /// and when absent).
+    #[serde(default)]
     pub seed: u64,
     /// Camera intrinsics, shared by all frames.
     pub intrinsics: Intrinsics,

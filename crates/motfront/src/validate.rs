@@ -190,6 +190,11 @@ impl fmt::Display for Report {
         // would be all zeros above the problems.
         if self.valid_scenes > 0 {
             writeln!(f, "frames: {}", self.frames)?;
+        }
+        if self.valid_scenes > 0 && self.objects() == 0 {
+            // Imported captures (`mot import`) annotate nothing.
+            writeln!(f, "objects: none annotated")?;
+        } else if self.valid_scenes > 0 {
             writeln!(f, "{:<18}{:>9}{:>9}", "class", "objects", "moving")?;
             for c in Class::ALL {
                 let n = self.objects_per_class.get(&c).copied().unwrap_or(0);
@@ -227,7 +232,14 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
             format!("`{}` differs from the folder name", seq.name),
         ));
     }
+    // A scene that annotates no object (an imported capture, `mot import`)
+    // needs no instance or NOCS images; when it has them they are checked.
+    let unannotated = seq.objects.is_empty();
     for fi in 0..seq.num_frames {
+        if unannotated && !sd.instance(fi).exists() {
+            sd.read_rgbd(&seq, fi)?;
+            continue;
+        }
         let im = sd.read_frame(&seq, fi)?;
         let frame = &seq.frames[fi];
         let w = im.width as usize;

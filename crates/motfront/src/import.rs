@@ -1,0 +1,961 @@
+//! Importing a captured RGB-D sequence (a user's own) into the scene format.
+//!
+//! A capture is a list of RGB images, depth maps registered to them, pinhole
+//! intrinsics and, optionally, camera poses. [`import_frame`] resamples one
+//! frame to the detector's input size (320×240 by default) and writes it as
+//! `rgb/NNNN.png` and `depth/NNNN.exr`; [`imported_sequence`] builds the
+//! `scene.json` of a scene that annotates no object, which `mot track
+//! --detections model` tracks like a generated one. `mot import` drives it.
+//!
+//! Resampling keeps the pinhole model exact: the image is first cropped at
+//! its centre to the output's aspect ratio, then each output pixel takes the
+//! input pixels whose centres fall inside its footprint. Colours are
+//! averaged over the footprint; depth takes the lower median of the valid
+//! samples, always one measured value, so that object and background depths
+//! never mix at an edge. [`resampled_intrinsics`] gives the matching
+//! intrinsics.
+//!
+//! ```
+//! use motfront::import::{centre_crop, resampled_intrinsics};
+//! // A 640×480 Kinect-style camera becomes the 320×240 detector camera.
+//! let crop = centre_crop(640, 480, 320, 240);
+//! let k = resampled_intrinsics([525.0, 525.0, 319.5, 239.5], crop, 320, 240);
+//! assert_eq!((k.fx, k.cx, k.cy), (262.5, 159.5, 119.5));
+//! ```
+
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+use crate::io::{encode_depth_exr, encode_rgb8, write_atomic, SceneDir, DEPTH_CHANNEL};
+use crate::scene::{mat4_to_rows, Frame, Sequence, FORMAT_VERSION};
+use crate::{Error, Intrinsics, Result};
+
+/// The axes of the camera frame that input poses are written in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CameraAxes {
+    /// x right, y down, the camera looks down +z (OpenCV, ROS optical
+    /// frames, TUM RGB-D, ScanNet, COLMAP).
+    OpenCv,
+    /// x right, y up, the camera looks down −z (OpenGL, ARKit, this format).
+    OpenGl,
+}
+
+impl FromStr for CameraAxes {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "opencv" => Ok(Self::OpenCv),
+            "opengl" => Ok(Self::OpenGl),
+            _ => Err(format!("unknown camera axes `{s}` (opencv or opengl)")),
+        }
+    }
+}
+
+/// The axis of the input poses' world frame that points up (against
+/// gravity). The scene format's world is Z-up, so imported poses are
+/// rotated to put this axis on +Z.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UpAxis {
+    /// +x.
+    PosX,
+    /// −x.
+    NegX,
+    /// +y.
+    PosY,
+    /// −y (OpenCV-style worlds anchored at a level first camera).
+    NegY,
+    /// +z (the scene format's own convention, ScanNet).
+    PosZ,
+    /// −z.
+    NegZ,
+}
+
+impl FromStr for UpAxis {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "+x" | "x" => Ok(Self::PosX),
+            "-x" => Ok(Self::NegX),
+            "+y" | "y" => Ok(Self::PosY),
+            "-y" => Ok(Self::NegY),
+            "+z" | "z" => Ok(Self::PosZ),
+            "-z" => Ok(Self::NegZ),
+            _ => Err(format!(
+                "unknown up axis `{s}` (one of +x, -x, +y, -y, +z, -z)"
+            )),
+        }
+    }
+}
+
+impl UpAxis {
+    /// The rotation of the world that takes this axis to +Z.
+    pub fn to_z_up(self) -> UnitQuaternion<f64> {
+        let h = std::f64::consts::FRAC_PI_2;
+        match self {
+            Self::PosZ => UnitQuaternion::identity(),
+            Self::NegZ => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+            Self::PosY => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), h),
+            Self::NegY => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -h),
+            Self::PosX => UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -h),
+            Self::NegX => UnitQuaternion::from_axis_angle(&Vector3::y_axis(), h),
+        }
+    }
+}
+
+/// One camera pose of a trajectory file, as written there.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrajectoryPose {
+    /// The timestamp in seconds (TUM lines only).
+    pub timestamp: Option<f64>,
+    /// Camera-to-world, in the file's camera axes and world frame.
+    pub camera_to_world: Isometry3<f64>,
+}
+
+/// A rotation matrix from a file, projected onto the nearest rotation.
+/// Files round their entries (ScanNet keeps 6 decimals), so a deviation
+/// `|RᵀR − I|` up to 1e-3 is accepted; more is an error.
+fn rotation_from(m: &Matrix3<f64>) -> std::result::Result<UnitQuaternion<f64>, String> {
+    let err = (m.transpose() * m - Matrix3::identity()).abs().max();
+    if err > 1e-3 || m.determinant() <= 0.0 {
+        return Err(format!(
+            "the rotation part is not a rotation (|RᵀR − I| = {err:.2e}, det {:.4})",
+            m.determinant()
+        ));
+    }
+    Ok(UnitQuaternion::from_rotation_matrix(
+        &Rotation3::from_matrix_eps(m, 1e-12, 100, Rotation3::identity()),
+    ))
+}
+
+/// A pose from the numbers of one line (or file): 8 are a TUM line
+/// `timestamp tx ty tz qx qy qz qw`, 12 a row-major 3×4 matrix (KITTI), 16
+/// a row-major 4×4 matrix (ScanNet's `pose/N.txt`).
+fn pose_from_numbers(v: &[f64]) -> std::result::Result<TrajectoryPose, String> {
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(format!("value {} ({}) is not finite", i + 1, v[i]));
+    }
+    match v.len() {
+        8 => {
+            let q = nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]);
+            let n = q.norm();
+            if (n - 1.0).abs() > 1e-2 {
+                return Err(format!("the quaternion's norm is {n:.4}, not 1"));
+            }
+            Ok(TrajectoryPose {
+                timestamp: Some(v[0]),
+                camera_to_world: Isometry3::from_parts(
+                    Translation3::new(v[1], v[2], v[3]),
+                    UnitQuaternion::from_quaternion(q),
+                ),
+            })
+        }
+        12 | 16 => {
+            if v.len() == 16 {
+                let last = [v[12], v[13], v[14], v[15] - 1.0];
+                if last.iter().any(|x| x.abs() > 1e-6) {
+                    return Err(format!(
+                        "the last row is [{} {} {} {}], not [0 0 0 1]",
+                        v[12], v[13], v[14], v[15]
+                    ));
+                }
+            }
+            let m = Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]);
+            let rot = rotation_from(&m)?;
+            Ok(TrajectoryPose {
+                timestamp: None,
+                camera_to_world: Isometry3::from_parts(
+                    Translation3::new(v[3], v[7], v[11]),
+                    rot,
+                ),
+            })
+        }
+        n => Err(format!(
+            "{n} numbers; a pose is 8 (TUM: timestamp tx ty tz qx qy qz qw), 12 (3×4 matrix) or 16 (4×4 matrix)"
+        )),
+    }
+}
+
+fn numbers(path: &Path, field: &str, text: &str) -> Result<Vec<f64>> {
+    text.split_whitespace()
+        .map(|t| {
+            t.parse::<f64>()
+                .map_err(|_| Error::invalid(path, field, format!("`{t}` is not a number")))
+        })
+        .collect()
+}
+
+/// Parses a trajectory file: one camera-to-world pose per line, as
+/// [`pose_from_numbers`] reads it. Blank lines and `#` comments are
+/// skipped; every pose line must have the same form. Errors name the line.
+pub fn parse_trajectory(path: &Path, text: &str) -> Result<Vec<TrajectoryPose>> {
+    let mut out = Vec::new();
+    let mut width = None;
+    for (i, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let field = format!("line {}", i + 1);
+        let v = numbers(path, &field, line)?;
+        if *width.get_or_insert(v.len()) != v.len() {
+            return Err(Error::invalid(
+                path,
+                field,
+                format!(
+                    "{} numbers, but the first pose line has {}",
+                    v.len(),
+                    width.unwrap_or_default()
+                ),
+            ));
+        }
+        out.push(pose_from_numbers(&v).map_err(|m| Error::invalid(path, field, m))?);
+    }
+    if out.is_empty() {
+        return Err(Error::invalid(path, "(document)", "no pose lines"));
+    }
+    Ok(out)
+}
+
+/// Reads camera poses from a trajectory file ([`parse_trajectory`]) or from
+/// a folder of per-frame matrix files (`*.txt`, 12 or 16 numbers each, in
+/// name order: ScanNet's `pose/` folder).
+pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryPose>> {
+    if path.is_dir() {
+        let files = list_files(path, &["txt"])?;
+        if files.is_empty() {
+            return Err(Error::invalid(path, "(folder)", "holds no .txt pose files"));
+        }
+        files
+            .iter()
+            .map(|f| {
+                let text = std::fs::read_to_string(f).map_err(|e| Error::io(f, e))?;
+                let v = numbers(f, "(document)", &text)?;
+                if v.len() != 12 && v.len() != 16 {
+                    return Err(Error::invalid(
+                        f,
+                        "(document)",
+                        format!("{} numbers; a pose file holds a 3×4 or 4×4 matrix", v.len()),
+                    ));
+                }
+                pose_from_numbers(&v).map_err(|m| Error::invalid(f, "(document)", m))
+            })
+            .collect()
+    } else {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        parse_trajectory(path, &text)
+    }
+}
+
+/// The files of `dir` whose extension (lower-cased) is one of `exts`,
+/// sorted by name. Hidden files are skipped.
+pub fn list_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
+        let p = e.map_err(|e| Error::io(dir, e))?.path();
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        let ext = p
+            .extension()
+            .and_then(|x| x.to_str())
+            .map(str::to_ascii_lowercase);
+        if p.is_file() && !name.starts_with('.') && ext.is_some_and(|x| exts.contains(&x.as_str()))
+        {
+            out.push(p);
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// A TUM RGB-D list file (`rgb.txt`, `depth.txt`): `timestamp path` lines,
+/// paths relative to the list's folder.
+pub fn parse_tum_list(path: &Path, text: &str) -> Result<Vec<(f64, PathBuf)>> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let field = format!("line {}", i + 1);
+        let mut it = line.split_whitespace();
+        let (Some(t), Some(file), None) = (it.next(), it.next(), it.next()) else {
+            return Err(Error::invalid(path, field, "expected `timestamp path`"));
+        };
+        let t: f64 = t
+            .parse()
+            .ok()
+            .filter(|t: &f64| t.is_finite())
+            .ok_or_else(|| Error::invalid(path, &field, format!("`{t}` is not a timestamp")))?;
+        out.push((t, dir.join(file)));
+    }
+    Ok(out)
+}
+
+/// Pairs each entry of `a` with the entry of `b` closest in time, at most
+/// `max_dt` seconds apart and each used once, closest pairs first (the
+/// rule of TUM's `associate.py`). Returns index pairs in `a`'s order.
+pub fn associate(a: &[f64], b: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
+    let mut order: Vec<usize> = (0..b.len()).collect();
+    order.sort_by(|&x, &y| b[x].total_cmp(&b[y]).then(x.cmp(&y)));
+    let sorted: Vec<f64> = order.iter().map(|&j| b[j]).collect();
+    let mut cand: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, &ta) in a.iter().enumerate() {
+        let lo = sorted.partition_point(|&t| t < ta - max_dt);
+        for (k, &tb) in sorted.iter().enumerate().skip(lo) {
+            if tb > ta + max_dt {
+                break;
+            }
+            cand.push(((ta - tb).abs(), i, order[k]));
+        }
+    }
+    cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+    let (mut used_a, mut used_b) = (vec![false; a.len()], vec![false; b.len()]);
+    let mut out = Vec::new();
+    for (_, i, j) in cand {
+        if !used_a[i] && !used_b[j] {
+            used_a[i] = true;
+            used_b[j] = true;
+            out.push((i, j));
+        }
+    }
+    out.sort_unstable();
+    out
+}
+
+/// The pose at time `t`, interpolated between the two poses of a time-sorted
+/// trajectory that bracket it (translation linearly, rotation by slerp), or
+/// `None` when `t` is outside the trajectory or its neighbours are more than
+/// `max_gap` seconds apart.
+pub fn interpolate_pose(traj: &[TrajectoryPose], t: f64, max_gap: f64) -> Option<Isometry3<f64>> {
+    let k = traj.partition_point(|p| p.timestamp.unwrap_or(f64::NEG_INFINITY) < t);
+    let after = traj.get(k)?;
+    let ta = after.timestamp?;
+    if ta == t {
+        return Some(after.camera_to_world);
+    }
+    let before = traj.get(k.checked_sub(1)?)?;
+    let tb = before.timestamp?;
+    if ta - tb > max_gap {
+        return None;
+    }
+    let s = (t - tb) / (ta - tb);
+    let (pa, pb) = (&before.camera_to_world, &after.camera_to_world);
+    let tr = pa.translation.vector.lerp(&pb.translation.vector, s);
+    let rot = pa.rotation.slerp(&pb.rotation, s);
+    Some(Isometry3::from_parts(tr.into(), rot))
+}
+
+/// A camera pose of the input (camera-to-world in `axes`, world up along
+/// `up`) as this format's camera-to-world: OpenGL camera axes, Z-up world.
+pub fn to_scene_camera(pose: &Isometry3<f64>, axes: CameraAxes, up: UpAxis) -> Isometry3<f64> {
+    let world = Isometry3::from_parts(Translation3::identity(), up.to_z_up());
+    let cam = match axes {
+        CameraAxes::OpenGl => Isometry3::identity(),
+        CameraAxes::OpenCv => Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        ),
+    };
+    world * pose * cam
+}
+
+/// The camera of a capture without poses: at the origin, level, looking
+/// along the world's +Y (the first camera of a static rig).
+pub fn static_camera() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+    )
+}
+
+/// A crop of an image in whole pixels: `x0, y0, width, height`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Crop {
+    /// First column.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+}
+
+/// The largest centred crop of a `w×h` image with the aspect ratio of
+/// `out_w×out_h` (the whole image when the ratios agree).
+pub fn centre_crop(w: u32, h: u32, out_w: u32, out_h: u32) -> Crop {
+    let (wu, hu, ow, oh) = (
+        u64::from(w),
+        u64::from(h),
+        u64::from(out_w),
+        u64::from(out_h),
+    );
+    if wu * oh > hu * ow {
+        // Too wide: keep the height.
+        let cw = ((hu * ow + oh / 2) / oh).clamp(1, wu) as u32;
+        Crop {
+            x0: (w - cw) / 2,
+            y0: 0,
+            width: cw,
+            height: h,
+        }
+    } else {
+        let ch = ((wu * oh + ow / 2) / ow).clamp(1, hu) as u32;
+        Crop {
+            x0: 0,
+            y0: (h - ch) / 2,
+            width: w,
+            height: ch,
+        }
+    }
+}
+
+/// Intrinsics `[fx, fy, cx, cy]` of the input image, after `crop` and a
+/// resample of the crop to `out_w×out_h`. Pixel centres sit at integer
+/// coordinates, as in this format and OpenCV.
+pub fn resampled_intrinsics(k: [f64; 4], crop: Crop, out_w: u32, out_h: u32) -> Intrinsics {
+    let sx = f64::from(crop.width) / f64::from(out_w);
+    let sy = f64::from(crop.height) / f64::from(out_h);
+    Intrinsics {
+        fx: k[0] / sx,
+        fy: k[1] / sy,
+        cx: (k[2] + 0.5 - f64::from(crop.x0)) / sx - 0.5,
+        cy: (k[3] + 0.5 - f64::from(crop.y0)) / sy - 0.5,
+        width: out_w,
+        height: out_h,
+    }
+}
+
+/// For each of `out` output pixels along one axis, the input pixels
+/// `[start, end)` whose centres fall inside its footprint over the input
+/// range `[offset, offset + len)`; the nearest one when none does
+/// (upsampling).
+fn footprints(offset: u32, len: u32, out: u32) -> Vec<(usize, usize)> {
+    let s = f64::from(len) / f64::from(out);
+    let (lo, hi) = (offset as usize, (offset + len) as usize);
+    (0..out)
+        .map(|i| {
+            let a = f64::from(offset) + f64::from(i) * s;
+            let j0 = ((a - 0.5).ceil().max(0.0) as usize).clamp(lo, hi - 1);
+            let j1 = ((a + s - 0.5).ceil().max(0.0) as usize).clamp(lo, hi);
+            if j1 > j0 {
+                (j0, j1)
+            } else {
+                let j = ((a + 0.5 * s).floor() as usize).clamp(lo, hi - 1);
+                (j, j + 1)
+            }
+        })
+        .collect()
+}
+
+/// Resamples an 8-bit RGB image (`3·w·h` bytes) over `crop` to
+/// `out_w×out_h`: each output pixel is the rounded mean of its footprint.
+pub fn resample_rgb(src: &[u8], w: u32, crop: Crop, out_w: u32, out_h: u32) -> Vec<u8> {
+    let cols = footprints(crop.x0, crop.width, out_w);
+    let rows = footprints(crop.y0, crop.height, out_h);
+    let w = w as usize;
+    let mut out = Vec::with_capacity(3 * out_w as usize * out_h as usize);
+    for &(r0, r1) in &rows {
+        for &(c0, c1) in &cols {
+            let mut sum = [0u32; 3];
+            for r in r0..r1 {
+                for px in src[3 * (r * w + c0)..3 * (r * w + c1)].chunks_exact(3) {
+                    sum[0] += u32::from(px[0]);
+                    sum[1] += u32::from(px[1]);
+                    sum[2] += u32::from(px[2]);
+                }
+            }
+            let n = ((r1 - r0) * (c1 - c0)) as u32;
+            out.extend(sum.iter().map(|&s| ((s + n / 2) / n) as u8));
+        }
+    }
+    out
+}
+
+/// Resamples a depth map (metres, 0 = no measurement) over `crop` to
+/// `out_w×out_h`: each output pixel is the lower median of the valid
+/// (positive) depths of its footprint, or 0 when it has none.
+pub fn resample_depth(src: &[f32], w: u32, crop: Crop, out_w: u32, out_h: u32) -> Vec<f32> {
+    let cols = footprints(crop.x0, crop.width, out_w);
+    let rows = footprints(crop.y0, crop.height, out_h);
+    let w = w as usize;
+    let mut out = Vec::with_capacity(out_w as usize * out_h as usize);
+    let mut valid: Vec<f32> = Vec::new();
+    for &(r0, r1) in &rows {
+        for &(c0, c1) in &cols {
+            valid.clear();
+            for r in r0..r1 {
+                valid.extend(src[r * w + c0..r * w + c1].iter().filter(|&&d| d > 0.0));
+            }
+            out.push(if valid.is_empty() {
+                0.0
+            } else {
+                let k = (valid.len() - 1) / 2;
+                *valid.select_nth_unstable_by(k, f32::total_cmp).1
+            });
+        }
+    }
+    out
+}
+
+/// How one capture is turned into a scene.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImportSettings {
+    /// `[fx, fy, cx, cy]` of the input RGB images, in their pixels.
+    pub intrinsics: [f64; 4],
+    /// Units per metre of 16-bit PNG depth maps (1000 for millimetres,
+    /// 5000 for TUM RGB-D). EXR depth is read as metres.
+    pub depth_scale: f64,
+    /// Output width.
+    pub width: u32,
+    /// Output height.
+    pub height: u32,
+    /// Read NaN, infinite and negative depths as "no measurement" (0)
+    /// instead of failing on them.
+    pub invalid_depth_as_missing: bool,
+}
+
+/// What [`import_frame`] found in one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImportedFrame {
+    /// The RGB image's size before resampling.
+    pub rgb_size: (u32, u32),
+    /// The depth map's size before resampling.
+    pub depth_size: (u32, u32),
+    /// The output camera.
+    pub intrinsics: Intrinsics,
+    /// The RGB crop that was resampled.
+    pub crop: Crop,
+    /// Input depth values that were NaN, infinite or negative (read as 0).
+    pub invalid_depths: usize,
+    /// The share of output pixels without depth.
+    pub missing_depth: f64,
+}
+
+/// Reads an RGB image of any format the `image` crate decodes (PNG, JPEG),
+/// as 8-bit RGB.
+pub fn read_any_rgb(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let im = image::ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .decode()
+        .map_err(|e| Error::image(path, format!("decoding image: {e}")))?;
+    let im = im.to_rgb8();
+    Ok((im.width(), im.height(), im.into_raw()))
+}
+
+/// Reads a depth map in metres: a 16-bit single-channel PNG divided by
+/// `scale`, or an EXR's `Z` channel (or its only channel) as metres. Values
+/// that are not finite and non-negative are an error naming the pixel, or
+/// with `as_missing` read as 0 and counted.
+pub fn read_any_depth(
+    path: &Path,
+    scale: f64,
+    as_missing: bool,
+) -> Result<(u32, u32, Vec<f32>, usize)> {
+    let ext = path
+        .extension()
+        .and_then(|x| x.to_str())
+        .map(str::to_ascii_lowercase);
+    let (w, h, mut d) = match ext.as_deref() {
+        Some("exr") => crate::io::read_exr_channel(path, true)?,
+        _ => {
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+            let im = image::ImageReader::new(Cursor::new(bytes))
+                .with_guessed_format()
+                .map_err(|e| Error::io(path, e))?
+                .decode()
+                .map_err(|e| Error::image(path, format!("decoding depth image: {e}")))?;
+            match im {
+                image::DynamicImage::ImageLuma16(im) => {
+                    let inv = (1.0 / scale) as f32;
+                    let (w, h) = (im.width(), im.height());
+                    (w, h, im.into_raw().into_iter().map(|v| f32::from(v) * inv).collect())
+                }
+                other => {
+                    return Err(Error::image(
+                        path,
+                        format!(
+                            "depth must be a 16-bit single-channel PNG (or an EXR in metres), found {:?}",
+                            other.color()
+                        ),
+                    ))
+                }
+            }
+        }
+    };
+    let mut invalid = 0;
+    for (i, v) in d.iter_mut().enumerate() {
+        if !v.is_finite() || *v < 0.0 {
+            if !as_missing {
+                return Err(Error::invalid(
+                    path,
+                    format!(
+                        "{DEPTH_CHANNEL}[x={}, y={}]",
+                        i % w as usize,
+                        i / w as usize
+                    ),
+                    format!(
+                        "depth {v} is not a finite, non-negative distance \
+                         (--invalid-depth-as-missing reads such values as no measurement)"
+                    ),
+                ));
+            }
+            *v = 0.0;
+            invalid += 1;
+        }
+    }
+    Ok((w, h, d, invalid))
+}
+
+/// Reads one captured frame, resamples it ([`resample_rgb`],
+/// [`resample_depth`]) and writes it as frame `index` of `out`, atomically.
+/// The depth map must have the RGB image's aspect ratio (registered to the
+/// RGB camera; its size may differ).
+pub fn import_frame(
+    rgb: &Path,
+    depth: &Path,
+    s: &ImportSettings,
+    out: &SceneDir,
+    index: usize,
+) -> Result<ImportedFrame> {
+    let (rw, rh, rgb_px) = read_any_rgb(rgb)?;
+    let (dw, dh, depth_m, invalid_depths) =
+        read_any_depth(depth, s.depth_scale, s.invalid_depth_as_missing)?;
+    let (ra, da) = (f64::from(rw) / f64::from(rh), f64::from(dw) / f64::from(dh));
+    if (ra / da - 1.0).abs() > 0.01 {
+        return Err(Error::invalid(
+            depth,
+            "size",
+            format!(
+                "{dw}x{dh}, but the RGB image {} is {rw}x{rh}: a depth map registered to the \
+                 RGB camera has the same aspect ratio",
+                rgb.display()
+            ),
+        ));
+    }
+    let crop = centre_crop(rw, rh, s.width, s.height);
+    let dcrop = centre_crop(dw, dh, s.width, s.height);
+    let rgb_out = resample_rgb(&rgb_px, rw, crop, s.width, s.height);
+    let depth_out = resample_depth(&depth_m, dw, dcrop, s.width, s.height);
+    let missing = depth_out.iter().filter(|&&d| d == 0.0).count();
+    let p = out.rgb(index);
+    write_atomic(&p, &encode_rgb8(&p, s.width, s.height, &rgb_out)?)?;
+    let p = out.depth(index);
+    write_atomic(&p, &encode_depth_exr(&p, s.width, s.height, &depth_out)?)?;
+    Ok(ImportedFrame {
+        rgb_size: (rw, rh),
+        depth_size: (dw, dh),
+        intrinsics: resampled_intrinsics(s.intrinsics, crop, s.width, s.height),
+        crop,
+        invalid_depths,
+        missing_depth: missing as f64 / depth_out.len().max(1) as f64,
+    })
+}
+
+/// The `scene.json` of an imported capture: no annotated objects, one
+/// frame per camera pose (this format's axes, [`to_scene_camera`]), seed 0,
+/// and `description` recording where it came from.
+pub fn imported_sequence(
+    name: &str,
+    intrinsics: Intrinsics,
+    cameras: &[Isometry3<f64>],
+    description: serde_json::Value,
+) -> Sequence {
+    Sequence {
+        format_version: FORMAT_VERSION,
+        name: name.to_string(),
+        seed: 0,
+        intrinsics,
+        num_frames: cameras.len(),
+        objects: Vec::new(),
+        frames: cameras
+            .iter()
+            .enumerate()
+            .map(|(index, c)| Frame {
+                index,
+                camera_to_world: mat4_to_rows(&c.to_homogeneous()),
+                objects: Vec::new(),
+            })
+            .collect(),
+        generator: serde_json::Value::Null,
+        description,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use nalgebra::Point3;
+    use proptest::prelude::*;
+
+    #[test]
+    fn trajectories_parse_in_every_form_and_errors_name_the_line() {
+        let p = Path::new("traj.txt");
+        let tum =
+            "# timestamp tx ty tz qx qy qz qw\n1.5 1 2 3 0 0 0 1\n\n1.6 1 2 3 0 0 1 0 # comment\n";
+        let t = parse_trajectory(p, tum).unwrap();
+        assert_eq!(t.len(), 2);
+        assert_eq!(t[0].timestamp, Some(1.5));
+        assert_eq!(
+            t[0].camera_to_world.translation.vector,
+            Vector3::new(1.0, 2.0, 3.0)
+        );
+        let rz = t[1].camera_to_world.rotation * Vector3::x();
+        assert_relative_eq!(rz, -Vector3::x(), epsilon = 1e-12);
+        // 3×4 and 4×4 rows, rounded to 6 decimals as ScanNet writes them.
+        let c = 0.866025;
+        let m12 = format!("{c} -0.5 0 1 0.5 {c} 0 2 0 0 1 3\n");
+        let m16 = format!("{c} -0.5 0 1 0.5 {c} 0 2 0 0 1 3 0 0 0 1\n");
+        for text in [m12, m16] {
+            let t = parse_trajectory(p, &text).unwrap();
+            assert_eq!(t[0].timestamp, None);
+            let r = t[0].camera_to_world.rotation;
+            assert_relative_eq!(r.angle(), std::f64::consts::FRAC_PI_6, epsilon = 1e-5);
+            assert_eq!(
+                t[0].camera_to_world.translation.vector,
+                Vector3::new(1.0, 2.0, 3.0)
+            );
+        }
+        let err = |text: &str| parse_trajectory(p, text).unwrap_err().to_string();
+        assert!(err("1 2 3\n").contains("line 1"), "{}", err("1 2 3\n"));
+        assert!(err("1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1 5\n").contains("line 2"));
+        assert!(err("1 0 0 x 0 0 0 1\n").contains("`x` is not a number"));
+        let e = err("1 0 0 0 0 0 0 2\n");
+        assert!(e.contains("norm"), "{e}");
+        let e = err("-inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf 0 0 0 1\n");
+        assert!(e.contains("line 1") && e.contains("not finite"), "{e}");
+        let e = err("2 0 0 0 0 1 0 0 0 0 1 0\n");
+        assert!(e.contains("not a rotation"), "{e}");
+        let e = err("1 0 0 0 0 1 0 0 0 0 1 0 0 0 1 1\n");
+        assert!(e.contains("last row"), "{e}");
+        assert!(err("# nothing\n").contains("no pose lines"));
+    }
+
+    #[test]
+    fn tum_lists_and_association_follow_associate_py() {
+        let p = Path::new("/data/fr1/rgb.txt");
+        let l = parse_tum_list(p, "# color images\n1.00 rgb/1.png\n1.03 rgb/2.png\n").unwrap();
+        assert_eq!(l[1], (1.03, PathBuf::from("/data/fr1/rgb/2.png")));
+        assert!(parse_tum_list(p, "1.0\n")
+            .unwrap_err()
+            .to_string()
+            .contains("line 1"));
+        assert!(parse_tum_list(p, "x a.png\n").is_err());
+        // Each depth used once, closest pairs first, within 0.02 s.
+        let rgb = [1.00, 1.03, 1.06, 1.50];
+        let depth = [1.005, 1.008, 1.07, 1.9];
+        assert_eq!(associate(&rgb, &depth, 0.02), vec![(0, 0), (2, 2)]);
+        assert_eq!(associate(&rgb, &depth, 0.03), vec![(0, 0), (1, 1), (2, 2)]);
+    }
+
+    #[test]
+    fn poses_interpolate_between_bracketing_stamps() {
+        let pose = |t: f64, x: f64, yaw: f64| TrajectoryPose {
+            timestamp: Some(t),
+            camera_to_world: Isometry3::new(Vector3::new(x, 0.0, 0.0), Vector3::z() * yaw),
+        };
+        let traj = [
+            pose(1.0, 0.0, 0.0),
+            pose(1.1, 1.0, 0.2),
+            pose(2.0, 5.0, 0.0),
+        ];
+        let m = interpolate_pose(&traj, 1.025, 0.2).unwrap();
+        assert_relative_eq!(m.translation.vector.x, 0.25, epsilon = 1e-12);
+        assert_relative_eq!(m.rotation.angle(), 0.05, epsilon = 1e-12);
+        assert_eq!(
+            interpolate_pose(&traj, 1.1, 0.2).unwrap(),
+            traj[1].camera_to_world
+        );
+        assert!(
+            interpolate_pose(&traj, 0.9, 0.2).is_none(),
+            "before the first"
+        );
+        assert!(interpolate_pose(&traj, 1.5, 0.2).is_none(), "gap of 0.9 s");
+        assert!(
+            interpolate_pose(&traj, 2.1, 0.2).is_none(),
+            "after the last"
+        );
+    }
+
+    #[test]
+    fn opencv_poses_become_opengl_cameras_in_a_z_up_world() {
+        // An OpenCV camera 1 m above the origin of a −Y-up world (image
+        // down is the world's +Y), level, looking along the world's +Z: the
+        // first camera of a SLAM run that starts level.
+        let pose = Isometry3::translation(0.0, -1.0, 0.0);
+        let scene = to_scene_camera(&pose, CameraAxes::OpenCv, UpAxis::NegY);
+        // The camera sits 1 m up in the Z-up world.
+        assert_relative_eq!(
+            scene.translation.vector,
+            Vector3::new(0.0, 0.0, 1.0),
+            epsilon = 1e-12
+        );
+        // A point 2 m in front of the camera (OpenCV +z) has depth 2 in this
+        // format (camera −z) and projects to the principal point.
+        let world_cv = pose * Point3::new(0.0, 0.0, 2.0);
+        let world = UpAxis::NegY.to_z_up() * world_cv;
+        let cam = scene.inverse() * world;
+        assert_relative_eq!(cam, Point3::new(0.0, 0.0, -2.0), epsilon = 1e-12);
+        // Image "down" (OpenCV +y) is the world's −Z.
+        let down = scene.rotation * -Vector3::y();
+        assert_relative_eq!(down, -Vector3::z(), epsilon = 1e-12);
+        // OpenGL poses in a Z-up world pass unchanged.
+        let p = Isometry3::new(Vector3::new(1.0, 2.0, 3.0), Vector3::new(0.1, 0.2, 0.3));
+        assert_relative_eq!(
+            to_scene_camera(&p, CameraAxes::OpenGl, UpAxis::PosZ).to_homogeneous(),
+            p.to_homogeneous(),
+            epsilon = 1e-15
+        );
+        for up in [
+            UpAxis::PosX,
+            UpAxis::NegX,
+            UpAxis::PosY,
+            UpAxis::NegY,
+            UpAxis::PosZ,
+            UpAxis::NegZ,
+        ] {
+            let axis = match up {
+                UpAxis::PosX => Vector3::x(),
+                UpAxis::NegX => -Vector3::x(),
+                UpAxis::PosY => Vector3::y(),
+                UpAxis::NegY => -Vector3::y(),
+                UpAxis::PosZ => Vector3::z(),
+                UpAxis::NegZ => -Vector3::z(),
+            };
+            assert_relative_eq!(up.to_z_up() * axis, Vector3::z(), epsilon = 1e-12);
+        }
+        // The static camera looks along +Y with image up on +Z.
+        let s = static_camera();
+        assert_relative_eq!(s.rotation * -Vector3::z(), Vector3::y(), epsilon = 1e-12);
+        assert_relative_eq!(s.rotation * Vector3::y(), Vector3::z(), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn centre_crops_keep_the_output_aspect() {
+        assert_eq!(
+            centre_crop(640, 480, 320, 240),
+            Crop {
+                x0: 0,
+                y0: 0,
+                width: 640,
+                height: 480
+            }
+        );
+        assert_eq!(
+            centre_crop(1280, 720, 320, 240),
+            Crop {
+                x0: 160,
+                y0: 0,
+                width: 960,
+                height: 720
+            }
+        );
+        assert_eq!(
+            centre_crop(480, 640, 320, 240),
+            Crop {
+                x0: 0,
+                y0: 140,
+                width: 480,
+                height: 360
+            }
+        );
+        assert_eq!(
+            centre_crop(1296, 968, 320, 240),
+            Crop {
+                x0: 2,
+                y0: 0,
+                width: 1291,
+                height: 968
+            }
+        );
+    }
+
+    #[test]
+    fn integer_downsampling_averages_blocks_and_takes_the_lower_median_depth() {
+        // 4×2 → 2×1: two 2×2 blocks.
+        let rgb: Vec<u8> = (0..8u8).flat_map(|i| [i * 10, 1, 255]).collect();
+        let crop = centre_crop(4, 2, 2, 1);
+        let out = resample_rgb(&rgb, 4, crop, 2, 1);
+        // Block 0: pixels 0, 1, 4, 5 → mean of 0, 10, 40, 50 = 25; block 1
+        // the mean of 20, 30, 60, 70.
+        assert_eq!(out, vec![25, 1, 255, 45, 1, 255]);
+        let depth = [1.0, 0.0, 3.0, 3.0, 2.0, 5.0, 0.0, 0.0];
+        let out = resample_depth(&depth, 4, crop, 2, 1);
+        // Block 0 valid {1, 2, 5}: median 2. Block 1 valid {3, 3}: lower median 3.
+        assert_eq!(out, vec![2.0, 3.0]);
+        assert_eq!(resample_depth(&[0.0; 8], 4, crop, 2, 1), vec![0.0, 0.0]);
+        // Same size is the identity; upsampling repeats the nearest pixel.
+        let id = centre_crop(4, 2, 4, 2);
+        assert_eq!(resample_rgb(&rgb, 4, id, 4, 2), rgb);
+        assert_eq!(resample_depth(&depth, 4, id, 4, 2), depth.to_vec());
+        let up = resample_depth(&depth, 4, id, 8, 4);
+        assert_eq!(&up[..8], &[1.0, 1.0, 0.0, 0.0, 3.0, 3.0, 3.0, 3.0]);
+    }
+
+    #[test]
+    fn jpeg_and_png_inputs_read_as_rgb_and_depth_in_metres() {
+        let dir = tempfile::tempdir().unwrap();
+        let jpg = dir.path().join("c.jpg");
+        image::RgbImage::from_pixel(8, 6, image::Rgb([200, 100, 50]))
+            .save(&jpg)
+            .unwrap();
+        let (w, h, px) = read_any_rgb(&jpg).unwrap();
+        assert_eq!((w, h, px.len()), (8, 6, 144));
+        assert!(px
+            .chunks(3)
+            .all(|p| p[0].abs_diff(200) < 4 && p[2].abs_diff(50) < 4));
+        let png = dir.path().join("d.png");
+        let mut mm = vec![2500u16; 48];
+        mm[5] = 0;
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(8, 6, mm)
+            .unwrap()
+            .save(&png)
+            .unwrap();
+        let (_, _, d, bad) = read_any_depth(&png, 1000.0, false).unwrap();
+        assert_eq!((d[0], d[5], bad), (2.5, 0.0, 0));
+        // An 8-bit depth image and a NaN in an EXR are errors naming the file.
+        let e = read_any_depth(&jpg, 1000.0, false).unwrap_err().to_string();
+        assert!(e.contains("c.jpg") && e.contains("16-bit"), "{e}");
+        let exr = dir.path().join("d.exr");
+        let mut m = vec![1.0f32; 48];
+        m[9] = f32::NAN;
+        write_atomic(&exr, &encode_depth_exr(&exr, 8, 6, &m).unwrap()).unwrap();
+        let e = read_any_depth(&exr, 1.0, false).unwrap_err().to_string();
+        assert!(e.contains("d.exr") && e.contains("x=1, y=1"), "{e}");
+        let (_, _, d, bad) = read_any_depth(&exr, 1.0, true).unwrap();
+        assert_eq!((d[9], d[8], bad), (0.0, 1.0, 1));
+    }
+
+    proptest! {
+        /// A point projected with the input camera lands, in the output
+        /// image, where the resampled intrinsics project it: the pixel
+        /// mapping `u' = (u + 0.5 − x0)/s − 0.5` of the resampling.
+        #[test]
+        fn resampled_intrinsics_project_like_the_resampling(
+            w in 200u32..2000, h in 200u32..2000,
+            fx in 200.0f64..1500.0, fy in 200.0f64..1500.0,
+            ox in -50.0f64..50.0, oy in -50.0f64..50.0,
+            x in -1.0f64..1.0, y in -1.0f64..1.0, d in 0.5f64..5.0,
+        ) {
+            let k = [fx, fy, f64::from(w) / 2.0 - 0.5 + ox, f64::from(h) / 2.0 - 0.5 + oy];
+            let crop = centre_crop(w, h, 320, 240);
+            let out = resampled_intrinsics(k, crop, 320, 240);
+            let (u, v) = (k[2] + fx * x / d, k[3] + fy * y / d);
+            let sx = f64::from(crop.width) / 320.0;
+            let sy = f64::from(crop.height) / 240.0;
+            let (u2, v2) = ((u + 0.5 - f64::from(crop.x0)) / sx - 0.5, (v + 0.5 - f64::from(crop.y0)) / sy - 0.5);
+            prop_assert!((out.cx + out.fx * x / d - u2).abs() < 1e-9);
+            prop_assert!((out.cy + out.fy * y / d - v2).abs() < 1e-9);
+            // Every output pixel has a non-empty footprint inside the crop.
+            for (a, b) in footprints(crop.x0, crop.width, 320) {
+                prop_assert!(a < b && a >= crop.x0 as usize && b <= (crop.x0 + crop.width) as usize);
+            }
+        }
+    }
+}

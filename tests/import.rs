@@ -1,0 +1,234 @@
+//! `mot import` end to end: a generated scene written out as a TUM RGB-D
+//! capture (640×480, 16-bit depth at 5000 per metre, OpenCV camera poses in
+//! a −Y-up world, timestamps to pair), imported back and tracked with the
+//! detector. The import must recover the scene's camera, images and poses,
+//! and the tracks must score as well as on the generated scene.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use clap::Parser;
+use motfront::import::{to_scene_camera, CameraAxes, UpAxis};
+use motfront::io::{encode_gray16, encode_rgb8, write_atomic, SceneDir};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+fn mot(args: &[&str]) -> anyhow::Result<std::process::ExitCode> {
+    mot::run(mot::Cli::try_parse_from(args)?)
+}
+
+/// Writes `scene` as a TUM folder at twice its resolution (each pixel
+/// repeated 2×2). Returns the intrinsics of the 640×480 camera.
+fn write_tum(scene: &Path, tum: &Path) -> anyhow::Result<[f64; 4]> {
+    let sd = SceneDir::new(scene);
+    let seq = sd.read_sequence()?;
+    let k = seq.intrinsics;
+    let (w, h) = (k.width as usize, k.height as usize);
+    // The input world is −Y-up; OpenCV camera axes.
+    let world_in = UnitQuaternion::from(UpAxis::NegY.to_z_up()).inverse();
+    let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let (mut rgb_txt, mut depth_txt, mut gt_txt) = (
+        String::from("# color images\n"),
+        String::from("# depth maps\n"),
+        String::from("# timestamp tx ty tz qx qy qz qw\n"),
+    );
+    // A colour frame before the depth stream starts: left out by the pairing.
+    writeln!(rgb_txt, "99.900000 rgb/early.png")?;
+    for fi in 0..seq.num_frames {
+        let (rgb, depth) = sd.read_rgbd(&seq, fi)?;
+        let mut rgb2 = vec![0u8; 12 * w * h];
+        let mut depth2 = vec![0u16; 4 * w * h];
+        for y in 0..2 * h {
+            for x in 0..2 * w {
+                let (i, o) = ((y / 2) * w + x / 2, y * 2 * w + x);
+                rgb2[3 * o..3 * o + 3].copy_from_slice(&rgb[3 * i..3 * i + 3]);
+                depth2[o] = (f64::from(depth[i]) * 5000.0).round() as u16;
+            }
+        }
+        let t = 100.0 + fi as f64 / 30.0;
+        let (rp, dp) = (
+            tum.join(format!("rgb/{fi}.png")),
+            tum.join(format!("depth/{fi}.png")),
+        );
+        write_atomic(&rp, &encode_rgb8(&rp, 2 * w as u32, 2 * h as u32, &rgb2)?)?;
+        write_atomic(
+            &dp,
+            &encode_gray16(&dp, 2 * w as u32, 2 * h as u32, &depth2)?,
+        )?;
+        writeln!(rgb_txt, "{t:.6} rgb/{fi}.png")?;
+        writeln!(depth_txt, "{:.6} depth/{fi}.png", t + 0.004)?;
+        let cam = seq.camera(fi)?.cam_to_world;
+        let pose = Isometry3::from_parts(Translation3::identity(), world_in)
+            * cam
+            * Isometry3::from_parts(Translation3::identity(), flip);
+        // Two poses bracketing the frame's time: it is interpolated.
+        for dt in [-0.005, 0.005] {
+            let (p, q) = (pose.translation.vector, pose.rotation.coords);
+            writeln!(
+                gt_txt,
+                "{:.6} {:.9} {:.9} {:.9} {:.12} {:.12} {:.12} {:.12}",
+                t + dt,
+                p.x,
+                p.y,
+                p.z,
+                q.x,
+                q.y,
+                q.z,
+                q.w
+            )?;
+        }
+    }
+    std::fs::write(tum.join("rgb.txt"), rgb_txt)?;
+    std::fs::write(tum.join("depth.txt"), depth_txt)?;
+    std::fs::write(tum.join("groundtruth.txt"), gt_txt)?;
+    Ok([2.0 * k.fx, 2.0 * k.fy, 2.0 * k.cx + 0.5, 2.0 * k.cy + 0.5])
+}
+
+#[test]
+fn a_tum_capture_imports_and_tracks_like_the_generated_scene() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let root = dir.path().join("data");
+    crate::track::generate(&root, 6262)?;
+    let scene = root.join("scene_00000");
+    let tum = dir.path().join("tum");
+    let k = write_tum(&scene, &tum)?;
+    let out = dir.path().join("imported").join("scene_00000");
+    let (tum_s, out_s) = (tum.to_string_lossy(), out.to_string_lossy());
+    let ks = format!("{},{},{},{}", k[0], k[1], k[2], k[3]);
+    let args = [
+        "mot",
+        "import",
+        "--tum",
+        &tum_s,
+        "--intrinsics",
+        &ks,
+        "--up",
+        "-y",
+        "--out",
+        &out_s,
+    ];
+    assert_eq!(mot(&args)?, std::process::ExitCode::SUCCESS);
+    // A second import into the same folder is refused.
+    let e = mot(&args).unwrap_err().to_string();
+    assert!(e.contains("--overwrite"), "{e}");
+    // The imported scene validates and equals the generated one.
+    assert_eq!(
+        mot(&["mot", "inspect", &out_s])?,
+        std::process::ExitCode::SUCCESS
+    );
+    let (a, b) = (SceneDir::new(&scene), SceneDir::new(&out));
+    let (sa, sb) = (a.read_sequence()?, b.read_sequence()?);
+    assert_eq!(sb.num_frames, sa.num_frames);
+    assert!(sb.objects.is_empty());
+    let (ka, kb) = (sa.intrinsics, sb.intrinsics);
+    for (x, y) in [
+        (ka.fx, kb.fx),
+        (ka.fy, kb.fy),
+        (ka.cx, kb.cx),
+        (ka.cy, kb.cy),
+    ] {
+        assert!((x - y).abs() < 1e-9, "{ka:?} {kb:?}");
+    }
+    assert_eq!((ka.width, ka.height), (kb.width, kb.height));
+    for fi in 0..sa.num_frames {
+        let (ca, cb) = (sa.camera(fi)?.cam_to_world, sb.camera(fi)?.cam_to_world);
+        let d = (ca.to_homogeneous() - cb.to_homogeneous()).abs().max();
+        assert!(d < 1e-8, "frame {fi}: camera differs by {d}");
+        let ((ra, da), (rb, db)) = (a.read_rgbd(&sa, fi)?, b.read_rgbd(&sb, fi)?);
+        assert_eq!(ra, rb, "frame {fi}: RGB");
+        assert!(da
+            .iter()
+            .zip(&db)
+            .all(|(x, y)| (x - y).abs() <= 1.0e-4 + 1e-6));
+    }
+    // The conversion of the poses is what `to_scene_camera` documents.
+    let c = to_scene_camera(&Isometry3::identity(), CameraAxes::OpenCv, UpAxis::PosZ);
+    assert!((c.rotation * Vector3::z() + Vector3::z()).norm() < 1e-12);
+
+    // Tracking the import scores as tracking the generated scene does.
+    let gt = metrics::gt_from_dataset(&scene, None)?;
+    let mut mota = Vec::new();
+    for (path, csv) in [(&scene, "gen.csv"), (&out, "imp.csv")] {
+        let csv = dir.path().join(csv);
+        let (p, c) = (path.to_string_lossy(), csv.to_string_lossy());
+        let args = ["mot", "track", &p, "--detections", "model", "--out", &c];
+        assert_eq!(mot(&args)?, std::process::ExitCode::SUCCESS);
+        let pred = metrics::read_tracks(&csv)?;
+        let s = metrics::evaluate(&gt, &pred, &metrics::EvalConfig::default())?.overall;
+        eprintln!("{}: {:?}, MOTA {:.3}", path.display(), s.counts, s.mota);
+        assert!(s.recall > 0.3, "recall {}", s.recall);
+        mota.push(s.mota);
+    }
+    assert!((mota[0] - mota[1]).abs() < 0.05, "MOTA {mota:?}");
+    Ok(())
+}
+
+#[test]
+fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (rgb, depth) = (dir.path().join("rgb"), dir.path().join("depth"));
+    let out = dir.path().join("scene");
+    let run = |extra: &[&str]| -> anyhow::Result<std::process::ExitCode> {
+        let (r, d, o) = (
+            rgb.to_string_lossy(),
+            depth.to_string_lossy(),
+            out.to_string_lossy(),
+        );
+        let mut args = vec![
+            "mot",
+            "import",
+            "--rgb",
+            &r,
+            "--depth",
+            &d,
+            "--intrinsics",
+            "60,60,15.5,11.5",
+            "--out",
+            &o,
+        ];
+        args.extend_from_slice(extra);
+        mot(&args)
+    };
+    // Two frames of 32×24, depth in millimetres.
+    for i in 0..2 {
+        let p = rgb.join(format!("{i:03}.png"));
+        write_atomic(&p, &encode_rgb8(&p, 32, 24, &vec![100; 32 * 24 * 3])?)?;
+        let p = depth.join(format!("{i:03}.png"));
+        write_atomic(&p, &encode_gray16(&p, 32, 24, &vec![1500; 32 * 24])?)?;
+    }
+    assert_eq!(run(&["--size", "32x24"])?, std::process::ExitCode::SUCCESS);
+    let sd = SceneDir::new(&out);
+    let seq = sd.read_sequence()?;
+    let (_, d) = sd.read_rgbd(&seq, 1)?;
+    assert!(d.iter().all(|&v| (v - 1.5).abs() < 1e-6));
+    let err = |extra: &[&str]| run(extra).unwrap_err().to_string();
+    let e = err(&[
+        "--size",
+        "32x24",
+        "--overwrite",
+        "--poses",
+        "/nonexistent/poses.txt",
+    ]);
+    assert!(e.contains("/nonexistent/poses.txt"), "{e}");
+    // One pose for two images.
+    let poses = dir.path().join("poses.txt");
+    std::fs::write(&poses, "1 0 0 0 0 1 0 0 0 0 1 0\n")?;
+    let ps = poses.to_string_lossy().to_string();
+    let e = err(&["--overwrite", "--poses", &ps]);
+    assert!(e.contains("1 poses for 2 images"), "{e}");
+    // A depth map of another aspect ratio names the file.
+    let p = depth.join("001.png");
+    write_atomic(&p, &encode_gray16(&p, 24, 24, &vec![1500; 24 * 24])?)?;
+    let e = err(&["--overwrite"]);
+    assert!(e.contains("001.png") && e.contains("aspect ratio"), "{e}");
+    // A missing depth map breaks the pairing.
+    std::fs::remove_file(&p)?;
+    let e = err(&["--overwrite"]);
+    assert!(e.contains("2 images") && e.contains("1 depth maps"), "{e}");
+    let e = run(&["--overwrite", "--size", "32"])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("WxH"), "{e}");
+    // The scene written first is still there and complete.
+    assert!(motfront::io::scene_is_complete(&out));
+    Ok(())
+}
