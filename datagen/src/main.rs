@@ -28,7 +28,7 @@ enum Cmd {
     Preview {
         /// The scene folder.
         scene: PathBuf,
-        /// Output PNG file.
+        /// Output PNG file (`.png`).
         #[arg(long)]
         out: PathBuf,
         /// Number of frames in the sheet.
@@ -101,6 +101,15 @@ struct GenerateArgs {
     cfg: ConfigArgs,
 }
 
+/// `n` and the noun, plural unless `n` is 1 ("1 scene", "2 scenes").
+fn count(n: u64, noun: &str) -> String {
+    if n == 1 {
+        format!("1 {noun}")
+    } else {
+        format!("{n} {noun}s")
+    }
+}
+
 fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
     let cfg = a.cfg.load()?;
     let assets = load_assets(&a.assets, a.quiet)?;
@@ -116,11 +125,11 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
         .with_context(|| format!("generating into {}", a.out.display()))?;
     if !a.quiet {
         eprintln!(
-            "motfront-gen: {} scenes ({} generated, {} already complete), {} frames in {:.1} s ({:.1} frames/s)",
-            summary.scenes,
+            "motfront-gen: {} ({} generated, {} already complete), {} in {:.1} s ({:.1} frames/s)",
+            count(summary.scenes as u64, "scene"),
             summary.generated,
             summary.skipped,
-            summary.frames,
+            count(summary.frames as u64, "frame"),
             summary.elapsed.as_secs_f64(),
             summary.frames_per_second()
         );
@@ -219,13 +228,13 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
     if !a.quiet {
         let dt = t0.elapsed().as_secs_f64();
         eprintln!(
-            "motfront-gen: sampled {} scenes in {dt:.2} s ({:.1} scenes/s)",
-            a.scenes - failed,
+            "motfront-gen: sampled {} in {dt:.2} s ({:.1} scenes/s)",
+            count(a.scenes - failed, "scene"),
             (a.scenes - failed) as f64 / dt.max(1e-9)
         );
     }
     if failed > 0 {
-        anyhow::bail!("{failed} scenes failed");
+        anyhow::bail!("{} failed", count(failed, "scene"));
     }
     Ok(())
 }
@@ -234,6 +243,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Generate(a) => generate(&a),
         Cmd::Preview { scene, out, frames } => {
+            // The sheet is PNG data; another extension would mislabel it.
+            if !out
+                .extension()
+                .is_some_and(|x| x.eq_ignore_ascii_case("png"))
+            {
+                anyhow::bail!(
+                    "--out {}: the contact sheet is a PNG image; give a .png file name",
+                    out.display()
+                );
+            }
             motfront_gen::preview::write_preview(&scene, &out, frames)
                 .with_context(|| format!("previewing {}", scene.display()))?;
             Ok(())

@@ -502,6 +502,17 @@ fn contact_sheet_shows_every_tile() -> Result<()> {
     let png = tmp.path().join("sheet.png");
     motfront_gen::preview::write_preview(&scene, &png, 2)?;
     ensure!(motfront::io::read_rgb8(&png)?.0 == w);
+    // The command refuses a file name that would mislabel the PNG data.
+    let jpg = tmp.path().join("sheet.jpg");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_motfront-gen"))
+        .arg("preview")
+        .arg(&scene)
+        .arg("--out")
+        .arg(&jpg)
+        .output()?;
+    let err = String::from_utf8_lossy(&o.stderr);
+    ensure!(!o.status.success() && err.contains(".png"), "{err}");
+    ensure!(!jpg.exists());
     Ok(())
 }
 

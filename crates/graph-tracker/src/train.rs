@@ -430,7 +430,7 @@ pub fn validate(
         }
         gt.extend(metrics::gt_from_sequence(&s.seq));
     }
-    let f1 = metrics::f1_score(tp as f64 / (tp + fp) as f64, tp as f64 / (tp + fneg) as f64);
+    let f1 = edge_f1(tp, fp, fneg);
     let mota = if gt.is_empty() {
         f64::NAN
     } else {
@@ -440,6 +440,18 @@ pub fn validate(
             .mota
     };
     Ok((f1, mota))
+}
+
+/// 2·TP / (2·TP + FP + FN): the harmonic mean of precision and recall
+/// where both are defined, and 0 (not NaN) when the classifier predicts no
+/// active edge yet, as early in training. NaN only without any edge to
+/// score.
+fn edge_f1(tp: u64, fp: u64, fneg: u64) -> f64 {
+    if tp + fp + fneg == 0 {
+        f64::NAN
+    } else {
+        2.0 * tp as f64 / (2 * tp + fp + fneg) as f64
+    }
 }
 
 /// Refuses to resume the run whose `config.json` is `path` with other
@@ -642,9 +654,14 @@ pub fn train(
             val_mota: mota.is_finite().then_some(mota),
             seconds: t0.elapsed().as_secs_f64(),
         };
+        let show = |v: Option<f64>| v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.3}"));
         log(&format!(
-            "epoch {epoch}/{}: loss {:.4}, val edge F1 {:.3}, val MOTA {:.3} ({:.1} s)",
-            tc.epochs, stats.train_loss, f1, mota, stats.seconds
+            "epoch {epoch}/{}: loss {:.4}, val edge F1 {}, val MOTA {} ({:.1} s)",
+            tc.epochs,
+            stats.train_loss,
+            show(stats.val_edge_f1),
+            show(stats.val_mota),
+            stats.seconds
         ));
         state.history.push(stats);
         state.epoch = epoch;
@@ -655,4 +672,15 @@ pub fn train(
         GraphTracker::save(out, &f, &varmap)?;
     }
     Ok(state)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn edge_f1_is_zero_without_predicted_edges_and_the_harmonic_mean_otherwise() {
+        assert_eq!(super::edge_f1(0, 0, 7), 0.0);
+        assert!(super::edge_f1(0, 0, 0).is_nan());
+        let (p, r) = (6.0 / 8.0, 6.0 / 9.0);
+        assert!((super::edge_f1(6, 2, 3) - metrics::f1_score(p, r)).abs() < 1e-12);
+    }
 }

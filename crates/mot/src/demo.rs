@@ -104,7 +104,11 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             opts.quiet = true;
             let cfg = motfront_gen::config::GenConfig::default();
             let assets = motfront_gen::assets::AssetLibrary::procedural();
-            eprintln!("generating {} scenes into {} ...", a.scenes, root.display());
+            eprintln!(
+                "generating {} into {} ...",
+                crate::count(a.scenes, "scene"),
+                root.display()
+            );
             motfront_gen::dataset::generate(&cfg, &assets, &opts)
                 .with_context(|| format!("generating into {}", root.display()))?;
             root
@@ -233,8 +237,8 @@ fn table(
     };
     let min_len = crate::track::min_track_len(min_track_len, det.detections);
     println!(
-        "\nmot demo: {} scenes in {}, {what}, graph model {}{}",
-        scenes.len(),
+        "\nmot demo: {} in {}, {what}, graph model {}{}",
+        crate::count(scenes.len(), "scene"),
         root.display(),
         crate::track::model_dir(None, false, false, det.detections)?.display(),
         if min_len > 1 {

@@ -422,8 +422,8 @@ fn import_into(
     out.write_sequence(&seq)?;
     let k = &first.intrinsics;
     println!(
-        "imported {} frames ({found}) from {}x{} to {}x{} in {:.1} s -> {}",
-        frames.len(),
+        "imported {} ({found}) from {}x{} to {}x{} in {:.1} s -> {}",
+        crate::count(frames.len(), "frame"),
         first.rgb_size.0,
         first.rgb_size.1,
         k.width,

@@ -74,6 +74,16 @@ fn run_here(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// `n` and the noun, plural unless `n` is 1: `count(1, "scene")` is
+/// "1 scene", `count(2, "scene")` "2 scenes".
+pub(crate) fn count(n: usize, noun: &str) -> String {
+    if n == 1 {
+        format!("1 {noun}")
+    } else {
+        format!("{n} {noun}s")
+    }
+}
+
 /// Parses a count that must be at least 1 (`--epochs`): 0 would train
 /// nothing and write no model, yet report success.
 pub(crate) fn at_least_one(s: &str) -> Result<usize, String> {
@@ -100,5 +110,15 @@ pub(crate) fn non_negative_finite(s: &str) -> Result<f64, String> {
         Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
         Ok(v) => Err(format!("{v} is not a finite number of at least 0")),
         Err(e) => Err(e.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn counts_are_singular_only_for_one() {
+        assert_eq!(super::count(1, "scene"), "1 scene");
+        assert_eq!(super::count(0, "scene"), "0 scenes");
+        assert_eq!(super::count(25, "frame"), "25 frames");
     }
 }

@@ -559,8 +559,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     metrics::write_track_outputs(&a.out, &tracks)
         .with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!(
-        "{kind}: {} scenes, {frames} frames, {} track rows in {:.2} s -> {}",
-        scenes.len(),
+        "{kind}: {}, {}, {} track rows in {:.2} s -> {}",
+        crate::count(scenes.len(), "scene"),
+        crate::count(frames, "frame"),
         tracks.len(),
         t0.elapsed().as_secs_f64(),
         a.out.display()

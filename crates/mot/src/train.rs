@@ -215,8 +215,8 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     eprintln!(
-        "training on {} scenes, validating on {}",
-        train_sc.len(),
+        "training on {}, validating on {}",
+        crate::count(train_sc.len(), "scene"),
         val_sc.len()
     );
     let t0 = std::time::Instant::now();

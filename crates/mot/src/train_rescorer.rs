@@ -148,7 +148,11 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
             }
             bar.set_length(total as u64);
             bar.set_message("collecting RoIs");
-            source = format!("from {total} frames of {} scenes", dirs.len());
+            source = format!(
+                "from {} of {}",
+                crate::count(total, "frame"),
+                crate::count(dirs.len(), "scene")
+            );
             let s = collect(&det, &dirs, stride, MIN_GT_PIXELS, a.embedding, &mut |n| {
                 bar.set_position(n as u64)
             })
