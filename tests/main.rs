@@ -3,5 +3,6 @@
 mod eval_detector;
 mod import;
 mod inspect;
+mod overlay;
 mod track;
 mod train_centre;

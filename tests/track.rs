@@ -215,6 +215,12 @@ fn model_detections_are_tracked_end_to_end() -> anyhow::Result<()> {
     assert!(rows
         .iter()
         .all(|r| r.rotation.is_some() && r.score.is_some()));
+    // Each row carries its box size, from the detection's voxel grid: at
+    // most the longest side (the scale), and positive.
+    for r in &rows {
+        let (e, s) = (r.extent.expect("extent"), r.scale.unwrap_or_default());
+        assert!(e.iter().all(|&v| v > 0.0 && v <= s + 1e-9), "{r:?}");
+    }
     // The default upright pose fit: every object's NOCS +Y is the world's +Z.
     for r in &rows {
         let [w, x, y, z] = r.rotation.unwrap_or_default();

@@ -367,6 +367,12 @@ pub fn visible_share(
     seen as f64 / pts.len() as f64
 }
 
+/// A row's metric box size: the occupied span of its grid at 0.5 (the
+/// detector's binarisation) times the pose's scale.
+fn row_extent(voxels: Option<&[f32]>, scale: f64) -> Option<[f64; 3]> {
+    motfront::voxel_extent(voxels?, 0.5).map(|e| e.map(|v| v * scale))
+}
+
 /// The tracks of `frames` under `ids`, plus interpolated tracks in the
 /// visible frames of each gap of at most `cfg.max_gap` frames (see the
 /// module docs). Filled rows carry the lower of the two detections'
@@ -408,6 +414,7 @@ pub fn build_tracks(
                                 track_id: id,
                                 class: d.class,
                                 pose: p,
+                                extent: row_extent(Some(vox), p.scale),
                                 score: 0.5 * s0.min(d.score),
                             });
                         }
@@ -421,6 +428,7 @@ pub fn build_tracks(
                 track_id: id,
                 class: d.class,
                 pose,
+                extent: row_extent(d.voxels.as_deref(), pose.scale),
                 score: d.score,
             });
         }
@@ -670,6 +678,12 @@ mod tests {
             f1.pose
         );
         assert!((f1.score - 0.45).abs() < 1e-6);
+        // Every row, filled or not, carries its grid's box size (0.8 NOCS
+        // units at scale 1, to a voxel).
+        for r in &out {
+            let e = r.extent.expect("extent");
+            assert!(e.iter().all(|v| (v - 0.8).abs() <= 1.0 / 32.0), "{e:?}");
+        }
         // Without views, or with filling off, nothing is added.
         assert_eq!(
             build_tracks("x", &frames, &ids, None, &FillConfig::default()).len(),
@@ -732,6 +746,7 @@ mod tests {
             track_id: id,
             class: Class::Chair,
             pose: Pose::new(Vector3::new(x, y, 0.4), UnitQuaternion::identity(), 1.0),
+            extent: None,
             score: 0.9,
         }
     }

@@ -423,6 +423,7 @@ pub fn validate(
                     track_id: track_ids[d],
                     class: det.class,
                     pose: p,
+                    extent: None,
                     score: det.score,
                 };
                 pred.push(metrics::TrackRecord::from_track(&t));

@@ -69,6 +69,7 @@ impl TrackRecord {
     pub fn from_track(t: &Track) -> Self {
         Self {
             rotation: Some(t.pose.quaternion_wxyz()),
+            extent: t.extent,
             scale: Some(t.pose.scale),
             score: Some(f64::from(t.score)),
             ..Self::new(
@@ -676,6 +677,7 @@ mod tests {
             track_id: 9,
             class: Class::Chair,
             pose,
+            extent: Some([0.4, 0.5, 0.6]),
             score: 0.5,
         };
         write_track_outputs(&p, &[t])?;
@@ -683,6 +685,7 @@ mod tests {
         assert_eq!(rows.len(), 1);
         assert_eq!(rows[0].position, [1.0, 2.0, 3.0]);
         assert_eq!(rows[0].scale, Some(0.8));
+        assert_eq!(rows[0].extent, Some([0.4, 0.5, 0.6]));
         assert_eq!(rows[0].rotation, Some(pose.quaternion_wxyz()));
         assert_eq!(rows[0].score, Some(0.5));
         Ok(())

@@ -30,9 +30,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     metrics::write_tracks(&a.out, &rows)?;
     let seqs: std::collections::BTreeSet<&str> = rows.iter().map(|r| r.sequence.as_str()).collect();
     println!(
-        "wrote {} rows of {} sequences to {}",
-        rows.len(),
-        seqs.len(),
+        "wrote {} of {} to {}",
+        crate::count(rows.len(), "row"),
+        crate::count(seqs.len(), "sequence"),
         a.out.display()
     );
     Ok(ExitCode::SUCCESS)

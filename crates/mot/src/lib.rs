@@ -13,6 +13,7 @@ mod eval_detector;
 mod export_gt;
 mod import;
 mod inspect;
+mod overlay;
 mod track;
 mod train;
 mod train_centre;
@@ -49,6 +50,8 @@ pub enum Cmd {
     Train(train::Args),
     /// Track a dataset or a scene and write a tracks CSV.
     Track(track::Args),
+    /// Draw a tracks CSV onto a scene's RGB frames: 3D boxes, ids and trails, one PNG per frame.
+    Overlay(overlay::Args),
     /// Generate 5 scenes, track them with the default model and the baselines, print the MOTA table.
     Demo(demo::Args),
 }
@@ -70,6 +73,7 @@ fn run_here(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Import(a) => import::run(&a),
         Cmd::Train(a) => train::run(&a),
         Cmd::Track(a) => track::run(&a),
+        Cmd::Overlay(a) => overlay::run(&a),
         Cmd::Demo(a) => demo::run(&a),
     }
 }

@@ -16,6 +16,7 @@
 //! ```
 
 mod class;
+pub mod draw;
 mod error;
 pub mod fixture;
 pub mod geometry;
@@ -28,6 +29,6 @@ pub use class::Class;
 pub use error::{error_report, Error, Result};
 pub use geometry::{Camera, Intrinsics, Pose};
 pub use scene::{
-    mat4_to_rows, rows_to_mat4, Detection, Frame, Mask, Mat4, ObjectInfo, ObjectState, Sequence,
-    Track, VoxelGrid, FORMAT_VERSION, VOXEL_RES,
+    mat4_to_rows, rows_to_mat4, voxel_extent, Detection, Frame, Mask, Mat4, ObjectInfo,
+    ObjectState, Sequence, Track, VoxelGrid, FORMAT_VERSION, VOXEL_RES,
 };

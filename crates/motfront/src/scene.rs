@@ -250,8 +250,36 @@ pub struct Track {
     pub class: Class,
     /// NOCS-to-world pose.
     pub pose: Pose,
+    /// Metric size of the object's box along its NOCS axes: the occupied
+    /// span of the detection's voxel grid ([`voxel_extent`]) times the
+    /// pose's scale. `None` without a grid.
+    pub extent: Option<[f64; 3]>,
     /// Confidence.
     pub score: f32,
+}
+
+/// The occupied span of a 32³ grid of probabilities along each NOCS axis,
+/// in NOCS units: the voxels at or above `threshold`, each 1/32 wide (the
+/// tight box of the shape; the NOCS frame centres the box, so the span is
+/// its size). `None` when no voxel reaches the threshold or the grid is
+/// not 32³.
+pub fn voxel_extent(probs: &[f32], threshold: f32) -> Option<[f64; 3]> {
+    if probs.len() != VOXEL_RES.pow(3) {
+        return None;
+    }
+    let (mut lo, mut hi) = ([VOXEL_RES; 3], [0usize; 3]);
+    for (n, _) in probs.iter().enumerate().filter(|(_, &p)| p >= threshold) {
+        let ijk = [
+            n / (VOXEL_RES * VOXEL_RES),
+            n / VOXEL_RES % VOXEL_RES,
+            n % VOXEL_RES,
+        ];
+        for a in 0..3 {
+            lo[a] = lo[a].min(ijk[a]);
+            hi[a] = hi[a].max(ijk[a]);
+        }
+    }
+    (lo[0] < VOXEL_RES).then(|| [0, 1, 2].map(|a| (hi[a] + 1 - lo[a]) as f64 / VOXEL_RES as f64))
 }
 
 /// Voxel grid resolution.
@@ -305,5 +333,26 @@ impl VoxelGrid {
     /// Number of occupied voxels.
     pub fn count(&self) -> usize {
         self.data.iter().filter(|&&v| v != 0).count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn voxel_extent_is_the_occupied_span_per_axis() {
+        let mut p = vec![0.0f32; VOXEL_RES.pow(3)];
+        assert_eq!(voxel_extent(&p, 0.5), None);
+        assert_eq!(voxel_extent(&p[1..], 0.0), None, "not 32³");
+        // Two voxels: x 3..=10, y 0..=0, z 31..=31; one below the threshold.
+        p[VoxelGrid::index(3, 0, 31)] = 0.9;
+        p[VoxelGrid::index(10, 0, 31)] = 0.5;
+        p[VoxelGrid::index(20, 20, 0)] = 0.49;
+        assert_eq!(
+            voxel_extent(&p, 0.5),
+            Some([8.0 / 32.0, 1.0 / 32.0, 1.0 / 32.0])
+        );
+        assert_eq!(voxel_extent(&p, 0.4), Some([18.0 / 32.0, 21.0 / 32.0, 1.0]));
     }
 }
