@@ -162,6 +162,148 @@ fn a_tum_capture_imports_and_tracks_like_the_generated_scene() -> anyhow::Result
     Ok(())
 }
 
+/// Hidden entries of `dir` (staging folders left behind would show here).
+fn hidden(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with('.'))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Writes frame `i` of a flat-coloured capture: RGB `w×h`, depth `dw×dh`
+/// in millimetres.
+fn write_frame(
+    rgb: &Path,
+    depth: &Path,
+    i: usize,
+    (w, h): (u32, u32),
+    (dw, dh): (u32, u32),
+) -> anyhow::Result<()> {
+    let n = (w * h) as usize;
+    let p = rgb.join(format!("{i}.png"));
+    write_atomic(&p, &encode_rgb8(&p, w, h, &vec![(10 * i) as u8; 3 * n])?)?;
+    let p = depth.join(format!("{i}.png"));
+    write_atomic(
+        &p,
+        &encode_gray16(&p, dw, dh, &vec![1500; (dw * dh) as usize])?,
+    )?;
+    Ok(())
+}
+
+#[test]
+fn folders_import_in_numeric_order_with_their_poses() -> anyhow::Result<()> {
+    // ScanNet's layout: unpadded names, colour larger than depth, a pose
+    // folder with a lost frame.
+    let dir = tempfile::tempdir()?;
+    let (rgb, depth, pose) = (
+        dir.path().join("color"),
+        dir.path().join("depth"),
+        dir.path().join("pose"),
+    );
+    std::fs::create_dir_all(&pose)?;
+    for i in 0..12 {
+        write_frame(&rgb, &depth, i, (64, 48), (32, 24))?;
+        let text = if i == 5 {
+            "-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n-inf -inf -inf -inf\n"
+                .to_string()
+        } else {
+            format!("1 0 0 {i}\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+        };
+        std::fs::write(pose.join(format!("{i}.txt")), text)?;
+    }
+    let out = dir.path().join("scans").join("scene0000_00");
+    let (r, d, p, o) = (
+        rgb.to_string_lossy(),
+        depth.to_string_lossy(),
+        pose.to_string_lossy(),
+        out.to_string_lossy(),
+    );
+    let args = |extra: &[&'static str]| {
+        let mut v: Vec<String> = [
+            "mot",
+            "import",
+            "--rgb",
+            &r,
+            "--depth",
+            &d,
+            "--poses",
+            &p,
+            "--intrinsics",
+            "60,60,31.5,23.5",
+            "--size",
+            "32x24",
+            "--out",
+            &o,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let run = |extra: &[&'static str]| -> anyhow::Result<std::process::ExitCode> {
+        let v = args(extra);
+        mot(&v.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    assert_eq!(run(&[])?, std::process::ExitCode::SUCCESS);
+    let sd = SceneDir::new(&out);
+    let seq = sd.read_sequence()?;
+    // 11 frames (frame 5's pose is lost), in numeric order: frame k's
+    // camera sits at x = its source index, and its colour is 10 × it.
+    assert_eq!(seq.num_frames, 11);
+    let src: Vec<usize> = (0..12).filter(|&i| i != 5).collect();
+    for (k, &i) in src.iter().enumerate() {
+        let c = seq.camera(k)?.cam_to_world;
+        assert!(
+            (c.translation.vector.x - i as f64).abs() < 1e-12,
+            "frame {k}"
+        );
+        let (rgb_k, depth_k) = sd.read_rgbd(&seq, k)?;
+        assert!(rgb_k.iter().all(|&v| usize::from(v) == 10 * i));
+        assert!(depth_k.iter().all(|&v| (v - 1.5).abs() < 1e-6));
+        let name = seq.description["frames"][k]["rgb"]
+            .as_str()
+            .unwrap_or_default();
+        assert!(
+            name.ends_with(&format!("color/{i}.png")) && Path::new(name).is_absolute(),
+            "{name}"
+        );
+    }
+    // --overwrite replaces it (every 2nd frame now), leaving no staging folder.
+    assert_eq!(
+        run(&["--overwrite", "--stride", "2"])?,
+        std::process::ExitCode::SUCCESS
+    );
+    assert_eq!(sd.read_sequence()?.num_frames, 6);
+    assert!(
+        hidden(out.parent().unwrap()).is_empty(),
+        "{:?}",
+        hidden(out.parent().unwrap())
+    );
+    // A file of the user's in the folder stops --overwrite, and is kept.
+    std::fs::write(out.join("notes.txt"), "mine")?;
+    let e = run(&["--overwrite"]).unwrap_err().to_string();
+    assert!(e.contains("notes.txt"), "{e}");
+    assert!(out.join("notes.txt").exists() && sd.read_sequence()?.num_frames == 6);
+    std::fs::remove_file(out.join("notes.txt"))?;
+    // An extra, differently named file in each folder would shift every
+    // later pair: refused.
+    write_frame(&rgb, &depth, 99, (64, 48), (32, 24))?;
+    std::fs::rename(depth.join("99.png"), depth.join("100.png"))?;
+    std::fs::copy(pose.join("0.txt"), pose.join("99.txt"))?;
+    let e = run(&["--overwrite"]).unwrap_err().to_string();
+    assert!(
+        e.contains("99.png") && e.contains("100.png") && e.contains("names differ"),
+        "{e}"
+    );
+    assert!(hidden(out.parent().unwrap()).is_empty());
+    Ok(())
+}
+
 #[test]
 fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
@@ -190,10 +332,7 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     };
     // Two frames of 32×24, depth in millimetres.
     for i in 0..2 {
-        let p = rgb.join(format!("{i:03}.png"));
-        write_atomic(&p, &encode_rgb8(&p, 32, 24, &vec![100; 32 * 24 * 3])?)?;
-        let p = depth.join(format!("{i:03}.png"));
-        write_atomic(&p, &encode_gray16(&p, 32, 24, &vec![1500; 32 * 24])?)?;
+        write_frame(&rgb, &depth, i, (32, 24), (32, 24))?;
     }
     assert_eq!(run(&["--size", "32x24"])?, std::process::ExitCode::SUCCESS);
     let sd = SceneDir::new(&out);
@@ -214,21 +353,78 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     std::fs::write(&poses, "1 0 0 0 0 1 0 0 0 0 1 0\n")?;
     let ps = poses.to_string_lossy().to_string();
     let e = err(&["--overwrite", "--poses", &ps]);
-    assert!(e.contains("1 poses for 2 images"), "{e}");
+    assert!(e.contains("1 pose for 2 images"), "{e}");
+    // The colour camera's principal point must lie in its image.
+    let (r, d, o) = (
+        rgb.to_string_lossy(),
+        depth.to_string_lossy(),
+        out.to_string_lossy(),
+    );
+    let e = mot(&[
+        "mot",
+        "import",
+        "--rgb",
+        &r,
+        "--depth",
+        &d,
+        "--intrinsics",
+        "60,60,500,11.5",
+        "--out",
+        &o,
+        "--overwrite",
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("principal point") && e.contains("32x24"), "{e}");
     // A depth map of another aspect ratio names the file.
-    let p = depth.join("001.png");
+    let p = depth.join("1.png");
     write_atomic(&p, &encode_gray16(&p, 24, 24, &vec![1500; 24 * 24])?)?;
     let e = err(&["--overwrite"]);
-    assert!(e.contains("001.png") && e.contains("aspect ratio"), "{e}");
+    assert!(e.contains("1.png") && e.contains("aspect ratio"), "{e}");
     // A missing depth map breaks the pairing.
     std::fs::remove_file(&p)?;
     let e = err(&["--overwrite"]);
-    assert!(e.contains("2 images") && e.contains("1 depth maps"), "{e}");
+    assert!(e.contains("2 images") && e.contains("1 depth map "), "{e}");
     let e = run(&["--overwrite", "--size", "32"])
         .unwrap_err()
         .to_string();
     assert!(e.contains("WxH"), "{e}");
-    // The scene written first is still there and complete.
+    // The scene written first is still there and complete, and no failed
+    // attempt left a staging folder.
     assert!(motfront::io::scene_is_complete(&out));
+    assert!(hidden(dir.path()).is_empty(), "{:?}", hidden(dir.path()));
+    // --out a file, a name the tracks CSV cannot hold, and a folder with
+    // other files are refused before any work.
+    let file = dir.path().join("afile");
+    std::fs::write(&file, "")?;
+    let (r, d) = (rgb.to_string_lossy(), depth.to_string_lossy());
+    for (o, want) in [
+        (file.to_string_lossy().to_string(), "is a file"),
+        (
+            dir.path().join("my,scene").to_string_lossy().to_string(),
+            "cannot name a scene",
+        ),
+        (
+            rgb.to_string_lossy().to_string(),
+            "holds files but no scene",
+        ),
+    ] {
+        let e = mot(&[
+            "mot",
+            "import",
+            "--rgb",
+            &r,
+            "--depth",
+            &d,
+            "--intrinsics",
+            "60,60,15.5,11.5",
+            "--out",
+            &o,
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(want), "{o}: {e}");
+    }
+    assert!(hidden(dir.path()).is_empty());
     Ok(())
 }

@@ -3,65 +3,72 @@
 //! `mot track --detections model` tracks. The conversion is
 //! `motfront::import`'s.
 
-use std::path::{Path, PathBuf};
+use std::collections::BTreeSet;
+use std::path::{Component, Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
-use motfront::import::{self, CameraAxes, ImportSettings, TrajectoryPose, UpAxis};
+use indicatif::{ProgressBar, ProgressStyle};
+use motfront::import::{self, CameraAxes, ImportSettings, ImportedFrame, TrajectoryPose, UpAxis};
 use motfront::io::SceneDir;
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Vector3};
 use rayon::prelude::*;
 
-/// TUM's `associate.py` pairs colour and depth frames at most this far
+/// TUM's `associate.py` pairs colour and depth frames less than this far
 /// apart, in seconds.
 const TUM_MAX_DT: f64 = 0.02;
 /// The largest gap between two trajectory poses a frame's pose is
 /// interpolated across, in seconds (TUM's motion capture runs at 100 Hz).
 const MAX_POSE_GAP: f64 = 0.1;
+/// What an imported scene folder holds; `--overwrite` replaces only such.
+const SCENE_ENTRIES: [&str; 3] = ["scene.json", "rgb", "depth"];
 
 /// Arguments of `mot import`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// A TUM RGB-D sequence folder: `rgb.txt` and `depth.txt` (paired by
-    /// timestamp as TUM's associate.py pairs them, at most 0.02 s apart),
-    /// and `groundtruth.txt`, when present, for the camera poses
-    /// (interpolated to each colour frame's time; frames outside it are
-    /// left out)
+    /// A TUM RGB-D sequence folder: `rgb.txt` and `depth.txt` (in time
+    /// order, paired by timestamp as TUM's associate.py pairs them, less
+    /// than 0.02 s apart), and `groundtruth.txt`, when present, for the
+    /// camera poses (interpolated to each colour frame's time; frames
+    /// outside it are left out)
     #[arg(long, conflicts_with_all = ["rgb", "depth"], required_unless_present = "rgb")]
     pub tum: Option<PathBuf>,
-    /// A folder of RGB images (PNG or JPEG), in name order
+    /// A folder of RGB images (PNG or JPEG), in the numeric order of their
+    /// names (`2.jpg` before `10.jpg`)
     #[arg(long, requires = "depth")]
     pub rgb: Option<PathBuf>,
     /// A folder of depth maps registered to the RGB images, one per image,
-    /// in name order: 16-bit PNG (see --depth-scale; 0 = no measurement) or
-    /// EXR in metres. Their size may differ from the RGB images', their
-    /// aspect ratio not
+    /// in the same order: 16-bit PNG (see --depth-scale; 0 and 65535 are no
+    /// measurement) or EXR in metres. Their size may differ from the RGB
+    /// images', their aspect ratio not
     #[arg(long, requires = "rgb")]
     pub depth: Option<PathBuf>,
     /// Pinhole intrinsics of the RGB images in their own pixels,
     /// `fx,fy,cx,cy`, with pixel centres at integer coordinates (OpenCV's
-    /// camera matrix)
+    /// camera matrix). Lens distortion is not corrected
     #[arg(long, value_parser = parse_intrinsics)]
     pub intrinsics: Intrinsics4,
     /// Camera-to-world poses: a trajectory file, one pose per line (TUM
     /// `timestamp tx ty tz qx qy qz qw`, or a row-major 3×4 or 4×4 matrix),
     /// or a folder of per-frame matrix files (ScanNet's `pose/`). With
     /// --rgb/--depth, one pose per image, in order; with --tum it replaces
-    /// groundtruth.txt and needs timestamps. Without poses the camera is
-    /// taken as static
+    /// groundtruth.txt and needs timestamps. Frames whose pose is lost
+    /// (all `-inf`, as ScanNet marks them) are left out. Without poses the
+    /// camera is taken as static
     #[arg(long)]
     pub poses: Option<PathBuf>,
     /// The camera axes the poses are written in: opencv (x right, y down,
     /// looking down +z: TUM, ScanNet, ROS optical frames) or opengl (y up,
-    /// looking down −z: ARKit)
-    #[arg(long, default_value = "opencv")]
-    pub pose_axes: CameraAxesArg,
+    /// looking down −z: ARKit) [default: opencv]
+    #[arg(long)]
+    pub pose_axes: Option<CameraAxesArg>,
     /// The axis of the poses' world that points up: +x, -x, +y, -y, +z or
     /// -z. The scene's world is Z-up, which `mot track`'s default upright
     /// pose fit needs; with an unknown up axis track with
-    /// `--pose-rotation free`
-    #[arg(long, default_value = "+z", allow_hyphen_values = true)]
-    pub up: UpAxisArg,
+    /// `--pose-rotation free` [default: +z]
+    #[arg(long, allow_hyphen_values = true)]
+    pub up: Option<UpAxisArg>,
     /// Units per metre of 16-bit PNG depth maps [default: 1000
     /// (millimetres: RealSense, Azure Kinect, ScanNet); 5000 with --tum]
     #[arg(long, value_parser = crate::positive_finite)]
@@ -80,10 +87,12 @@ pub struct Args {
     /// instead of stopping at the first
     #[arg(long)]
     pub invalid_depth_as_missing: bool,
-    /// Replace a scene already in --out
+    /// Replace a scene that `mot import` wrote in --out before (a folder of
+    /// scene.json, rgb/ and depth/ only)
     #[arg(long)]
     pub overwrite: bool,
-    /// The scene folder to write; its name becomes the scene's name
+    /// The scene folder to write: new, empty, or (with --overwrite) an
+    /// earlier import. Its name becomes the scene's name
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -140,8 +149,8 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("`{s}` is not WxH"))?;
     let p = |t: &str| match t.trim().parse::<u32>() {
-        Ok(v) if (16..=8192).contains(&v) => Ok(v),
-        _ => Err(format!("`{t}` is not a size from 16 to 8192")),
+        Ok(v) if (16..=4096).contains(&v) => Ok(v),
+        _ => Err(format!("`{t}` is not a size from 16 to 4096")),
     };
     Ok((p(w)?, p(h)?))
 }
@@ -154,9 +163,16 @@ struct Source {
     pose: Option<Isometry3<f64>>,
 }
 
+/// The frames found, and a line saying how they were found.
+struct Found {
+    sources: Vec<Source>,
+    note: String,
+    posed: bool,
+}
+
 /// The frames of a TUM RGB-D folder, and how many colour frames were left
 /// out (no depth within 0.02 s, no pose).
-fn tum_sources(dir: &Path, poses: Option<&Path>) -> anyhow::Result<(Vec<Source>, String)> {
+fn tum_sources(dir: &Path, poses: Option<&Path>) -> anyhow::Result<Found> {
     let list = |name: &str| -> anyhow::Result<Vec<(f64, PathBuf)>> {
         let p = dir.join(name);
         let text = std::fs::read_to_string(&p)
@@ -189,21 +205,17 @@ fn tum_sources(dir: &Path, poses: Option<&Path>) -> anyhow::Result<(Vec<Source>,
         }
         None => None,
     };
-    let mut out = Vec::new();
-    let mut no_pose = 0;
+    let mut sources = Vec::new();
     for (i, j) in &pairs {
         let t = rgb[*i].0;
         let pose = match &traj {
             Some(traj) => match import::interpolate_pose(traj, t, MAX_POSE_GAP) {
                 Some(p) => Some(p),
-                None => {
-                    no_pose += 1;
-                    continue;
-                }
+                None => continue,
             },
             None => None,
         };
-        out.push(Source {
+        sources.push(Source {
             rgb: rgb[*i].1.clone(),
             depth: depth[*j].1.clone(),
             timestamp: Some(t),
@@ -211,142 +223,352 @@ fn tum_sources(dir: &Path, poses: Option<&Path>) -> anyhow::Result<(Vec<Source>,
         });
     }
     let mut note = format!(
-        "{} colour frames, {} paired with a depth map",
-        rgb.len(),
-        pairs.len()
+        "{} with a depth map of {}",
+        crate::count(pairs.len(), "colour frame"),
+        rgb.len()
     );
     if let Some(p) = &traj_path {
-        note += &format!(", {} of them within {}'s poses", out.len(), p.display());
-        if out.is_empty() && !pairs.is_empty() {
+        note += &format!(", {} within {}'s poses", sources.len(), p.display());
+        if sources.is_empty() && !pairs.is_empty() {
             anyhow::bail!(
-                "{}: no paired frame lies within the trajectory's time span ({no_pose} left out)",
-                p.display()
+                "{}: no paired frame lies within the trajectory's time span (frames {:.3}–{:.3} s, poses {:.3}–{:.3} s)",
+                p.display(),
+                rgb.first().map_or(0.0, |x| x.0),
+                rgb.last().map_or(0.0, |x| x.0),
+                traj.as_ref().and_then(|t| t.first()?.timestamp).unwrap_or(0.0),
+                traj.as_ref().and_then(|t| t.last()?.timestamp).unwrap_or(0.0),
             );
         }
     }
-    Ok((out, note))
+    if pairs.is_empty() && !rgb.is_empty() && !depth.is_empty() {
+        anyhow::bail!(
+            "--tum {}: no colour frame has a depth map less than {TUM_MAX_DT} s away \
+             (colour {:.3}–{:.3} s, depth {:.3}–{:.3} s)",
+            dir.display(),
+            ta[0],
+            ta[ta.len() - 1],
+            tb[0],
+            tb[tb.len() - 1]
+        );
+    }
+    Ok(Found {
+        sources,
+        note,
+        posed: traj.is_some(),
+    })
+}
+
+/// The file stem of a path, for pairing by name.
+fn stem(p: &Path) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// Folders pair by position in name order. When their names share stems
+/// (ScanNet: `color/7.jpg`, `depth/7.png`, `pose/7.txt`) every pair must
+/// share it: a missing or extra file would shift every later pair.
+fn check_pairing(what: &str, a: &[PathBuf], b: &[PathBuf]) -> anyhow::Result<()> {
+    let sa: Vec<String> = a.iter().map(|p| stem(p)).collect();
+    let sb: Vec<String> = b.iter().map(|p| stem(p)).collect();
+    let shared = sa
+        .iter()
+        .collect::<BTreeSet<_>>()
+        .intersection(&sb.iter().collect::<BTreeSet<_>>())
+        .count();
+    if shared > 0 {
+        if let Some(i) = (0..sa.len().min(sb.len())).find(|&i| sa[i] != sb[i]) {
+            anyhow::bail!(
+                "{what}: {} and {} pair by position but their names differ; the folders \
+                 name their files alike ({shared} names in common), so they hold different frames",
+                a[i].display(),
+                b[i].display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The frames of an RGB folder and a depth folder, paired in name order.
-fn folder_sources(
-    rgb: &Path,
-    depth: &Path,
-    poses: Option<&Path>,
-) -> anyhow::Result<(Vec<Source>, String)> {
+fn folder_sources(rgb: &Path, depth: &Path, poses: Option<&Path>) -> anyhow::Result<Found> {
     let r = import::list_files(rgb, &["png", "jpg", "jpeg"]).context("--rgb")?;
     let d = import::list_files(depth, &["png", "exr"]).context("--depth")?;
     if r.len() != d.len() {
         anyhow::bail!(
-            "--rgb {} holds {} images (PNG, JPEG) but --depth {} holds {} depth maps (PNG, EXR); \
+            "--rgb {} holds {} (PNG, JPEG) but --depth {} holds {} (PNG, EXR); \
              they are paired in name order, one to one",
             rgb.display(),
-            r.len(),
+            crate::count(r.len(), "image"),
             depth.display(),
-            d.len()
+            crate::count(d.len(), "depth map")
         );
     }
-    let traj: Option<Vec<TrajectoryPose>> = poses.map(import::read_trajectory).transpose()?;
-    if let (Some(t), Some(p)) = (&traj, poses) {
-        if t.len() != r.len() {
-            anyhow::bail!(
-                "{}: {} poses for {} images; with --rgb/--depth there is one pose per image, in order",
-                p.display(),
-                t.len(),
-                r.len()
-            );
+    check_pairing("--rgb/--depth", &r, &d)?;
+    let traj: Option<Vec<TrajectoryPose>> = match poses {
+        Some(p) => {
+            let t = import::read_trajectory(p)?;
+            if t.len() != r.len() {
+                anyhow::bail!(
+                    "{}: {} for {}; with --rgb/--depth there is one pose per image, in order",
+                    p.display(),
+                    crate::count(t.len(), "pose"),
+                    crate::count(r.len(), "image")
+                );
+            }
+            if p.is_dir() {
+                check_pairing("--rgb/--poses", &r, &import::list_files(p, &["txt"])?)?;
+            }
+            Some(t)
         }
-    }
-    let out = r
-        .into_iter()
-        .zip(d)
-        .enumerate()
-        .map(|(i, (rgb, depth))| Source {
+        None => None,
+    };
+    let mut sources = Vec::new();
+    for (i, (rgb, depth)) in r.into_iter().zip(d).enumerate() {
+        let pose = match &traj {
+            Some(t) => match t[i].camera_to_world {
+                Some(p) => Some(p),
+                None => continue,
+            },
+            None => None,
+        };
+        sources.push(Source {
             rgb,
             depth,
             timestamp: traj.as_ref().and_then(|t| t[i].timestamp),
-            pose: traj.as_ref().map(|t| t[i].camera_to_world),
-        })
-        .collect::<Vec<_>>();
-    let note = format!("{} image pairs", out.len());
-    Ok((out, note))
+            pose,
+        });
+    }
+    let total = traj.as_ref().map_or(sources.len(), Vec::len);
+    let mut note = crate::count(total, "image pair");
+    if sources.len() < total {
+        note += &format!(", {} with a lost pose left out", total - sources.len());
+    }
+    Ok(Found {
+        sources,
+        note,
+        posed: traj.is_some(),
+    })
+}
+
+/// `path` absolute, with `.` and `..` resolved lexically.
+fn normalized(path: &Path) -> anyhow::Result<PathBuf> {
+    let abs = std::path::absolute(path).with_context(|| format!("{}", path.display()))?;
+    let mut out = PathBuf::new();
+    for c in abs.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            other => out.push(other),
+        }
+    }
+    Ok(out)
+}
+
+/// Checks that `out` can take the scene: absent, an empty folder, or with
+/// `overwrite` an earlier import. Returns whether it holds a scene.
+fn check_out(out: &Path, overwrite: bool) -> anyhow::Result<bool> {
+    let Ok(meta) = std::fs::symlink_metadata(out) else {
+        return Ok(false);
+    };
+    if meta.file_type().is_symlink() {
+        anyhow::bail!(
+            "--out {} is a symbolic link; give the folder it points to",
+            out.display()
+        );
+    }
+    if !meta.is_dir() {
+        anyhow::bail!("--out {} is a file, not a folder", out.display());
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        if let Some(parent) = out.parent().and_then(|p| std::fs::metadata(p).ok()) {
+            if parent.dev() != meta.dev() {
+                anyhow::bail!(
+                    "--out {} is a mount point, which the finished scene cannot be moved onto; \
+                     import into a new folder inside it",
+                    out.display()
+                );
+            }
+        }
+    }
+    let entries: Vec<String> = std::fs::read_dir(out)
+        .with_context(|| format!("reading {}", out.display()))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    if entries.is_empty() {
+        return Ok(false);
+    }
+    if !entries.iter().any(|e| e == "scene.json") {
+        // Not ours to replace: it may hold the capture itself.
+        anyhow::bail!(
+            "--out {} holds files but no scene; import into a new or empty folder",
+            out.display()
+        );
+    }
+    if !overwrite {
+        anyhow::bail!(
+            "--out {} already holds a scene (scene.json); give --overwrite to replace it",
+            out.display()
+        );
+    }
+    let foreign: Vec<&String> = entries
+        .iter()
+        .filter(|e| !SCENE_ENTRIES.contains(&e.as_str()))
+        .collect();
+    if !foreign.is_empty() {
+        anyhow::bail!(
+            "--out {} holds more than an imported scene ({}); --overwrite replaces only \
+             scene.json, rgb/ and depth/, so move those away first",
+            out.display(),
+            foreign
+                .iter()
+                .take(5)
+                .map(|s| s.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(true)
 }
 
 /// Runs `mot import`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
-    let target = SceneDir::new(&a.out);
-    if target.scene_json().exists() {
-        if !a.overwrite {
-            anyhow::bail!(
-                "{} already holds a scene (scene.json); give --overwrite to replace it",
-                a.out.display()
-            );
-        }
-    } else if std::fs::read_dir(&a.out).is_ok_and(|mut d| d.next().is_some()) {
-        // Not ours to replace: it may hold the capture itself.
+    let out_path = normalized(&a.out)?;
+    let name = out_path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .with_context(|| format!("--out {}: the folder needs a UTF-8 name", a.out.display()))?
+        .to_string();
+    // The name is the sequence's in the tracks CSV, and a hidden folder is
+    // not a scene to the dataset tools.
+    if name.starts_with('.') || name.contains([',', '"', '\n', '\r']) || name.trim() != name {
         anyhow::bail!(
-            "{} holds files but no scene; import into a new or empty folder",
+            "--out {}: `{name}` cannot name a scene (the tracks CSV's sequence column): \
+             no leading dot, comma, quote, line break or surrounding space",
             a.out.display()
         );
     }
-    let name = a
-        .out
-        .file_name()
-        .and_then(|n| n.to_str())
-        .filter(|n| !n.is_empty() && *n != "..")
-        .with_context(|| format!("--out {}: the folder needs a UTF-8 name", a.out.display()))?
-        .to_string();
-    let (sources, found) = match (&a.tum, &a.rgb, &a.depth) {
+    let parent = out_path
+        .parent()
+        .context("--out: the folder needs a parent")?
+        .to_path_buf();
+    let replacing = check_out(&out_path, a.overwrite)?;
+    if replacing {
+        // --overwrite must not delete the capture it reads.
+        let inputs = [&a.tum, &a.rgb, &a.depth, &a.poses];
+        for p in inputs.into_iter().flatten() {
+            if normalized(p)?.starts_with(&out_path) {
+                anyhow::bail!(
+                    "{} lies inside --out {}, which --overwrite would replace",
+                    p.display(),
+                    a.out.display()
+                );
+            }
+        }
+    }
+    let found = match (&a.tum, &a.rgb, &a.depth) {
         (Some(dir), _, _) => tum_sources(dir, a.poses.as_deref())?,
         (None, Some(rgb), Some(depth)) => folder_sources(rgb, depth, a.poses.as_deref())?,
         _ => anyhow::bail!("give --tum DIR, or --rgb DIR and --depth DIR"),
     };
-    let sources: Vec<Source> = sources
+    let sources: Vec<Source> = found
+        .sources
         .into_iter()
         .step_by(a.stride)
         .take(a.max_frames.unwrap_or(usize::MAX))
         .collect();
     if sources.is_empty() {
-        anyhow::bail!("no frame to import ({found})");
+        anyhow::bail!("no frame to import ({})", found.note);
     }
+    if !found.posed && (a.up.is_some() || a.pose_axes.is_some()) {
+        eprintln!("note: --up and --pose-axes apply to camera poses, and there are none");
+    }
+    if a.depth_scale.is_some() && sources.iter().all(|s| is_exr(&s.depth)) {
+        eprintln!("note: --depth-scale applies to 16-bit PNG depth; EXR depth is read as metres");
+    }
+    std::fs::create_dir_all(&parent).with_context(|| format!("creating {}", parent.display()))?;
     // The scene is written into a staging folder beside --out and moved
-    // into place at the end, so a failed import leaves --out as it was.
-    let parent = a
-        .out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    let staging = parent.join(format!(".{name}.import-tmp{}", std::process::id()));
-    let out = SceneDir::new(&staging);
-    let res = import_into(a, &name, &sources, &found, &out);
-    if res.is_err() {
-        let _ = std::fs::remove_dir_all(&staging);
-        return res;
-    }
-    let old = parent.join(format!(".{name}.replaced{}", std::process::id()));
-    if target.scene_json().exists() {
-        std::fs::rename(&a.out, &old)
-            .with_context(|| format!("moving {} aside", a.out.display()))?;
-    } else if a.out.is_dir() {
-        std::fs::remove_dir(&a.out)
-            .with_context(|| format!("removing the empty {}", a.out.display()))?;
-    }
-    std::fs::rename(&staging, &a.out)
-        .with_context(|| format!("moving the scene to {}", a.out.display()))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old)
-            .with_context(|| format!("removing the replaced scene {}", old.display()))?;
-    }
-    res
+    // into place at the end, so a failed or interrupted import leaves
+    // --out as it was.
+    let staging = tempfile::Builder::new()
+        .prefix(&format!(".{name}.import-"))
+        .tempdir_in(&parent)
+        .with_context(|| format!("creating a staging folder in {}", parent.display()))?;
+    let stop = crate::train_detector::stop_on_ctrl_c();
+    let written = import_into(
+        a,
+        &name,
+        &sources,
+        &found.note,
+        found.posed,
+        staging.path(),
+        &stop,
+    )?;
+    let Some(report) = written else {
+        eprintln!(
+            "mot import: interrupted; nothing was written to {}",
+            a.out.display()
+        );
+        return Ok(ExitCode::from(130));
+    };
+    put_in_place(staging, &out_path, replacing)?;
+    print!("{report}");
+    Ok(ExitCode::SUCCESS)
 }
 
+fn is_exr(p: &Path) -> bool {
+    p.extension().is_some_and(|x| x.eq_ignore_ascii_case("exr"))
+}
+
+/// Moves the finished staging folder to `out`; an earlier scene there is
+/// moved aside first, put back if the move fails, and removed after.
+fn put_in_place(staging: tempfile::TempDir, out: &Path, replacing: bool) -> anyhow::Result<()> {
+    let aside = staging.path().with_extension("replaced");
+    if replacing {
+        std::fs::rename(out, &aside)
+            .with_context(|| format!("moving the earlier scene {} aside", out.display()))?;
+    } else if out.is_dir() {
+        std::fs::remove_dir(out)
+            .with_context(|| format!("removing the empty {}", out.display()))?;
+    }
+    if let Err(e) = std::fs::rename(staging.path(), out) {
+        if replacing {
+            std::fs::rename(&aside, out).with_context(|| {
+                format!(
+                    "moving the new scene to {} failed ({e}), and so did putting the earlier \
+                     one back: it is in {}",
+                    out.display(),
+                    aside.display()
+                )
+            })?;
+        }
+        return Err(e).with_context(|| format!("moving the scene to {}", out.display()));
+    }
+    // The staging folder is now `out`: it must not be removed with the guard.
+    let _ = staging.keep();
+    if replacing {
+        std::fs::remove_dir_all(&aside)
+            .with_context(|| format!("removing the replaced scene {}", aside.display()))?;
+    }
+    Ok(())
+}
+
+/// Imports every frame into `dir` and writes its scene.json; returns the
+/// summary to print, or `None` when Ctrl-C stopped it.
 fn import_into(
     a: &Args,
     name: &str,
     sources: &[Source],
     found: &str,
-    out: &SceneDir,
-) -> anyhow::Result<ExitCode> {
+    posed: bool,
+    dir: &Path,
+    stop: &AtomicBool,
+) -> anyhow::Result<Option<String>> {
+    let out = SceneDir::new(dir);
     let settings = ImportSettings {
         intrinsics: a.intrinsics.0,
         depth_scale: a
@@ -357,44 +579,89 @@ fn import_into(
         invalid_depth_as_missing: a.invalid_depth_as_missing,
     };
     let t0 = std::time::Instant::now();
+    // Frame 0 first: its sizes and camera are checked before the rest.
+    let first = import::import_frame(&sources[0].rgb, &sources[0].depth, &settings, &out, 0)?;
+    check_camera(&first, &a.intrinsics.0, &sources[0].rgb)?;
+    let bar = ProgressBar::new(sources.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} frames  ETA {eta}")
+            .context("progress template")?,
+    );
+    bar.inc(1);
     // Each frame writes its own two files, so the order of the work does
-    // not change the output; errors are reported for the first bad frame.
-    let results: Vec<motfront::Result<import::ImportedFrame>> = sources
+    // not change the output. After a failure the frames not yet started
+    // are skipped, and the error reported is the lowest frame's.
+    let failed = AtomicBool::new(false);
+    let rest: Vec<anyhow::Result<Option<ImportedFrame>>> = sources
         .par_iter()
         .enumerate()
-        .map(|(i, s)| import::import_frame(&s.rgb, &s.depth, &settings, out, i))
+        .skip(1)
+        .map(|(i, s)| {
+            if failed.load(Ordering::Relaxed) || stop.load(Ordering::Relaxed) {
+                return Ok(None);
+            }
+            let r = import::import_frame(&s.rgb, &s.depth, &settings, &out, i)
+                .map_err(anyhow::Error::from)
+                .and_then(|f| {
+                    if (f.rgb_size, f.depth_size) != (first.rgb_size, first.depth_size) {
+                        anyhow::bail!(
+                            "{}: {}x{} (depth {}x{}), but the first frame is {}x{} (depth {}x{}); a sequence has one camera",
+                            s.rgb.display(),
+                            f.rgb_size.0,
+                            f.rgb_size.1,
+                            f.depth_size.0,
+                            f.depth_size.1,
+                            first.rgb_size.0,
+                            first.rgb_size.1,
+                            first.depth_size.0,
+                            first.depth_size.1
+                        );
+                    }
+                    Ok(Some(f))
+                });
+            if r.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            bar.inc(1);
+            r
+        })
         .collect();
-    let mut frames = Vec::with_capacity(results.len());
-    for r in results {
-        frames.push(r?);
-    }
-    let first = &frames[0];
-    for (f, s) in frames.iter().zip(sources).skip(1) {
-        if (f.rgb_size, f.depth_size) != (first.rgb_size, first.depth_size) {
-            anyhow::bail!(
-                "{}: {}x{} (depth {}x{}), but the first frame is {}x{} (depth {}x{}); a sequence has one camera",
-                s.rgb.display(),
-                f.rgb_size.0,
-                f.rgb_size.1,
-                f.depth_size.0,
-                f.depth_size.1,
-                first.rgb_size.0,
-                first.rgb_size.1,
-                first.depth_size.0,
-                first.depth_size.1
-            );
+    bar.finish_and_clear();
+    let mut frames = vec![first];
+    for r in rest {
+        match r? {
+            Some(f) => frames.push(f),
+            None if stop.load(Ordering::Relaxed) => return Ok(None),
+            None => {}
         }
     }
-    let posed = sources.iter().all(|s| s.pose.is_some());
+    if frames.len() != sources.len() {
+        anyhow::bail!("import stopped after a failed frame");
+    }
+    let first = &frames[0];
+    let (axes, up) = (
+        a.pose_axes.map_or(CameraAxes::OpenCv, |x| x.0),
+        a.up.map_or(UpAxis::PosZ, |x| x.0),
+    );
     let cameras: Vec<Isometry3<f64>> = sources
         .iter()
         .map(|s| match &s.pose {
-            Some(p) => import::to_scene_camera(p, a.pose_axes.0, a.up.0),
+            Some(p) => import::to_scene_camera(p, axes, up),
             None => import::static_camera(),
         })
         .collect();
     let invalid: usize = frames.iter().map(|f| f.invalid_depths).sum();
     let missing = frames.iter().map(|f| f.missing_depth).sum::<f64>() / frames.len() as f64;
+    let abs = |p: &Path| {
+        std::path::absolute(p)
+            .unwrap_or_else(|_| p.to_path_buf())
+            .display()
+            .to_string()
+    };
+    let world_q = {
+        let q = up.to_z_up();
+        [q.w, q.i, q.j, q.k]
+    };
     let description = serde_json::json!({
         "import": {
             "source": if a.tum.is_some() { "tum" } else { "folders" },
@@ -403,16 +670,21 @@ fn import_into(
             "depth_size": [first.depth_size.0, first.depth_size.1],
             "rgb_crop": [first.crop.x0, first.crop.y0, first.crop.width, first.crop.height],
             "depth_scale": settings.depth_scale,
-            "poses": a.poses.as_ref().map(|p| p.display().to_string())
-                .or_else(|| (a.tum.is_some() && posed).then(|| "groundtruth.txt".to_string())),
-            "pose_axes": format!("{:?}", a.pose_axes.0),
-            "up": format!("{:?}", a.up.0),
+            "poses": a.poses.as_deref().map(abs).or_else(|| {
+                (a.tum.is_some() && posed)
+                    .then(|| a.tum.as_deref().map(|d| abs(&d.join("groundtruth.txt"))))
+                    .flatten()
+            }),
+            "pose_axes": format!("{axes:?}"),
+            "up": format!("{up:?}"),
+            "world_rotation_wxyz": world_q,
             "stride": a.stride,
+            "max_frames": a.max_frames,
             "invalid_depths_as_missing": invalid,
         },
         "frames": sources.iter().map(|s| serde_json::json!({
-            "rgb": s.rgb.display().to_string(),
-            "depth": s.depth.display().to_string(),
+            "rgb": abs(&s.rgb),
+            "depth": abs(&s.depth),
             "timestamp": s.timestamp,
         })).collect::<Vec<_>>(),
     });
@@ -420,8 +692,58 @@ fn import_into(
     motfront::validate::check_sequence(&out.scene_json(), &seq)?;
     // Last: scene.json marks the scene complete.
     out.write_sequence(&seq)?;
+    Ok(Some(summary(
+        a, &frames, found, posed, &cameras, &out, t0, missing, invalid,
+    )))
+}
+
+/// The principal point must lie in the RGB image: intrinsics of another
+/// camera (the depth sensor's, say) would put every point in the wrong place.
+fn check_camera(f: &ImportedFrame, k: &[f64; 4], rgb: &Path) -> anyhow::Result<()> {
+    let (w, h) = (f64::from(f.rgb_size.0), f64::from(f.rgb_size.1));
+    if !(-0.5..=w - 0.5).contains(&k[2]) || !(-0.5..=h - 0.5).contains(&k[3]) {
+        anyhow::bail!(
+            "--intrinsics: the principal point ({}, {}) lies outside the {}x{} colour image {}; \
+             give the colour camera's intrinsics, in its own pixels",
+            k[2],
+            k[3],
+            f.rgb_size.0,
+            f.rgb_size.1,
+            rgb.display()
+        );
+    }
+    if (k[2] - (w - 1.0) / 2.0).abs() > 0.2 * w || (k[3] - (h - 1.0) / 2.0).abs() > 0.2 * h {
+        eprintln!(
+            "warning: the principal point ({}, {}) is far from the centre of the {}x{} colour \
+             image; are these the colour camera's intrinsics, in its own pixels?",
+            k[2], k[3], f.rgb_size.0, f.rgb_size.1
+        );
+    }
+    Ok(())
+}
+
+/// The lines printed after an import, with warnings for figures that
+/// suggest a wrong flag: cameras that look down or sideways on average
+/// (a wrong --up or --pose-axes), and depths no room has (a wrong
+/// --depth-scale).
+#[allow(clippy::too_many_arguments)]
+fn summary(
+    a: &Args,
+    frames: &[ImportedFrame],
+    found: &str,
+    posed: bool,
+    cameras: &[Isometry3<f64>],
+    out: &SceneDir,
+    t0: std::time::Instant,
+    missing: f64,
+    invalid: usize,
+) -> String {
+    use std::fmt::Write as _;
+    let first = &frames[0];
     let k = &first.intrinsics;
-    println!(
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
         "imported {} ({found}) from {}x{} to {}x{} in {:.1} s -> {}",
         crate::count(frames.len(), "frame"),
         first.rgb_size.0,
@@ -431,12 +753,20 @@ fn import_into(
         t0.elapsed().as_secs_f64(),
         a.out.display()
     );
-    println!(
-        "camera: fx {:.3} fy {:.3} cx {:.3} cy {:.3}; depth missing on {:.1}% of pixels{}",
+    let depth = median_depth(out, frames.len());
+    let up: f64 = cameras
+        .iter()
+        .map(|c| (c.rotation * Vector3::y()).z)
+        .sum::<f64>()
+        / cameras.len() as f64;
+    let _ = writeln!(
+        s,
+        "camera: fx {:.3} fy {:.3} cx {:.3} cy {:.3}; median depth {}; depth missing on {:.1}% of pixels{}",
         k.fx,
         k.fy,
         k.cx,
         k.cy,
+        depth.map_or_else(|| "none".to_string(), |d| format!("{d:.2} m")),
         100.0 * missing,
         if invalid > 0 {
             format!(", {invalid} invalid depth values read as missing")
@@ -444,16 +774,74 @@ fn import_into(
             String::new()
         }
     );
-    if !posed {
-        eprintln!(
-            "note: no camera poses, so the camera is taken as static at the origin, looking along +Y; \
-             if it moved, the tracks will carry its motion, and if it was not level, track with \
-             --pose-rotation free"
+    if posed {
+        let _ = writeln!(
+            s,
+            "poses: mean camera up · world Z = {up:.2} (1 for a level camera)"
+        );
+        if up < 0.5 {
+            let _ = writeln!(
+                s,
+                "warning: the cameras' up vectors point away from the world's +Z on average; \
+                 check --up and --pose-axes (or track with --pose-rotation free)"
+            );
+        }
+    } else {
+        let _ = writeln!(
+            s,
+            "note: no camera poses, so the camera is taken as static at the origin, looking \
+             along +Y; if it moved, the tracks will carry its motion, and if it was not level, \
+             track with --pose-rotation free"
         );
     }
-    println!(
+    if let Some(d) = depth.filter(|d| !(0.3..=8.0).contains(d)) {
+        let _ = writeln!(
+            s,
+            "warning: a median depth of {d:.2} m is unusual for a room; check --depth-scale \
+             (units per metre of the 16-bit depth maps)"
+        );
+    }
+    if first.upsampled {
+        let _ = writeln!(
+            s,
+            "note: the {}x{} crop is smaller than the output, so it was enlarged",
+            first.crop.width, first.crop.height
+        );
+    }
+    if (k.width, k.height) != (320, 240) {
+        let _ = writeln!(
+            s,
+            "note: the shipped detector was trained on 320x240 images; at another size it \
+             sees objects at another scale"
+        );
+    }
+    let _ = writeln!(
+        s,
         "track it: mot track {} --detections model --out tracks.csv",
         a.out.display()
     );
-    Ok(ExitCode::SUCCESS)
+    s
+}
+
+/// The median of the frames' median valid depths, over at most 16 frames
+/// spread over the sequence; `None` without any depth.
+fn median_depth(out: &SceneDir, frames: usize) -> Option<f64> {
+    let step = frames.div_ceil(16).max(1);
+    let mut medians: Vec<f64> = (0..frames)
+        .step_by(step)
+        .filter_map(|i| {
+            let (_, _, d) = motfront::io::read_depth_exr(&out.depth(i)).ok()?;
+            let mut v: Vec<f32> = d.into_iter().filter(|&x| x > 0.0).collect();
+            if v.is_empty() {
+                return None;
+            }
+            let m = v.len() / 2;
+            Some(f64::from(*v.select_nth_unstable_by(m, f32::total_cmp).1))
+        })
+        .collect();
+    if medians.is_empty() {
+        return None;
+    }
+    let m = medians.len() / 2;
+    Some(*medians.select_nth_unstable_by(m, f64::total_cmp).1)
 }

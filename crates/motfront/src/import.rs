@@ -110,8 +110,10 @@ impl UpAxis {
 pub struct TrajectoryPose {
     /// The timestamp in seconds (TUM lines only).
     pub timestamp: Option<f64>,
-    /// Camera-to-world, in the file's camera axes and world frame.
-    pub camera_to_world: Isometry3<f64>,
+    /// Camera-to-world, in the file's camera axes and world frame; `None`
+    /// for a lost pose, one whose every number is non-finite (ScanNet
+    /// writes `-inf` for the frames its tracking lost).
+    pub camera_to_world: Option<Isometry3<f64>>,
 }
 
 /// A rotation matrix from a file, projected onto the nearest rotation.
@@ -134,6 +136,19 @@ fn rotation_from(m: &Matrix3<f64>) -> std::result::Result<UnitQuaternion<f64>, S
 /// `timestamp tx ty tz qx qy qz qw`, 12 a row-major 3×4 matrix (KITTI), 16
 /// a row-major 4×4 matrix (ScanNet's `pose/N.txt`).
 fn pose_from_numbers(v: &[f64]) -> std::result::Result<TrajectoryPose, String> {
+    // A lost pose: every number but a TUM line's timestamp is non-finite.
+    let none_finite = |w: &[f64]| w.iter().all(|x| !x.is_finite());
+    let lost = match v.len() {
+        8 => v[0].is_finite() && none_finite(&v[1..]),
+        12 | 16 => none_finite(v),
+        _ => false,
+    };
+    if lost {
+        return Ok(TrajectoryPose {
+            timestamp: (v.len() == 8).then_some(v[0]),
+            camera_to_world: None,
+        });
+    }
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
         return Err(format!("value {} ({}) is not finite", i + 1, v[i]));
     }
@@ -146,10 +161,10 @@ fn pose_from_numbers(v: &[f64]) -> std::result::Result<TrajectoryPose, String> {
             }
             Ok(TrajectoryPose {
                 timestamp: Some(v[0]),
-                camera_to_world: Isometry3::from_parts(
+                camera_to_world: Some(Isometry3::from_parts(
                     Translation3::new(v[1], v[2], v[3]),
                     UnitQuaternion::from_quaternion(q),
-                ),
+                )),
             })
         }
         12 | 16 => {
@@ -166,10 +181,10 @@ fn pose_from_numbers(v: &[f64]) -> std::result::Result<TrajectoryPose, String> {
             let rot = rotation_from(&m)?;
             Ok(TrajectoryPose {
                 timestamp: None,
-                camera_to_world: Isometry3::from_parts(
+                camera_to_world: Some(Isometry3::from_parts(
                     Translation3::new(v[3], v[7], v[11]),
                     rot,
-                ),
+                )),
             })
         }
         n => Err(format!(
@@ -187,9 +202,12 @@ fn numbers(path: &Path, field: &str, text: &str) -> Result<Vec<f64>> {
         .collect()
 }
 
-/// Parses a trajectory file: one camera-to-world pose per line, as
-/// [`pose_from_numbers`] reads it. Blank lines and `#` comments are
-/// skipped; every pose line must have the same form. Errors name the line.
+/// Parses a trajectory file: one camera-to-world pose per line: 8 numbers
+/// are a TUM line `timestamp tx ty tz qx qy qz qw`, 12 a row-major 3×4
+/// matrix (KITTI), 16 a row-major 4×4 matrix. Blank lines and `#` comments
+/// are skipped; every pose line must have the same form. A pose whose
+/// numbers are all non-finite is lost (`camera_to_world` `None`); one with
+/// some is an error. Errors name the line.
 pub fn parse_trajectory(path: &Path, text: &str) -> Result<Vec<TrajectoryPose>> {
     let mut out = Vec::new();
     let mut width = None;
@@ -221,7 +239,8 @@ pub fn parse_trajectory(path: &Path, text: &str) -> Result<Vec<TrajectoryPose>> 
 
 /// Reads camera poses from a trajectory file ([`parse_trajectory`]) or from
 /// a folder of per-frame matrix files (`*.txt`, 12 or 16 numbers each, in
-/// name order: ScanNet's `pose/` folder).
+/// [`natural_cmp`] order of their names: ScanNet's `pose/` folder; a file
+/// of `-inf` is a lost pose).
 pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryPose>> {
     if path.is_dir() {
         let files = list_files(path, &["txt"])?;
@@ -249,8 +268,46 @@ pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryPose>> {
     }
 }
 
-/// The files of `dir` whose extension (lower-cased) is one of `exts`,
-/// sorted by name. Hidden files are skipped.
+/// Orders file names as people number frames: runs of digits compare by
+/// value (`2.png` before `10.png`, as ScanNet's unpadded exports need),
+/// everything else character by character; names equal that way fall back
+/// to plain order (`01` before `1`).
+pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    use std::cmp::Ordering;
+    let (mut x, mut y) = (a.as_bytes(), b.as_bytes());
+    loop {
+        match (x.first(), y.first()) {
+            (None, None) => return a.cmp(b),
+            (None, _) => return Ordering::Less,
+            (_, None) => return Ordering::Greater,
+            (Some(p), Some(q)) if p.is_ascii_digit() && q.is_ascii_digit() => {
+                let run = |s: &[u8]| s.iter().take_while(|c| c.is_ascii_digit()).count();
+                let (na, nb) = (run(x), run(y));
+                let strip = |s: &[u8]| -> usize { s.iter().take_while(|&&c| c == b'0').count() };
+                let (da, db) = (
+                    &x[strip(&x[..na]).min(na)..na],
+                    &y[strip(&y[..nb]).min(nb)..nb],
+                );
+                let ord = da.len().cmp(&db.len()).then_with(|| da.cmp(db));
+                if ord != Ordering::Equal {
+                    return ord;
+                }
+                x = &x[na..];
+                y = &y[nb..];
+            }
+            (Some(p), Some(q)) => {
+                if p != q {
+                    return p.cmp(q);
+                }
+                x = &x[1..];
+                y = &y[1..];
+            }
+        }
+    }
+}
+
+/// The files of `dir` whose extension (lower-cased) is one of `exts`, in
+/// [`natural_cmp`] order of their names. Hidden files are skipped.
 pub fn list_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
@@ -265,12 +322,18 @@ pub fn list_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
             out.push(p);
         }
     }
-    out.sort();
+    let name = |p: &PathBuf| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    out.sort_by(|a, b| natural_cmp(&name(a), &name(b)));
     Ok(out)
 }
 
 /// A TUM RGB-D list file (`rgb.txt`, `depth.txt`): `timestamp path` lines,
-/// paths relative to the list's folder.
+/// paths relative to the list's folder. Returned in time order (stable:
+/// equal stamps keep their lines' order), whatever the file's order.
 pub fn parse_tum_list(path: &Path, text: &str) -> Result<Vec<(f64, PathBuf)>> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let mut out = Vec::new();
@@ -291,10 +354,11 @@ pub fn parse_tum_list(path: &Path, text: &str) -> Result<Vec<(f64, PathBuf)>> {
             .ok_or_else(|| Error::invalid(path, &field, format!("`{t}` is not a timestamp")))?;
         out.push((t, dir.join(file)));
     }
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
     Ok(out)
 }
 
-/// Pairs each entry of `a` with the entry of `b` closest in time, at most
+/// Pairs each entry of `a` with the entry of `b` closest in time, less than
 /// `max_dt` seconds apart and each used once, closest pairs first (the
 /// rule of TUM's `associate.py`). Returns index pairs in `a`'s order.
 pub fn associate(a: &[f64], b: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
@@ -303,12 +367,14 @@ pub fn associate(a: &[f64], b: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
     let sorted: Vec<f64> = order.iter().map(|&j| b[j]).collect();
     let mut cand: Vec<(f64, usize, usize)> = Vec::new();
     for (i, &ta) in a.iter().enumerate() {
-        let lo = sorted.partition_point(|&t| t < ta - max_dt);
+        let lo = sorted.partition_point(|&t| t <= ta - max_dt);
         for (k, &tb) in sorted.iter().enumerate().skip(lo) {
-            if tb > ta + max_dt {
+            if tb >= ta + max_dt {
                 break;
             }
-            cand.push(((ta - tb).abs(), i, order[k]));
+            if (ta - tb).abs() < max_dt {
+                cand.push(((ta - tb).abs(), i, order[k]));
+            }
         }
     }
     cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
@@ -327,14 +393,14 @@ pub fn associate(a: &[f64], b: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
 
 /// The pose at time `t`, interpolated between the two poses of a time-sorted
 /// trajectory that bracket it (translation linearly, rotation by slerp), or
-/// `None` when `t` is outside the trajectory or its neighbours are more than
-/// `max_gap` seconds apart.
+/// `None` when `t` is outside the trajectory, its neighbours are more than
+/// `max_gap` seconds apart, or one of them is lost.
 pub fn interpolate_pose(traj: &[TrajectoryPose], t: f64, max_gap: f64) -> Option<Isometry3<f64>> {
     let k = traj.partition_point(|p| p.timestamp.unwrap_or(f64::NEG_INFINITY) < t);
     let after = traj.get(k)?;
     let ta = after.timestamp?;
     if ta == t {
-        return Some(after.camera_to_world);
+        return after.camera_to_world;
     }
     let before = traj.get(k.checked_sub(1)?)?;
     let tb = before.timestamp?;
@@ -342,7 +408,7 @@ pub fn interpolate_pose(traj: &[TrajectoryPose], t: f64, max_gap: f64) -> Option
         return None;
     }
     let s = (t - tb) / (ta - tb);
-    let (pa, pb) = (&before.camera_to_world, &after.camera_to_world);
+    let (pa, pb) = (before.camera_to_world?, after.camera_to_world?);
     let tr = pa.translation.vector.lerp(&pb.translation.vector, s);
     let rot = pa.rotation.slerp(&pb.rotation, s);
     Some(Isometry3::from_parts(tr.into(), rot))
@@ -385,7 +451,8 @@ pub struct Crop {
 }
 
 /// The largest centred crop of a `w×h` image with the aspect ratio of
-/// `out_w×out_h` (the whole image when the ratios agree).
+/// `out_w×out_h` (the whole image when the ratios agree; at least one
+/// pixel each way; the whole image when any size is 0).
 pub fn centre_crop(w: u32, h: u32, out_w: u32, out_h: u32) -> Crop {
     let (wu, hu, ow, oh) = (
         u64::from(w),
@@ -393,6 +460,14 @@ pub fn centre_crop(w: u32, h: u32, out_w: u32, out_h: u32) -> Crop {
         u64::from(out_w),
         u64::from(out_h),
     );
+    if wu == 0 || hu == 0 || ow == 0 || oh == 0 {
+        return Crop {
+            x0: 0,
+            y0: 0,
+            width: w,
+            height: h,
+        };
+    }
     if wu * oh > hu * ow {
         // Too wide: keep the height.
         let cw = ((hu * ow + oh / 2) / oh).clamp(1, wu) as u32;
@@ -429,58 +504,129 @@ pub fn resampled_intrinsics(k: [f64; 4], crop: Crop, out_w: u32, out_h: u32) -> 
     }
 }
 
+/// A window of an image in pixel edges (pixel `j` spans `[j, j + 1)`);
+/// fractional where a crop of one image is carried over to another of a
+/// different size (a depth map registered to the colour image).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Window {
+    /// Left edge.
+    pub x0: f64,
+    /// Top edge.
+    pub y0: f64,
+    /// Width.
+    pub width: f64,
+    /// Height.
+    pub height: f64,
+}
+
+impl From<Crop> for Window {
+    fn from(c: Crop) -> Self {
+        Self {
+            x0: f64::from(c.x0),
+            y0: f64::from(c.y0),
+            width: f64::from(c.width),
+            height: f64::from(c.height),
+        }
+    }
+}
+
+impl Crop {
+    /// This crop of a `from` image carried over to the same view in a `to`
+    /// image of another size: each axis scaled by the sizes' ratio.
+    pub fn carried(&self, from: (u32, u32), to: (u32, u32)) -> Window {
+        let (sx, sy) = (
+            f64::from(to.0) / f64::from(from.0.max(1)),
+            f64::from(to.1) / f64::from(from.1.max(1)),
+        );
+        Window {
+            x0: f64::from(self.x0) * sx,
+            y0: f64::from(self.y0) * sy,
+            width: f64::from(self.width) * sx,
+            height: f64::from(self.height) * sy,
+        }
+    }
+}
+
 /// For each of `out` output pixels along one axis, the input pixels
 /// `[start, end)` whose centres fall inside its footprint over the input
-/// range `[offset, offset + len)`; the nearest one when none does
-/// (upsampling).
-fn footprints(offset: u32, len: u32, out: u32) -> Vec<(usize, usize)> {
-    let s = f64::from(len) / f64::from(out);
-    let (lo, hi) = (offset as usize, (offset + len) as usize);
+/// span `[x0, x0 + len)` of an axis of `n` pixels; the nearest one when
+/// none does (upsampling). Neighbouring footprints share their boundary,
+/// so they tile the span exactly; with a whole-pixel span the boundaries
+/// are computed in integers.
+fn footprints(x0: f64, len: f64, out: u32, n: u32) -> Vec<(usize, usize)> {
+    let (n, out_f) = (n as usize, f64::from(out));
+    if n == 0 || out == 0 {
+        return vec![(0, 0); out as usize];
+    }
+    let whole = x0.fract() == 0.0 && len.fract() == 0.0 && x0 >= 0.0 && x0 + len < 1e15;
+    // The first pixel whose centre j + 0.5 is at or after the edge
+    // x0 + i·len/out.
+    let bound = |i: u32| -> usize {
+        let j = if whole {
+            // ceil((2·x0·out + 2·i·len − out) / (2·out)), exactly.
+            let (a, l, o) = (x0 as i128, len as i128, i128::from(out));
+            let num = 2 * a * o + 2 * i128::from(i) * l - o;
+            let den = 2 * o;
+            num.div_euclid(den) + i128::from(num.rem_euclid(den) != 0)
+        } else {
+            (x0 + f64::from(i) * len / out_f - 0.5).ceil() as i128
+        };
+        j.clamp(0, n as i128) as usize
+    };
+    let mut b0 = bound(0);
     (0..out)
         .map(|i| {
-            let a = f64::from(offset) + f64::from(i) * s;
-            let j0 = ((a - 0.5).ceil().max(0.0) as usize).clamp(lo, hi - 1);
-            let j1 = ((a + s - 0.5).ceil().max(0.0) as usize).clamp(lo, hi);
-            if j1 > j0 {
-                (j0, j1)
+            let b1 = bound(i + 1);
+            let fp = if b1 > b0 {
+                (b0, b1)
             } else {
-                let j = ((a + 0.5 * s).floor() as usize).clamp(lo, hi - 1);
+                let mid = x0 + (f64::from(i) + 0.5) * len / out_f;
+                let j = (mid.floor().max(0.0) as usize).min(n - 1);
                 (j, j + 1)
-            }
+            };
+            b0 = b1;
+            fp
         })
         .collect()
 }
 
-/// Resamples an 8-bit RGB image (`3·w·h` bytes) over `crop` to
+/// Resamples an 8-bit RGB image (`3·w·h` bytes) over `win` to
 /// `out_w×out_h`: each output pixel is the rounded mean of its footprint.
-pub fn resample_rgb(src: &[u8], w: u32, crop: Crop, out_w: u32, out_h: u32) -> Vec<u8> {
-    let cols = footprints(crop.x0, crop.width, out_w);
-    let rows = footprints(crop.y0, crop.height, out_h);
+pub fn resample_rgb(src: &[u8], w: u32, h: u32, win: Window, out_w: u32, out_h: u32) -> Vec<u8> {
+    let cols = footprints(win.x0, win.width, out_w, w);
+    let rows = footprints(win.y0, win.height, out_h, h);
     let w = w as usize;
     let mut out = Vec::with_capacity(3 * out_w as usize * out_h as usize);
     for &(r0, r1) in &rows {
         for &(c0, c1) in &cols {
-            let mut sum = [0u32; 3];
+            let mut sum = [0u64; 3];
             for r in r0..r1 {
                 for px in src[3 * (r * w + c0)..3 * (r * w + c1)].chunks_exact(3) {
-                    sum[0] += u32::from(px[0]);
-                    sum[1] += u32::from(px[1]);
-                    sum[2] += u32::from(px[2]);
+                    sum[0] += u64::from(px[0]);
+                    sum[1] += u64::from(px[1]);
+                    sum[2] += u64::from(px[2]);
                 }
             }
-            let n = ((r1 - r0) * (c1 - c0)) as u32;
+            let n = ((r1 - r0) * (c1 - c0)).max(1) as u64;
             out.extend(sum.iter().map(|&s| ((s + n / 2) / n) as u8));
         }
     }
     out
 }
 
-/// Resamples a depth map (metres, 0 = no measurement) over `crop` to
+/// Resamples a depth map (metres, 0 = no measurement) over `win` to
 /// `out_w×out_h`: each output pixel is the lower median of the valid
 /// (positive) depths of its footprint, or 0 when it has none.
-pub fn resample_depth(src: &[f32], w: u32, crop: Crop, out_w: u32, out_h: u32) -> Vec<f32> {
-    let cols = footprints(crop.x0, crop.width, out_w);
-    let rows = footprints(crop.y0, crop.height, out_h);
+pub fn resample_depth(
+    src: &[f32],
+    w: u32,
+    h: u32,
+    win: Window,
+    out_w: u32,
+    out_h: u32,
+) -> Vec<f32> {
+    let cols = footprints(win.x0, win.width, out_w, w);
+    let rows = footprints(win.y0, win.height, out_h, h);
     let w = w as usize;
     let mut out = Vec::with_capacity(out_w as usize * out_h as usize);
     let mut valid: Vec<f32> = Vec::new();
@@ -533,6 +679,9 @@ pub struct ImportedFrame {
     pub invalid_depths: usize,
     /// The share of output pixels without depth.
     pub missing_depth: f64,
+    /// Whether the crop has fewer pixels than the output along an axis (the
+    /// image was enlarged, which adds no detail).
+    pub upsampled: bool,
 }
 
 /// Reads an RGB image of any format the `image` crate decodes (PNG, JPEG),
@@ -544,12 +693,13 @@ pub fn read_any_rgb(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
         .map_err(|e| Error::io(path, e))?
         .decode()
         .map_err(|e| Error::image(path, format!("decoding image: {e}")))?;
-    let im = im.to_rgb8();
+    let im = im.into_rgb8();
     Ok((im.width(), im.height(), im.into_raw()))
 }
 
 /// Reads a depth map in metres: a 16-bit single-channel PNG divided by
-/// `scale`, or an EXR's `Z` channel (or its only channel) as metres. Values
+/// `scale` (0 and 65535 are no measurement), or an EXR's `Z` channel (or
+/// its only channel) as metres. Values
 /// that are not finite and non-negative are an error naming the pixel, or
 /// with `as_missing` read as 0 and counted.
 pub fn read_any_depth(
@@ -572,9 +722,17 @@ pub fn read_any_depth(
                 .map_err(|e| Error::image(path, format!("decoding depth image: {e}")))?;
             match im {
                 image::DynamicImage::ImageLuma16(im) => {
-                    let inv = (1.0 / scale) as f32;
+                    // 65535 is the "no measurement" value of several
+                    // sensors' tools (7-Scenes): beyond any indoor range.
                     let (w, h) = (im.width(), im.height());
-                    (w, h, im.into_raw().into_iter().map(|v| f32::from(v) * inv).collect())
+                    (
+                        w,
+                        h,
+                        im.into_raw()
+                            .into_iter()
+                            .map(|v| if v == u16::MAX { 0.0 } else { (f64::from(v) / scale) as f32 })
+                            .collect(),
+                    )
                 }
                 other => {
                     return Err(Error::image(
@@ -626,6 +784,11 @@ pub fn import_frame(
     let (rw, rh, rgb_px) = read_any_rgb(rgb)?;
     let (dw, dh, depth_m, invalid_depths) =
         read_any_depth(depth, s.depth_scale, s.invalid_depth_as_missing)?;
+    for (p, w, h) in [(rgb, rw, rh), (depth, dw, dh)] {
+        if w == 0 || h == 0 {
+            return Err(Error::invalid(p, "size", format!("{w}x{h} is empty")));
+        }
+    }
     let (ra, da) = (f64::from(rw) / f64::from(rh), f64::from(dw) / f64::from(dh));
     if (ra / da - 1.0).abs() > 0.01 {
         return Err(Error::invalid(
@@ -638,10 +801,12 @@ pub fn import_frame(
             ),
         ));
     }
+    // The depth map takes the colour crop's view, so that both stay
+    // aligned with the intrinsics computed from the colour image.
     let crop = centre_crop(rw, rh, s.width, s.height);
-    let dcrop = centre_crop(dw, dh, s.width, s.height);
-    let rgb_out = resample_rgb(&rgb_px, rw, crop, s.width, s.height);
-    let depth_out = resample_depth(&depth_m, dw, dcrop, s.width, s.height);
+    let dwin = crop.carried((rw, rh), (dw, dh));
+    let rgb_out = resample_rgb(&rgb_px, rw, rh, crop.into(), s.width, s.height);
+    let depth_out = resample_depth(&depth_m, dw, dh, dwin, s.width, s.height);
     let missing = depth_out.iter().filter(|&&d| d == 0.0).count();
     let p = out.rgb(index);
     write_atomic(&p, &encode_rgb8(&p, s.width, s.height, &rgb_out)?)?;
@@ -654,6 +819,7 @@ pub fn import_frame(
         crop,
         invalid_depths,
         missing_depth: missing as f64 / depth_out.len().max(1) as f64,
+        upsampled: crop.width < s.width || crop.height < s.height,
     })
 }
 
@@ -703,10 +869,10 @@ mod tests {
         assert_eq!(t.len(), 2);
         assert_eq!(t[0].timestamp, Some(1.5));
         assert_eq!(
-            t[0].camera_to_world.translation.vector,
+            t[0].camera_to_world.unwrap().translation.vector,
             Vector3::new(1.0, 2.0, 3.0)
         );
-        let rz = t[1].camera_to_world.rotation * Vector3::x();
+        let rz = t[1].camera_to_world.unwrap().rotation * Vector3::x();
         assert_relative_eq!(rz, -Vector3::x(), epsilon = 1e-12);
         // 3×4 and 4×4 rows, rounded to 6 decimals as ScanNet writes them.
         let c = 0.866025;
@@ -715,10 +881,10 @@ mod tests {
         for text in [m12, m16] {
             let t = parse_trajectory(p, &text).unwrap();
             assert_eq!(t[0].timestamp, None);
-            let r = t[0].camera_to_world.rotation;
+            let r = t[0].camera_to_world.unwrap().rotation;
             assert_relative_eq!(r.angle(), std::f64::consts::FRAC_PI_6, epsilon = 1e-5);
             assert_eq!(
-                t[0].camera_to_world.translation.vector,
+                t[0].camera_to_world.unwrap().translation.vector,
                 Vector3::new(1.0, 2.0, 3.0)
             );
         }
@@ -758,7 +924,10 @@ mod tests {
     fn poses_interpolate_between_bracketing_stamps() {
         let pose = |t: f64, x: f64, yaw: f64| TrajectoryPose {
             timestamp: Some(t),
-            camera_to_world: Isometry3::new(Vector3::new(x, 0.0, 0.0), Vector3::z() * yaw),
+            camera_to_world: Some(Isometry3::new(
+                Vector3::new(x, 0.0, 0.0),
+                Vector3::z() * yaw,
+            )),
         };
         let traj = [
             pose(1.0, 0.0, 0.0),
@@ -770,7 +939,7 @@ mod tests {
         assert_relative_eq!(m.rotation.angle(), 0.05, epsilon = 1e-12);
         assert_eq!(
             interpolate_pose(&traj, 1.1, 0.2).unwrap(),
-            traj[1].camera_to_world
+            traj[1].camera_to_world.unwrap()
         );
         assert!(
             interpolate_pose(&traj, 0.9, 0.2).is_none(),
@@ -881,20 +1050,26 @@ mod tests {
         // 4×2 → 2×1: two 2×2 blocks.
         let rgb: Vec<u8> = (0..8u8).flat_map(|i| [i * 10, 1, 255]).collect();
         let crop = centre_crop(4, 2, 2, 1);
-        let out = resample_rgb(&rgb, 4, crop, 2, 1);
+        let out = resample_rgb(&rgb, 4, 2, crop.into(), 2, 1);
         // Block 0: pixels 0, 1, 4, 5 → mean of 0, 10, 40, 50 = 25; block 1
         // the mean of 20, 30, 60, 70.
         assert_eq!(out, vec![25, 1, 255, 45, 1, 255]);
         let depth = [1.0, 0.0, 3.0, 3.0, 2.0, 5.0, 0.0, 0.0];
-        let out = resample_depth(&depth, 4, crop, 2, 1);
+        let out = resample_depth(&depth, 4, 2, crop.into(), 2, 1);
         // Block 0 valid {1, 2, 5}: median 2. Block 1 valid {3, 3}: lower median 3.
         assert_eq!(out, vec![2.0, 3.0]);
-        assert_eq!(resample_depth(&[0.0; 8], 4, crop, 2, 1), vec![0.0, 0.0]);
+        assert_eq!(
+            resample_depth(&[0.0; 8], 4, 2, crop.into(), 2, 1),
+            vec![0.0, 0.0]
+        );
         // Same size is the identity; upsampling repeats the nearest pixel.
         let id = centre_crop(4, 2, 4, 2);
-        assert_eq!(resample_rgb(&rgb, 4, id, 4, 2), rgb);
-        assert_eq!(resample_depth(&depth, 4, id, 4, 2), depth.to_vec());
-        let up = resample_depth(&depth, 4, id, 8, 4);
+        assert_eq!(resample_rgb(&rgb, 4, 2, id.into(), 4, 2), rgb);
+        assert_eq!(
+            resample_depth(&depth, 4, 2, id.into(), 4, 2),
+            depth.to_vec()
+        );
+        let up = resample_depth(&depth, 4, 2, id.into(), 8, 4);
         assert_eq!(&up[..8], &[1.0, 1.0, 0.0, 0.0, 3.0, 3.0, 3.0, 3.0]);
     }
 
@@ -932,6 +1107,125 @@ mod tests {
         assert_eq!((d[9], d[8], bad), (0.0, 1.0, 1));
     }
 
+    #[test]
+    fn names_sort_by_their_numbers_and_lost_poses_are_kept_apart() {
+        let mut v = vec![
+            "10.jpg",
+            "2.jpg",
+            "0.jpg",
+            "1.jpg",
+            "frame-011.png",
+            "frame-9.png",
+            "01.jpg",
+        ];
+        v.sort_by(|a, b| natural_cmp(a, b));
+        assert_eq!(
+            v,
+            [
+                "0.jpg",
+                "01.jpg",
+                "1.jpg",
+                "2.jpg",
+                "10.jpg",
+                "frame-9.png",
+                "frame-011.png"
+            ]
+        );
+        assert_eq!(natural_cmp("a", "a"), std::cmp::Ordering::Equal);
+        assert_eq!(natural_cmp("a1b", "a1c"), std::cmp::Ordering::Less);
+        // ScanNet marks a lost frame with a matrix of -inf; a TUM line with
+        // a finite stamp and non-finite pose is lost as well.
+        let p = Path::new("pose.txt");
+        let lost =
+            "-inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf -inf\n";
+        assert_eq!(parse_trajectory(p, lost).unwrap()[0].camera_to_world, None);
+        let t = parse_trajectory(p, "1.5 nan nan nan nan nan nan nan\n").unwrap();
+        assert_eq!((t[0].timestamp, t[0].camera_to_world), (Some(1.5), None));
+        // Partly non-finite is an error, not a lost pose.
+        let e = parse_trajectory(p, "1 0 0 0 0 1 0 0 0 0 1 inf\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not finite"), "{e}");
+        // Interpolation does not cross a lost pose.
+        let traj = [
+            TrajectoryPose {
+                timestamp: Some(1.0),
+                camera_to_world: Some(Isometry3::identity()),
+            },
+            TrajectoryPose {
+                timestamp: Some(1.1),
+                camera_to_world: None,
+            },
+        ];
+        assert!(interpolate_pose(&traj, 1.05, 1.0).is_none());
+        assert!(interpolate_pose(&traj, 1.1, 1.0).is_none());
+        // associate.py pairs strictly closer than the limit.
+        assert_eq!(associate(&[1.0], &[1.25], 0.25), vec![]);
+        assert_eq!(associate(&[1.0], &[1.2], 0.25), vec![(0, 0)]);
+    }
+
+    #[test]
+    fn a_depth_map_of_another_size_follows_the_colour_crop() {
+        // ScanNet: colour 1296×968 (cropped to 1291 wide), depth 640×480.
+        let crop = centre_crop(1296, 968, 320, 240);
+        let win = crop.carried((1296, 968), (640, 480));
+        assert!((win.x0 - 2.0 * 640.0 / 1296.0).abs() < 1e-12);
+        assert!((win.width - 1291.0 * 640.0 / 1296.0).abs() < 1e-12);
+        // Each output pixel's depth footprint covers the same part of the
+        // view as its colour footprint, to within a depth pixel.
+        let c = footprints(f64::from(crop.x0), f64::from(crop.width), 320, 1296);
+        let d = footprints(win.x0, win.width, 320, 640);
+        for (i, (a, b)) in c.iter().zip(&d).enumerate() {
+            let ca = 0.5 * (a.0 + a.1) as f64 / 1296.0;
+            let cb = 0.5 * (b.0 + b.1) as f64 / 640.0;
+            assert!((ca - cb).abs() < 1.0 / 640.0, "column {i}: {a:?} {b:?}");
+        }
+    }
+
+    #[test]
+    fn saturated_16_bit_depth_is_no_measurement() {
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("d.png");
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(2, 1, vec![u16::MAX, 1000])
+            .unwrap()
+            .save(&png)
+            .unwrap();
+        let (_, _, d, _) = read_any_depth(&png, 1000.0, false).unwrap();
+        assert_eq!(d, vec![0.0, 1.0]);
+        // A tiny scale divides in f64: 0 stays 0 (no NaN), and a depth past
+        // f32's range is an error naming the pixel.
+        let e = read_any_depth(&png, 1e-40, false).unwrap_err().to_string();
+        assert!(e.contains("x=1, y=0") && e.contains("inf"), "{e}");
+        let (_, _, d, bad) = read_any_depth(&png, 1e-40, true).unwrap();
+        assert_eq!((d, bad), (vec![0.0, 0.0], 1));
+    }
+
+    proptest! {
+        /// Footprints tile the span: each starts where the one before ends,
+        /// and with whole pixels their boundaries are the exact
+        /// `ceil(x0 + i·len/out − 1/2)`.
+        #[test]
+        fn footprints_tile_the_span_exactly(n in 2u32..3000, out in 1u32..700, off in 0u32..50) {
+            let off = off.min(n - 1);
+            let len = n - off;
+            let f = footprints(f64::from(off), f64::from(len), out, n);
+            if len >= out {
+                prop_assert_eq!(f[0].0, off as usize);
+                prop_assert_eq!(f[f.len() - 1].1, n as usize);
+                for (i, w) in f.windows(2).enumerate() {
+                    prop_assert_eq!(w[0].1, w[1].0, "boundary {}", i + 1);
+                    // Exact rational: the first j with 2j + 1 ≥ 2·off + 2·(i+1)·len/out.
+                    let k = (i + 1) as u64;
+                    let (o, l, m) = (u64::from(off), u64::from(len), u64::from(out));
+                    let j = (0..=u64::from(n)).find(|&j| (2 * j + 1) * m >= 2 * o * m + 2 * k * l).unwrap();
+                    prop_assert_eq!(w[0].1 as u64, j);
+                }
+            } else {
+                prop_assert!(f.iter().all(|&(a, b)| b == a + 1 && b <= n as usize));
+            }
+        }
+    }
+
     proptest! {
         /// A point projected with the input camera lands, in the output
         /// image, where the resampled intrinsics project it: the pixel
@@ -953,7 +1247,7 @@ mod tests {
             prop_assert!((out.cx + out.fx * x / d - u2).abs() < 1e-9);
             prop_assert!((out.cy + out.fy * y / d - v2).abs() < 1e-9);
             // Every output pixel has a non-empty footprint inside the crop.
-            for (a, b) in footprints(crop.x0, crop.width, 320) {
+            for (a, b) in footprints(f64::from(crop.x0), f64::from(crop.width), 320, w) {
                 prop_assert!(a < b && a >= crop.x0 as usize && b <= (crop.x0 + crop.width) as usize);
             }
         }

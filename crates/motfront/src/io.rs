@@ -293,7 +293,18 @@ pub(crate) fn read_exr_channel(path: &Path, only_channel: bool) -> Result<(u32, 
             [only] if only_channel => Some(only),
             _ => None,
         })
-        .ok_or_else(|| Error::image(path, format!("no `{DEPTH_CHANNEL}` channel")))?;
+        .ok_or_else(|| {
+            let names: Vec<String> = layer
+                .channel_data
+                .list
+                .iter()
+                .map(|c| format!("`{}`", c.name))
+                .collect();
+            Error::image(
+                path,
+                format!("no `{DEPTH_CHANNEL}` channel (it has {})", names.join(", ")),
+            )
+        })?;
     let data = match &ch.sample_data {
         FlatSamples::F32(v) => v.clone(),
         FlatSamples::F16(v) => v.iter().map(|x| x.to_f32()).collect(),
