@@ -117,6 +117,23 @@ fn select_predictions(
             name_list(sequences)
         );
     }
+    let unpredicted: BTreeSet<String> = sequences.difference(&pred_seqs).cloned().collect();
+    if !unpredicted.is_empty() && !pred_seqs.is_empty() {
+        // Scored as misses: right for a tracker that found nothing there,
+        // wrong for a file of one split scored against a whole dataset.
+        eprintln!(
+            "note: {}: no rows for {} of the {} ground-truth sequences, scored as misses: {}{}",
+            pred_path.display(),
+            unpredicted.len(),
+            sequences.len(),
+            name_list(&unpredicted),
+            if matches!(gt, GtSequences::Dataset(_)) {
+                " (--split scores one split)"
+            } else {
+                ""
+            }
+        );
+    }
     if unknown.is_empty() {
         return Ok(pred);
     }
@@ -127,9 +144,10 @@ fn select_predictions(
     match gt {
         GtSequences::Dataset(_) => {
             eprintln!(
-                "note: {}: {rows} rows of {} sequences not in the ground truth here are not scored: {}",
+                "note: {}: {} of {} not in the ground truth here are not scored: {}",
                 pred_path.display(),
-                unknown.len(),
+                crate::count(rows, "row"),
+                crate::count(unknown.len(), "sequence"),
                 name_list(&unknown)
             );
             Ok(pred
@@ -139,10 +157,11 @@ fn select_predictions(
         }
         GtSequences::Csv(_) => {
             eprintln!(
-                "note: {}: {rows} rows of {} sequences without rows in the ground-truth file \
+                "note: {}: {} of {} without rows in the ground-truth file \
                  count as false positives: {}",
                 pred_path.display(),
-                unknown.len(),
+                crate::count(rows, "row"),
+                crate::count(unknown.len(), "sequence"),
                 name_list(&unknown)
             );
             Ok(pred)

@@ -241,7 +241,8 @@ impl DetectionArgs {
 /// Arguments of `mot track`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// A dataset root (with `dataset.json`) or one scene folder.
+    /// A dataset root (with `dataset.json`), one scene folder, or a folder
+    /// of scene folders (imported captures, `mot import`).
     pub path: PathBuf,
     /// Graph tracker model folder [default: models/default/tracker; its
     /// on-model-detections/ subfolder with --detections model; its
@@ -405,7 +406,35 @@ pub fn load_tracker(
     Ok(Tracker::Graph(Box::new(g)))
 }
 
-/// Scene folders of a dataset root (all scenes or one split) or a single scene.
+/// The complete scene folders (with `scene.json`) directly inside `dir`,
+/// hidden ones aside, in the numeric order of their names: a folder of
+/// imported captures.
+fn child_scenes(dir: &Path) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| {
+                    p.join("scene.json").is_file()
+                        && !p
+                            .file_name()
+                            .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let name = |p: &PathBuf| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    out.sort_by(|a, b| motfront::import::natural_cmp(&name(a), &name(b)));
+    out
+}
+
+/// Scene folders of a dataset root (all scenes or one split), a single
+/// scene, or a folder of scene folders without `dataset.json` (imported
+/// captures; no splits).
 pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBuf>> {
     if is_dataset_root(path) {
         let idx = read_dataset_index(path)?;
@@ -426,10 +455,21 @@ pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBu
         }
         Ok(vec![path.to_path_buf()])
     } else {
-        bail!(
-            "{}: neither a dataset root (dataset.json) nor a scene folder (scene.json)",
-            path.display()
-        )
+        let children = child_scenes(path);
+        if children.is_empty() {
+            bail!(
+                "{}: neither a dataset root (dataset.json), a scene folder (scene.json), nor a \
+                 folder of scene folders",
+                path.display()
+            )
+        }
+        if split.is_some() {
+            bail!(
+                "--split needs a dataset root (dataset.json), but {} is a folder of scene folders",
+                path.display()
+            );
+        }
+        Ok(children)
     }
 }
 
@@ -578,6 +618,36 @@ mod tests {
     struct Wrap {
         #[command(flatten)]
         det: DetectionArgs,
+    }
+
+    #[test]
+    fn a_folder_of_scene_folders_is_its_scenes_in_numeric_order() -> anyhow::Result<()> {
+        let tmp = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(tmp.path(), 2, 1)?;
+        let caps = tmp.path().join("captures");
+        for (from, to) in [("scene_00000", "cap10"), ("scene_00001", "cap2")] {
+            std::fs::create_dir_all(caps.join(to))?;
+            std::fs::copy(
+                tmp.path().join(from).join("scene.json"),
+                caps.join(to).join("scene.json"),
+            )?;
+        }
+        // An unfinished import (no scene.json) and a staging folder are not scenes.
+        std::fs::create_dir_all(caps.join("cap3"))?;
+        std::fs::create_dir_all(caps.join(".cap4.import-x"))?;
+        std::fs::copy(
+            caps.join("cap2/scene.json"),
+            caps.join(".cap4.import-x/scene.json"),
+        )?;
+        let dirs = scene_dirs(&caps, None)?;
+        assert_eq!(dirs, vec![caps.join("cap2"), caps.join("cap10")]);
+        let e = scene_dirs(&caps, Some("test")).unwrap_err().to_string();
+        assert!(e.contains("--split needs a dataset root"), "{e}");
+        let e = scene_dirs(&caps.join("cap3"), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nor a folder of scene folders"), "{e}");
+        Ok(())
     }
 
     #[test]
