@@ -590,8 +590,9 @@ fn footprints(x0: f64, len: f64, out: u32, n: u32) -> Vec<(usize, usize)> {
         .collect()
 }
 
-/// Resamples an 8-bit RGB image (`3·w·h` bytes) over `win` to
-/// `out_w×out_h`: each output pixel is the rounded mean of its footprint.
+/// Resamples an 8-bit RGB image (`3·w·h` bytes; a shorter buffer panics)
+/// over `win` to `out_w×out_h`: each output pixel is the rounded mean of
+/// its footprint.
 pub fn resample_rgb(src: &[u8], w: u32, h: u32, win: Window, out_w: u32, out_h: u32) -> Vec<u8> {
     let cols = footprints(win.x0, win.width, out_w, w);
     let rows = footprints(win.y0, win.height, out_h, h);
@@ -614,9 +615,10 @@ pub fn resample_rgb(src: &[u8], w: u32, h: u32, win: Window, out_w: u32, out_h: 
     out
 }
 
-/// Resamples a depth map (metres, 0 = no measurement) over `win` to
-/// `out_w×out_h`: each output pixel is the lower median of the valid
-/// (positive) depths of its footprint, or 0 when it has none.
+/// Resamples a depth map (metres, 0 = no measurement; `w·h` values, a
+/// shorter buffer panics) over `win` to `out_w×out_h`: each output pixel is
+/// the lower median of the valid (positive) depths of its footprint, or 0
+/// when it has none.
 pub fn resample_depth(
     src: &[f32],
     w: u32,
