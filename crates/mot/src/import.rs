@@ -46,7 +46,9 @@ pub struct Args {
     pub depth: Option<PathBuf>,
     /// Pinhole intrinsics of the RGB images in their own pixels,
     /// `fx,fy,cx,cy`, with pixel centres at integer coordinates (OpenCV's
-    /// camera matrix). Lens distortion is not corrected
+    /// camera matrix), or a file holding that matrix, 3×3 or 4×4 row-major
+    /// (ScanNet's `intrinsic/intrinsic_color.txt`). Lens distortion is not
+    /// corrected
     #[arg(long, value_parser = parse_intrinsics)]
     pub intrinsics: Intrinsics4,
     /// Camera-to-world poses: a trajectory file, one pose per line (TUM
@@ -124,16 +126,44 @@ impl std::str::FromStr for UpAxisArg {
 }
 
 fn parse_intrinsics(s: &str) -> Result<Intrinsics4, String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|t| {
-            t.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("`{t}` is not a number"))
-        })
-        .collect::<Result<_, _>>()?;
-    let [fx, fy, cx, cy] = v[..] else {
-        return Err(format!("{} numbers; expected fx,fy,cx,cy", v.len()));
+    let path = Path::new(s);
+    let [fx, fy, cx, cy] = if !s.contains(',') && path.is_file() {
+        // A camera matrix file: ScanNet's intrinsic_color.txt (4×4) or a
+        // plain 3×3 K, row-major.
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{s}: {e}"))?;
+        let v: Vec<f64> = text
+            .split_whitespace()
+            .map(|t| {
+                t.parse::<f64>()
+                    .map_err(|_| format!("{s}: `{t}` is not a number"))
+            })
+            .collect::<Result<_, _>>()?;
+        let n = match v.len() {
+            9 => 3,
+            16 => 4,
+            k => {
+                return Err(format!(
+                    "{s}: {k} numbers; a camera matrix file holds a 3×3 or 4×4 matrix"
+                ))
+            }
+        };
+        [v[0], v[n + 1], v[2], v[n + 2]]
+    } else {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|t| {
+                t.trim()
+                    .parse::<f64>()
+                    .map_err(|_| format!("`{t}` is not a number"))
+            })
+            .collect::<Result<_, _>>()?;
+        let [fx, fy, cx, cy] = v[..] else {
+            return Err(format!(
+                "{} numbers; expected fx,fy,cx,cy (or a camera matrix file)",
+                v.len()
+            ));
+        };
+        [fx, fy, cx, cy]
     };
     if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
         return Err("fx and fy must be positive".into());
@@ -844,4 +874,37 @@ fn median_depth(out: &SceneDir, frames: usize) -> Option<f64> {
     }
     let m = medians.len() / 2;
     Some(*medians.select_nth_unstable_by(m, f64::total_cmp).1)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn intrinsics_come_from_four_numbers_or_a_matrix_file() {
+        let k = super::parse_intrinsics("525, 525,319.5,239.5").unwrap();
+        assert_eq!(k.0, [525.0, 525.0, 319.5, 239.5]);
+        let dir = tempfile::tempdir().unwrap();
+        let f4 = dir.path().join("intrinsic_color.txt");
+        std::fs::write(
+            &f4,
+            "1170.19 0 647.75 0\n0 1170.19 483.75 0\n0 0 1 0\n0 0 0 1\n",
+        )
+        .unwrap();
+        let k = super::parse_intrinsics(f4.to_str().unwrap()).unwrap();
+        assert_eq!(k.0, [1170.19, 1170.19, 647.75, 483.75]);
+        let f3 = dir.path().join("K.txt");
+        std::fs::write(&f3, "500 0 320\n0 510 240\n0 0 1\n").unwrap();
+        assert_eq!(
+            super::parse_intrinsics(f3.to_str().unwrap()).unwrap().0,
+            [500.0, 510.0, 320.0, 240.0]
+        );
+        std::fs::write(&f3, "500 0 320\n").unwrap();
+        let e = super::parse_intrinsics(f3.to_str().unwrap()).unwrap_err();
+        assert!(e.contains("K.txt") && e.contains("3 numbers"), "{e}");
+        assert!(super::parse_intrinsics("1,2,3")
+            .unwrap_err()
+            .contains("3 numbers"));
+        assert!(super::parse_intrinsics("-1,2,3,4")
+            .unwrap_err()
+            .contains("positive"));
+    }
 }
