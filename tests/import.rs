@@ -309,12 +309,9 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let (rgb, depth) = (dir.path().join("rgb"), dir.path().join("depth"));
     let out = dir.path().join("scene");
-    let run = |extra: &[&str]| -> anyhow::Result<std::process::ExitCode> {
-        let (r, d, o) = (
-            rgb.to_string_lossy(),
-            depth.to_string_lossy(),
-            out.to_string_lossy(),
-        );
+    // `mot import` of the two folders into `o`, with `k` as intrinsics.
+    let run_to = |o: &str, k: &str, extra: &[&str]| -> anyhow::Result<std::process::ExitCode> {
+        let (r, d) = (rgb.to_string_lossy(), depth.to_string_lossy());
         let mut args = vec![
             "mot",
             "import",
@@ -323,13 +320,15 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
             "--depth",
             &d,
             "--intrinsics",
-            "60,60,15.5,11.5",
+            k,
             "--out",
-            &o,
+            o,
         ];
         args.extend_from_slice(extra);
         mot(&args)
     };
+    let out_s = out.to_string_lossy().to_string();
+    let run = |extra: &[&str]| run_to(&out_s, "60,60,15.5,11.5", extra);
     // Two frames of 32×24, depth in millimetres.
     for i in 0..2 {
         write_frame(&rgb, &depth, i, (32, 24), (32, 24))?;
@@ -355,26 +354,9 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     let e = err(&["--overwrite", "--poses", &ps]);
     assert!(e.contains("1 pose for 2 images"), "{e}");
     // The colour camera's principal point must lie in its image.
-    let (r, d, o) = (
-        rgb.to_string_lossy(),
-        depth.to_string_lossy(),
-        out.to_string_lossy(),
-    );
-    let e = mot(&[
-        "mot",
-        "import",
-        "--rgb",
-        &r,
-        "--depth",
-        &d,
-        "--intrinsics",
-        "60,60,500,11.5",
-        "--out",
-        &o,
-        "--overwrite",
-    ])
-    .unwrap_err()
-    .to_string();
+    let e = run_to(&out_s, "60,60,500,11.5", &["--overwrite"])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("principal point") && e.contains("32x24"), "{e}");
     // A depth map of another aspect ratio names the file.
     let p = depth.join("1.png");
@@ -397,7 +379,6 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     // other files are refused before any work.
     let file = dir.path().join("afile");
     std::fs::write(&file, "")?;
-    let (r, d) = (rgb.to_string_lossy(), depth.to_string_lossy());
     for (o, want) in [
         (file.to_string_lossy().to_string(), "is a file"),
         (
@@ -409,20 +390,7 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
             "holds files but no scene",
         ),
     ] {
-        let e = mot(&[
-            "mot",
-            "import",
-            "--rgb",
-            &r,
-            "--depth",
-            &d,
-            "--intrinsics",
-            "60,60,15.5,11.5",
-            "--out",
-            &o,
-        ])
-        .unwrap_err()
-        .to_string();
+        let e = run_to(&o, "60,60,15.5,11.5", &[]).unwrap_err().to_string();
         assert!(e.contains(want), "{o}: {e}");
     }
     assert!(hidden(dir.path()).is_empty());

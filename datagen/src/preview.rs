@@ -7,6 +7,7 @@
 
 use std::path::Path;
 
+use motfront::draw::{palette, Canvas};
 use motfront::io::{encode_rgb8, write_atomic, SceneDir};
 
 use crate::Result;
@@ -77,9 +78,11 @@ pub fn contact_sheet(scene: &Path, frames: usize) -> Result<(u32, u32, Vec<u8>)>
             let c = id_colour(im.instance[p]);
             tiles[3][3 * p..3 * p + 3].copy_from_slice(&c);
         }
-        for o in &seq.frames[fi].objects {
-            if let Some(bb) = o.bbox_2d {
-                draw_rect(&mut tiles[3], w, h, bb);
+        if let Some(mut canvas) = Canvas::new(w as u32, h as u32, &mut tiles[3]) {
+            for o in &seq.frames[fi].objects {
+                if let Some(bb) = o.bbox_2d {
+                    canvas.rect(bb, [255, 255, 255]);
+                }
             }
         }
         for (t, tile) in tiles.iter().enumerate() {
@@ -102,41 +105,14 @@ pub fn write_preview(scene: &Path, out: &Path, frames: usize) -> Result<()> {
     Ok(())
 }
 
-fn draw_rect(tile: &mut [u8], w: usize, h: usize, bb: [u32; 4]) {
-    let [x0, y0, x1, y1] = bb.map(|v| v as usize);
-    let (x1, y1) = (x1.min(w).saturating_sub(1), y1.min(h).saturating_sub(1));
-    let mut put = |x: usize, y: usize| {
-        if x < w && y < h {
-            tile[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&[255, 255, 255]);
-        }
-    };
-    for x in x0..=x1 {
-        put(x, y0);
-        put(x, y1);
-    }
-    for y in y0..=y1 {
-        put(x0, y);
-        put(x1, y);
-    }
-}
-
-/// A distinct colour per instance id (hues a golden angle apart);
-/// background and room are dark grey.
+/// A distinct colour per instance id (`motfront::draw::palette`, the
+/// colours `mot overlay` gives track ids); background and room are dark
+/// grey.
 fn id_colour(id: u16) -> [u8; 3] {
     if id == 0 {
         return [40, 40, 40];
     }
-    let h = (f32::from(id) * 0.618_034).fract() * 6.0;
-    let x = 1.0 - (h % 2.0 - 1.0).abs();
-    let (r, g, b) = match h as u32 {
-        0 => (1.0, x, 0.0),
-        1 => (x, 1.0, 0.0),
-        2 => (0.0, 1.0, x),
-        3 => (0.0, x, 1.0),
-        4 => (x, 0.0, 1.0),
-        _ => (1.0, 0.0, x),
-    };
-    [r, g, b].map(|c: f32| (60.0 + 195.0 * c) as u8)
+    palette(u64::from(id))
 }
 
 /// The turbo colour map (Mikhailov 2019), piecewise linear through nine
