@@ -461,6 +461,44 @@ pub fn prune_tracks(
     rows.retain(|r| count.get(&r.track_id).copied().unwrap_or(0) >= cfg.min_len);
 }
 
+/// Gives every row of a track the per-axis median of its rows' box sizes:
+/// an object is rigid, while each detection's voxel grid gives its own
+/// (a static chair's height ranged 0.72–2.11 m over one track). Rows
+/// without a size keep none; a track without any keeps none. Order is
+/// kept; deterministic.
+pub fn steady_extents(rows: &mut [Track]) {
+    let mut sizes: HashMap<u64, [Vec<f64>; 3]> = HashMap::new();
+    for r in rows.iter() {
+        if let Some(e) = r.extent {
+            let s = sizes.entry(r.track_id).or_default();
+            for a in 0..3 {
+                s[a].push(e[a]);
+            }
+        }
+    }
+    let medians: HashMap<u64, [f64; 3]> = sizes
+        .into_iter()
+        .map(|(id, mut s)| {
+            let m = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                let n = v.len();
+                if n % 2 == 1 {
+                    v[n / 2]
+                } else {
+                    0.5 * (v[n / 2 - 1] + v[n / 2])
+                }
+            };
+            let [x, y, z] = &mut s;
+            (id, [m(x), m(y), m(z)])
+        })
+        .collect();
+    for r in rows.iter_mut() {
+        if r.extent.is_some() {
+            r.extent = medians.get(&r.track_id).copied();
+        }
+    }
+}
+
 /// Smooths the centres of every track in `rows` (one sequence's tracks,
 /// any order) with a Gaussian-weighted local linear fit over the same
 /// track's rows within 3σ frames (see the module docs); nothing when
@@ -749,6 +787,34 @@ mod tests {
             extent: None,
             score: 0.9,
         }
+    }
+
+    #[test]
+    fn every_row_of_a_track_gets_its_median_box_size() {
+        let sized = |id: u64, frame: usize, e: Option<[f64; 3]>| Track {
+            extent: e,
+            ..row(id, frame, 0.0, 0.0)
+        };
+        let mut rows = vec![
+            sized(1, 0, Some([1.0, 0.7, 0.5])),
+            sized(1, 1, Some([1.2, 2.1, 0.4])),
+            sized(1, 2, Some([0.9, 0.8, 0.6])),
+            sized(2, 0, Some([0.3, 0.3, 0.3])),
+            sized(2, 1, Some([0.5, 0.5, 0.1])),
+            sized(3, 0, None),
+        ];
+        steady_extents(&mut rows);
+        for r in &rows[..3] {
+            assert_eq!(r.extent, Some([1.0, 0.8, 0.5]));
+        }
+        for r in &rows[3..5] {
+            assert_eq!(r.extent, Some([0.4, 0.4, 0.2]));
+        }
+        assert_eq!(rows[5].extent, None);
+        assert_eq!(
+            rows.iter().map(|r| r.frame).collect::<Vec<_>>(),
+            [0, 1, 2, 0, 1, 0]
+        );
     }
 
     #[test]

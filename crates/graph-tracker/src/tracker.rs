@@ -17,7 +17,8 @@ use crate::baselines::{track_f2f, track_kalman, track_l2, F2fConfig, KalmanConfi
 use crate::graph::{combine_probabilities, BatchGraph, GraphConfig, Nodes};
 use crate::model::{voxel_tensor, GraphTensors, ModelConfig, TrackerNet};
 use crate::post::{
-    build_tracks, prune_tracks, reidentify, smooth_tracks, FillConfig, PostConfig, SceneViews,
+    build_tracks, prune_tracks, reidentify, smooth_tracks, steady_extents, FillConfig, PostConfig,
+    SceneViews,
 };
 use crate::{Error, Result};
 
@@ -431,6 +432,7 @@ impl Tracker {
         let mut rows = build_tracks(name, frames, &ids, views, &post.fill);
         prune_tracks(&mut rows, frames, &ids, &post.prune);
         smooth_tracks(&mut rows, &post.smooth);
+        steady_extents(&mut rows);
         Ok(rows)
     }
 }

@@ -285,6 +285,32 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
         }
         rec.rotation = group(&rot, lno, &names, &kinds, Col::Rot, path)?;
         rec.extent = group(&ext, lno, &names, &kinds, Col::Ext, path)?;
+        // A rotation must be one (its norm is taken out, as readers of
+        // such files do), and a box and a scale must have a size: a zero
+        // quaternion or a negative extent would score as an empty box.
+        if let Some(q) = &mut rec.rotation {
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if n < 1e-9 {
+                return Err(err(
+                    lno,
+                    "qw,qx,qy,qz".into(),
+                    "a zero quaternion is no rotation".into(),
+                ));
+            }
+            if (n - 1.0).abs() > 1e-9 {
+                q.iter_mut().for_each(|v| *v /= n);
+            }
+        }
+        if let Some(e) = rec.extent.filter(|e| e.iter().any(|&v| v <= 0.0)) {
+            return Err(err(
+                lno,
+                "sx,sy,sz".into(),
+                format!("box size {e:?} is not positive"),
+            ));
+        }
+        if let Some(s) = rec.scale.filter(|&s| s <= 0.0) {
+            return Err(err(lno, "scale".into(), format!("{s} is not positive")));
+        }
         Ok(rec)
     };
     let chunks = split_chunks(body, 4 * rayon::current_num_threads().max(1));
@@ -660,6 +686,24 @@ mod tests {
         assert!(format_tracks(&[r]).is_err());
         let r = TrackRecord::new("a", 0, 1, Class::Chair, [f64::NAN, 0.0, 0.0]);
         assert!(format_tracks(&[r]).is_err());
+    }
+
+    #[test]
+    fn rotations_are_normalised_and_sizes_must_be_positive() {
+        let p = Path::new("t.csv");
+        let head = "sequence,frame,id,class,x,y,z,qw,qx,qy,qz,sx,sy,sz,scale\n";
+        let rows = parse_tracks(&format!("{head}s,0,1,chair,0,0,0,2,0,0,0,1,1,1,1\n"), p).unwrap();
+        assert_eq!(rows[0].rotation, Some([1.0, 0.0, 0.0, 0.0]));
+        for (row, want) in [
+            ("s,0,1,chair,0,0,0,0,0,0,0,1,1,1,1", "zero quaternion"),
+            ("s,0,1,chair,0,0,0,1,0,0,0,1,-1,1,1", "not positive"),
+            ("s,0,1,chair,0,0,0,1,0,0,0,1,1,1,0", "not positive"),
+        ] {
+            let e = parse_tracks(&format!("{head}{row}\n"), p)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want) && e.contains("t.csv:2"), "{e}");
+        }
     }
 
     #[test]

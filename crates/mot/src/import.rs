@@ -126,11 +126,10 @@ impl std::str::FromStr for UpAxisArg {
 }
 
 fn parse_intrinsics(s: &str) -> Result<Intrinsics4, String> {
-    let path = Path::new(s);
-    let [fx, fy, cx, cy] = if !s.contains(',') && path.is_file() {
+    let [fx, fy, cx, cy] = if !s.contains(',') {
         // A camera matrix file: ScanNet's intrinsic_color.txt (4×4) or a
         // plain 3×3 K, row-major.
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{s}: {e}"))?;
+        let text = std::fs::read_to_string(s).map_err(|e| format!("{s}: {e}"))?;
         let v: Vec<f64> = text
             .split_whitespace()
             .map(|t| {
@@ -147,7 +146,28 @@ fn parse_intrinsics(s: &str) -> Result<Intrinsics4, String> {
                 ))
             }
         };
-        [v[0], v[n + 1], v[2], v[n + 2]]
+        // K = [fx 0 cx; 0 fy cy; 0 0 1] (and the identity's last row and
+        // column in 4×4): a transposed or skewed matrix would be misread.
+        let k = |r: usize, c: usize| v[r * n + c];
+        let mut zero = vec![k(0, 1), k(1, 0), k(2, 0), k(2, 1), k(2, 2) - 1.0];
+        if n == 4 {
+            zero.extend([
+                k(0, 3),
+                k(1, 3),
+                k(2, 3),
+                k(3, 0),
+                k(3, 1),
+                k(3, 2),
+                k(3, 3) - 1.0,
+            ]);
+        }
+        if zero.iter().any(|z| z.abs() > 1e-6) {
+            return Err(format!(
+                "{s}: not a pinhole camera matrix [fx 0 cx; 0 fy cy; 0 0 1], row-major \
+                 (transposed, skewed or scaled?)"
+            ));
+        }
+        [k(0, 0), k(1, 1), k(0, 2), k(1, 2)]
     } else {
         let v: Vec<f64> = s
             .split(',')
@@ -461,6 +481,36 @@ fn check_out(out: &Path, overwrite: bool) -> anyhow::Result<bool> {
                 .collect::<Vec<_>>()
                 .join(", ")
         );
+    }
+    // Only what `mot import` wrote: its scene.json records the import, and
+    // the image folders hold numbered frames alone.
+    let json: serde_json::Value = motfront::io::read_json(&out.join("scene.json"))?;
+    if json.pointer("/description/import").is_none() {
+        anyhow::bail!(
+            "--out {}: its scene.json was not written by mot import (no description.import); \
+             --overwrite replaces only an earlier import",
+            out.display()
+        );
+    }
+    for (sub, ext) in [("rgb", "png"), ("depth", "exr")] {
+        let dir = out.join(sub);
+        let Ok(list) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in list.filter_map(|e| e.ok()) {
+            let n = e.file_name().to_string_lossy().into_owned();
+            let frame = n
+                .strip_suffix(&format!(".{ext}"))
+                .is_some_and(|s| s.len() == 4 && s.bytes().all(|b| b.is_ascii_digit()));
+            if !frame || !e.path().is_file() {
+                anyhow::bail!(
+                    "--out {}: {} is not a frame mot import writes; --overwrite replaces only \
+                     an earlier import, so move it away first",
+                    out.display(),
+                    e.path().display()
+                );
+            }
+        }
     }
     Ok(true)
 }
@@ -893,9 +943,24 @@ mod tests {
         assert_eq!(k.0, [1170.19, 1170.19, 647.75, 483.75]);
         let f3 = dir.path().join("K.txt");
         std::fs::write(&f3, "500 0 320\n0 510 240\n0 0 1\n").unwrap();
+        let f3s = f3.to_str().unwrap();
         assert_eq!(
-            super::parse_intrinsics(f3.to_str().unwrap()).unwrap().0,
+            super::parse_intrinsics(f3s).unwrap().0,
             [500.0, 510.0, 320.0, 240.0]
+        );
+        // Transposed (column-major) and skewed matrices are refused.
+        std::fs::write(&f3, "500 0 0\n0 510 0\n320 240 1\n").unwrap();
+        assert!(super::parse_intrinsics(f3s)
+            .unwrap_err()
+            .contains("transposed"));
+        std::fs::write(&f3, "500 2 320\n0 510 240\n0 0 1\n").unwrap();
+        assert!(super::parse_intrinsics(f3s)
+            .unwrap_err()
+            .contains("pinhole"));
+        let e = super::parse_intrinsics("/nonexistent/K.txt").unwrap_err();
+        assert!(
+            e.contains("/nonexistent/K.txt") && e.contains("No such file"),
+            "{e}"
         );
         std::fs::write(&f3, "500 0 320\n").unwrap();
         let e = super::parse_intrinsics(f3.to_str().unwrap()).unwrap_err();

@@ -224,14 +224,8 @@ impl fmt::Display for Report {
 /// Returns the parsed sequence, or the first problem.
 pub fn validate_scene(dir: &Path) -> Result<Sequence> {
     let sd = SceneDir::new(dir);
+    // read_sequence also checks that the name is the folder's.
     let seq = sd.read_sequence()?;
-    if seq.name != dir.file_name().and_then(|n| n.to_str()).unwrap_or_default() {
-        return Err(Error::invalid(
-            sd.scene_json(),
-            "name",
-            format!("`{}` differs from the folder name", seq.name),
-        ));
-    }
     // A scene that annotates no object (an imported capture, `mot import`)
     // needs no instance or NOCS images; when it has them they are checked.
     let unannotated = seq.objects.is_empty();
