@@ -92,5 +92,15 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
     .unwrap_err()
     .to_string();
     assert!(e.contains("inside the scene folder"), "{e}");
+    // A dataset root is not a scene, and the frames do not go among scenes.
+    let r = root.to_string_lossy();
+    let e = mot(&["mot", "overlay", &r, "--tracks", &c, "--out", &o])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not a scene folder"), "{e}");
+    let e = mot(&["mot", "overlay", &s, "--tracks", &c, "--out", &r])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("holds scenes"), "{e}");
     Ok(())
 }

@@ -35,6 +35,12 @@ pub struct Args {
     /// (train, val or test).
     #[arg(long)]
     pub split: Option<String>,
+    /// Score only the ground-truth sequences that the predictions have rows
+    /// for (tracks of a few scenes, such as imported copies of them, against
+    /// a whole dataset). Off by default: a sequence a tracker found nothing
+    /// in must count as misses.
+    #[arg(long)]
+    pub only_predicted_sequences: bool,
     /// Also write the report as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -186,8 +192,26 @@ fn name_list(names: &BTreeSet<String>) -> String {
 /// Evaluates, prints the tables and writes the JSON report.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let cfg = a.to_config()?;
-    let (gt, sequences) = read_gt(&a.gt, a.split.as_deref())?;
-    let pred = select_predictions(metrics::read_tracks(&a.pred)?, &sequences, &a.pred)?;
+    let (mut gt, mut sequences) = read_gt(&a.gt, a.split.as_deref())?;
+    let pred = metrics::read_tracks(&a.pred)?;
+    if a.only_predicted_sequences {
+        let predicted: BTreeSet<&str> = pred.iter().map(|r| r.sequence.as_str()).collect();
+        gt.retain(|r| predicted.contains(r.sequence.as_str()));
+        let (GtSequences::Dataset(s) | GtSequences::Csv(s)) = &mut sequences;
+        s.retain(|n| predicted.contains(n.as_str()));
+    }
+    if gt.is_empty() {
+        let (GtSequences::Dataset(s) | GtSequences::Csv(s)) = &sequences;
+        if !s.is_empty() {
+            bail!(
+                "{}: the ground truth holds no object in its {} (an imported capture has no \
+                 annotations: score its tracks against the generated scenes it came from)",
+                a.gt.display(),
+                crate::count(s.len(), "sequence")
+            );
+        }
+    }
+    let pred = select_predictions(pred, &sequences, &a.pred)?;
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
     print!("{report}");
     if let Some(p) = &a.json {
@@ -290,6 +314,25 @@ mod tests {
             };
             assert_eq!(seqs.keys().collect::<Vec<_>>(), [want]);
         }
+        // Predictions of one scene against the whole dataset: its other
+        // scene counts as misses, unless only predicted sequences are scored.
+        let one = t.0.join("one.csv");
+        let text = std::fs::read_to_string(&gt)?;
+        let kept: Vec<&str> = text
+            .lines()
+            .filter(|l| !l.starts_with("scene_00000"))
+            .collect();
+        std::fs::write(&one, kept.join("\n") + "\n")?;
+        for (flag, mota_is_one) in [(false, false), (true, true)] {
+            let mut args = vec!["mot", "eval", "--gt", ds, "--pred", one.to_str().unwrap()];
+            if flag {
+                args.push("--only-predicted-sequences");
+            }
+            args.extend(["--json", js.to_str().unwrap()]);
+            run(&args)?;
+            let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
+            assert_eq!(v["overall"]["mota"] == 1.0, mota_is_one, "{flag}");
+        }
         // export-gt of a split that lists no scene is an error, not a
         // header-only file.
         let idx = motfront::io::read_dataset_index(&d)?;
@@ -313,23 +356,24 @@ mod tests {
             .to_string();
             assert!(e.contains("lists no scenes") && !none.exists(), "{e}");
         }
-        // A copy of the scene under another folder name is still scene
-        // `scene_00001` (the name in its scene.json).
+        // A copy of the scene under another folder name is an error naming
+        // both names: its rows would carry the name in its scene.json.
         let renamed = t.0.join("renamed");
         copy_dir(&scene, &renamed)?;
-        run(&[
+        let e = run(&[
             "mot",
             "eval",
             "--gt",
             renamed.to_str().unwrap(),
             "--pred",
             gs,
-            "--json",
-            js.to_str().unwrap(),
-        ])?;
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
-        assert_eq!(v["overall"]["mota"], 1.0);
-        assert!(v["per_sequence"]["scene_00001"].is_object(), "{v}");
+        ])
+        .unwrap_err();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("`scene_00001` differs from the folder name `renamed`"),
+            "{e}"
+        );
         // Predictions of no ground-truth sequence at all: an error that
         // names both sides' sequences.
         let typo = t.0.join("typo.csv");

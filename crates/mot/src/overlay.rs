@@ -127,10 +127,31 @@ fn resolved(path: &std::path::Path) -> Option<PathBuf> {
 
 /// Runs `mot overlay`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    if motfront::io::is_dataset_root(&a.scene) || !a.scene.join("scene.json").is_file() {
+        anyhow::bail!(
+            "{}: not a scene folder (no scene.json); overlay draws one scene at a time, so give \
+             one of its scene folders",
+            a.scene.display()
+        );
+    }
     let sd = SceneDir::new(&a.scene);
     let seq = sd
         .read_sequence()
         .with_context(|| format!("reading {}", a.scene.display()))?;
+    // The drawn frames go into a folder of their own: not a scene, a
+    // dataset or a folder of scenes, whose files they would mix with.
+    if a.out.join("scene.json").exists()
+        || motfront::io::is_dataset_root(&a.out)
+        || std::fs::read_dir(&a.out).is_ok_and(|d| {
+            d.filter_map(|e| e.ok())
+                .any(|e| e.path().join("scene.json").is_file())
+        })
+    {
+        anyhow::bail!(
+            "--out {} holds scenes; give a folder of its own for the drawn frames",
+            a.out.display()
+        );
+    }
     if let (Ok(scene), Some(out)) = (a.scene.canonicalize(), resolved(&a.out)) {
         if out.starts_with(&scene) {
             anyhow::bail!(
@@ -176,8 +197,33 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         by_frame.entry(r.frame).or_default().push(r);
         centres.entry(r.id).or_default().insert(r.frame, r.position);
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let frames: Vec<usize> = (0..seq.num_frames).step_by(a.stride).collect();
+    // Every frame's image exists before any is drawn, so that a missing
+    // one does not leave a partial set behind.
+    if let Some(p) = frames.iter().map(|&f| sd.rgb(f)).find(|p| !p.is_file()) {
+        anyhow::bail!("{}: no such frame image", p.display());
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let stale = std::fs::read_dir(&a.out)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| {
+                    let n = e.file_name().to_string_lossy().into_owned();
+                    n.strip_suffix(".png")
+                        .and_then(|s| s.parse::<usize>().ok())
+                        .is_some_and(|i| i >= seq.num_frames || i % a.stride != 0)
+                })
+                .count()
+        })
+        .unwrap_or(0);
+    if stale > 0 {
+        eprintln!(
+            "note: {} holds {} this run does not draw (an earlier run with another --stride or \
+             scene?)",
+            a.out.display(),
+            crate::count(stale, "frame image")
+        );
+    }
     let drawn: Vec<anyhow::Result<usize>> = frames
         .par_iter()
         .map(|&fi| {
