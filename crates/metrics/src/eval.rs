@@ -419,8 +419,13 @@ impl fmt::Display for EvalReport {
         let o = &self.overall;
         writeln!(
             f,
-            "{} sequences, {} frames; {}; {}; precision/recall {}",
+            "{} {}, {} frames; {}; {}; precision/recall {}",
             self.per_sequence.len(),
+            if self.per_sequence.len() == 1 {
+                "sequence"
+            } else {
+                "sequences"
+            },
             o.counts.num_frames,
             if c.class_aware {
                 "class-aware"
@@ -475,8 +480,9 @@ impl fmt::Display for EvalReport {
                     .collect();
                 writeln!(
                     f,
-                    "{name} box IoU of {} matched pairs: {:.3} ({})",
+                    "{name} box IoU of {} matched {}: {:.3} ({})",
                     s.count,
+                    if s.count == 1 { "pair" } else { "pairs" },
                     s.overall,
                     per.join(", ")
                 )?;

@@ -344,9 +344,20 @@ fn folder_sources(rgb: &Path, depth: &Path, poses: Option<&Path>) -> anyhow::Res
     let r = import::list_files(rgb, &["png", "jpg", "jpeg"]).context("--rgb")?;
     let d = import::list_files(depth, &["png", "exr"]).context("--depth")?;
     if r.len() != d.len() {
+        // Name a file the other folder has no namesake of, when names match.
+        let stems: BTreeSet<String> = d.iter().map(|p| stem(p)).collect();
+        let rstems: BTreeSet<String> = r.iter().map(|p| stem(p)).collect();
+        let lone = r
+            .iter()
+            .find(|p| !stems.contains(&stem(p)))
+            .or_else(|| d.iter().find(|p| !rstems.contains(&stem(p))))
+            .filter(|_| !stems.is_disjoint(&rstems))
+            .map_or_else(String::new, |p| {
+                format!(" ({} has no partner)", p.display())
+            });
         anyhow::bail!(
             "--rgb {} holds {} (PNG, JPEG) but --depth {} holds {} (PNG, EXR); \
-             they are paired in name order, one to one",
+             they are paired in name order, one to one{lone}",
             rgb.display(),
             crate::count(r.len(), "image"),
             depth.display(),
@@ -536,6 +547,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .parent()
         .context("--out: the folder needs a parent")?
         .to_path_buf();
+    if let Ok(cwd) = std::env::current_dir().and_then(|d| d.canonicalize()) {
+        let out_real = out_path.canonicalize().unwrap_or_else(|_| out_path.clone());
+        if cwd.starts_with(&out_real) {
+            anyhow::bail!(
+                "--out {} is the current folder or one above it; import into a folder of its own",
+                a.out.display()
+            );
+        }
+    }
     let replacing = check_out(&out_path, a.overwrite)?;
     if replacing {
         // --overwrite must not delete the capture it reads.
@@ -684,9 +704,10 @@ fn import_into(
                 .map_err(anyhow::Error::from)
                 .and_then(|f| {
                     if (f.rgb_size, f.depth_size) != (first.rgb_size, first.depth_size) {
+                        let file = if f.rgb_size != first.rgb_size { &s.rgb } else { &s.depth };
                         anyhow::bail!(
                             "{}: {}x{} (depth {}x{}), but the first frame is {}x{} (depth {}x{}); a sequence has one camera",
-                            s.rgb.display(),
+                            file.display(),
                             f.rgb_size.0,
                             f.rgb_size.1,
                             f.depth_size.0,
@@ -879,6 +900,29 @@ fn summary(
             s,
             "warning: a median depth of {d:.2} m is unusual for a room; check --depth-scale \
              (units per metre of the 16-bit depth maps)"
+        );
+    }
+    if missing > 0.5 {
+        let _ = writeln!(
+            s,
+            "warning: {:.0}% of the pixels have no depth; the pose fit needs depth on the \
+             objects (check --depth and --depth-scale)",
+            100.0 * missing
+        );
+    }
+    let [fx, fy, _, _] = a.intrinsics.0;
+    let hfov = 2.0
+        * (f64::from(first.rgb_size.0) / (2.0 * fx))
+            .atan()
+            .to_degrees();
+    if !(30.0..=120.0).contains(&hfov) || (fx / fy - 1.0).abs() > 0.1 {
+        let _ = writeln!(
+            s,
+            "warning: --intrinsics give a {hfov:.0}° horizontal field of view and fx/fy = {:.2} \
+             for {}x{} images; check that they are the colour camera's, in its own pixels",
+            fx / fy,
+            first.rgb_size.0,
+            first.rgb_size.1
         );
     }
     if first.upsampled {

@@ -469,6 +469,28 @@ pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBu
                 path.display()
             );
         }
+        let others: Vec<String> = std::fs::read_dir(path)
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .filter(|e| e.path().is_dir() && !e.path().join("scene.json").is_file())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| !n.starts_with('.'))
+                    .collect()
+            })
+            .unwrap_or_default();
+        if !others.is_empty() {
+            eprintln!(
+                "note: {}: {} without scene.json left out (unfinished?): {}",
+                path.display(),
+                crate::count(others.len(), "folder"),
+                others
+                    .iter()
+                    .take(5)
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         Ok(children)
     }
 }
