@@ -106,6 +106,23 @@ fn track_reports_bad_input_clearly() -> anyhow::Result<()> {
         a.extend_from_slice(extra);
         mot::run(mot::Cli::try_parse_from(a).expect("parses")).unwrap_err()
     };
+    // A renamed scene folder would write its rows under the old name.
+    let renamed = dir.path().join("caps").join("renamed");
+    std::fs::create_dir_all(renamed.parent().unwrap_or(dir.path()))?;
+    std::fs::rename(root.join("scene_00000"), &renamed)?;
+    let args = [
+        "mot",
+        "track",
+        renamed.to_str().unwrap_or_default(),
+        "--out",
+        o,
+    ];
+    let e = mot::run(mot::Cli::try_parse_from(args)?).unwrap_err();
+    assert!(
+        format!("{e:#}").contains("`scene_00000` differs from the folder name `renamed`"),
+        "{e:#}"
+    );
+    std::fs::rename(&renamed, root.join("scene_00000"))?;
     // A split that lists no scene is an error naming it, not an empty CSV.
     let idx = motfront::io::read_dataset_index(&root)?;
     let empty = ["train", "val", "test"]

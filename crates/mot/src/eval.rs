@@ -356,24 +356,23 @@ mod tests {
             .to_string();
             assert!(e.contains("lists no scenes") && !none.exists(), "{e}");
         }
-        // A copy of the scene under another folder name is an error naming
-        // both names: its rows would carry the name in its scene.json.
+        // A copy of the scene under another folder name is still scene
+        // `scene_00001` (the name in its scene.json).
         let renamed = t.0.join("renamed");
         copy_dir(&scene, &renamed)?;
-        let e = run(&[
+        run(&[
             "mot",
             "eval",
             "--gt",
             renamed.to_str().unwrap(),
             "--pred",
             gs,
-        ])
-        .unwrap_err();
-        let e = format!("{e:#}");
-        assert!(
-            e.contains("`scene_00001` differs from the folder name `renamed`"),
-            "{e}"
-        );
+            "--json",
+            js.to_str().unwrap(),
+        ])?;
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
+        assert_eq!(v["overall"]["mota"], 1.0);
+        assert!(v["per_sequence"]["scene_00001"].is_object(), "{v}");
         // Predictions of no ground-truth sequence at all: an error that
         // names both sides' sequences.
         let typo = t.0.join("typo.csv");

@@ -138,6 +138,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let seq = sd
         .read_sequence()
         .with_context(|| format!("reading {}", a.scene.display()))?;
+    motfront::validate::check_scene_name(&a.scene, &seq)?;
     // The drawn frames go into a folder of their own: not a scene, a
     // dataset or a folder of scenes, whose files they would mix with.
     if a.out.join("scene.json").exists()

@@ -510,15 +510,20 @@ pub fn some_scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<P
 }
 
 /// Reads scene folders; with `detections` model, without their
-/// ground-truth voxel grids, which only oracle detections use.
+/// ground-truth voxel grids, which only oracle detections use. Each
+/// scene's name must be its folder's (`motfront::validate::check_scene_name`):
+/// the tracks would otherwise carry another scene's name, and a copied
+/// folder would give duplicate rows.
 pub fn read_scenes(dirs: &[PathBuf], detections: DetectionsArg) -> anyhow::Result<Vec<SceneData>> {
     dirs.iter()
         .map(|d| {
-            match detections {
+            let s = match detections {
                 DetectionsArg::Oracle => SceneData::read(d),
                 DetectionsArg::Model => SceneData::read_without_voxels(d),
             }
-            .with_context(|| format!("reading {}", d.display()))
+            .with_context(|| format!("reading {}", d.display()))?;
+            motfront::validate::check_scene_name(d, &s.seq)?;
+            Ok(s)
         })
         .collect()
 }

@@ -472,29 +472,14 @@ impl SceneDir {
         self.root.join("voxels").join(format!("{instance_id}.npy"))
     }
 
-    /// Reads `scene.json` strictly (see [`crate::validate`] for the rules),
-    /// and checks that its `name` is the folder's: the name is the scene's
-    /// sequence in tracks files, so a renamed or copied folder would
-    /// otherwise write rows under another scene's name.
+    /// Reads `scene.json` strictly (see [`crate::validate`] for the rules).
+    /// Its `name` is not compared with the folder's here (library callers
+    /// may read a scene from anywhere); [`crate::validate::validate_scene`]
+    /// and `mot`'s commands check it.
     pub fn read_sequence(&self) -> Result<Sequence> {
         let path = self.scene_json();
         let seq: Sequence = read_json(&path)?;
         crate::validate::check_sequence(&path, &seq)?;
-        let folder = self.root.components().next_back().and_then(|c| match c {
-            std::path::Component::Normal(n) => n.to_str(),
-            _ => None,
-        });
-        if let Some(folder) = folder.filter(|f| *f != seq.name) {
-            return Err(Error::invalid(
-                &path,
-                "name",
-                format!(
-                    "`{}` differs from the folder name `{folder}` (rename the folder back, or set \
-                     `name` to the folder's: it is the scene's sequence in tracks files)",
-                    seq.name
-                ),
-            ));
-        }
         Ok(seq)
     }
 

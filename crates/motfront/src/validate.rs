@@ -219,13 +219,35 @@ impl fmt::Display for Report {
     }
 }
 
+/// The scene's `name` must be its folder's: it is the scene's sequence in
+/// tracks files, so a renamed or copied folder would write its rows under
+/// another scene's name. A path without a final name (`.`) is not checked.
+pub fn check_scene_name(dir: &Path, seq: &Sequence) -> Result<()> {
+    let folder = dir.components().next_back().and_then(|c| match c {
+        std::path::Component::Normal(n) => n.to_str(),
+        _ => None,
+    });
+    match folder {
+        Some(f) if f != seq.name => Err(Error::invalid(
+            dir.join("scene.json"),
+            "name",
+            format!(
+                "`{}` differs from the folder name `{f}` (rename the folder back, or set `name` \
+                 to the folder's: it is the scene's sequence in tracks files)",
+                seq.name
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Fully validates one scene folder: `scene.json`, every frame's images,
 /// the instance masks against the annotations, and the voxel grids.
 /// Returns the parsed sequence, or the first problem.
 pub fn validate_scene(dir: &Path) -> Result<Sequence> {
     let sd = SceneDir::new(dir);
-    // read_sequence also checks that the name is the folder's.
     let seq = sd.read_sequence()?;
+    check_scene_name(dir, &seq)?;
     // A scene that annotates no object (an imported capture, `mot import`)
     // needs no instance or NOCS images; when it has them they are checked.
     let unannotated = seq.objects.is_empty();
