@@ -91,7 +91,7 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
     ])
     .unwrap_err()
     .to_string();
-    assert!(e.contains("inside the scene folder"), "{e}");
+    assert!(e.contains("lies in or holds a scene"), "{e}");
     // A dataset root is not a scene, and the frames do not go among scenes.
     let r = root.to_string_lossy();
     let e = mot(&["mot", "overlay", &r, "--tracks", &c, "--out", &o])
@@ -101,6 +101,19 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
     let e = mot(&["mot", "overlay", &s, "--tracks", &c, "--out", &r])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("holds scenes"), "{e}");
+    assert!(e.contains("lies in or holds a scene"), "{e}");
+    let other_rgb = root.join("scene_00000").join("rgb");
+    let e = mot(&[
+        "mot",
+        "overlay",
+        &s,
+        "--tracks",
+        &c,
+        "--out",
+        &other_rgb.to_string_lossy(),
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("lies in or holds a scene"), "{e}");
     Ok(())
 }

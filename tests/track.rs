@@ -233,8 +233,8 @@ fn model_detections_are_tracked_end_to_end() -> anyhow::Result<()> {
         .iter()
         .all(|r| r.rotation.is_some() && r.score.is_some()));
     // Each row carries its box size, from the detections' voxel grids: one
-    // size per track (the median of its rows'), positive, and at most the
-    // largest longest side (scale) of the track's rows.
+    // size and scale per track (the medians of its rows'), the size
+    // positive and at most the scale.
     let mut tracks: std::collections::BTreeMap<(String, u64), Vec<&metrics::TrackRecord>> =
         Default::default();
     for r in &rows {
@@ -244,10 +244,12 @@ fn model_detections_are_tracked_end_to_end() -> anyhow::Result<()> {
             .push(r);
     }
     for t in tracks.values() {
-        let e = t[0].extent.expect("extent");
-        let smax = t.iter().filter_map(|r| r.scale).fold(0.0, f64::max);
-        assert!(t.iter().all(|r| r.extent == Some(e)), "{t:?}");
-        assert!(e.iter().all(|&v| v > 0.0 && v <= smax + 1e-9), "{t:?}");
+        let (e, s) = (t[0].extent.expect("extent"), t[0].scale.unwrap_or_default());
+        assert!(
+            t.iter().all(|r| r.extent == Some(e) && r.scale == Some(s)),
+            "{t:?}"
+        );
+        assert!(e.iter().all(|&v| v > 0.0 && v <= s + 1e-9), "{t:?}");
     }
     // The default upright pose fit: every object's NOCS +Y is the world's +Z.
     for r in &rows {

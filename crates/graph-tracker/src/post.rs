@@ -40,6 +40,10 @@
 //!   tentative tracks. A detector's spurious detections rarely persist, so
 //!   they form short tracks; `mot` turns it on for model detections
 //!   (docs/results.md).
+//! - **Steady sizes** ([`steady_extents`], always). Every row of a track
+//!   gets the per-axis median box size and the median scale of its
+//!   detected rows: objects are rigid, while each detection's voxel grid
+//!   and pose fit give their own.
 
 use std::collections::HashMap;
 
@@ -414,7 +418,10 @@ pub fn build_tracks(
                                 track_id: id,
                                 class: d.class,
                                 pose: p,
-                                extent: row_extent(Some(vox), p.scale),
+                                // Its own would repeat the detection's
+                                // before the gap; steady_extents gives it
+                                // the track's.
+                                extent: None,
                                 score: 0.5 * s0.min(d.score),
                             });
                         }
@@ -461,40 +468,45 @@ pub fn prune_tracks(
     rows.retain(|r| count.get(&r.track_id).copied().unwrap_or(0) >= cfg.min_len);
 }
 
-/// Gives every row of a track the per-axis median of its rows' box sizes:
-/// an object is rigid, while each detection's voxel grid gives its own
-/// (a static chair's height ranged 0.72–2.11 m over one track). Rows
-/// without a size keep none; a track without any keeps none. Order is
-/// kept; deterministic.
+/// Gives every row of a track its size: the per-axis median of the box
+/// sizes of its detected rows (those with a size; filled rows have none of
+/// their own), and the median of their scales as every row's pose scale.
+/// An object is rigid, while each detection's voxel grid and pose fit give
+/// their own (a static chair's height ranged 0.72–2.11 m over one track).
+/// Since each detected row's size is at most its scale per axis, the
+/// median size is at most the median scale. A track without any sized row
+/// is left as it is. Order is kept; deterministic.
 pub fn steady_extents(rows: &mut [Track]) {
-    let mut sizes: HashMap<u64, [Vec<f64>; 3]> = HashMap::new();
+    let mut sizes: HashMap<u64, [Vec<f64>; 4]> = HashMap::new();
     for r in rows.iter() {
         if let Some(e) = r.extent {
             let s = sizes.entry(r.track_id).or_default();
             for a in 0..3 {
                 s[a].push(e[a]);
             }
+            s[3].push(r.pose.scale);
         }
     }
-    let medians: HashMap<u64, [f64; 3]> = sizes
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        }
+    };
+    let medians: HashMap<u64, ([f64; 3], f64)> = sizes
         .into_iter()
         .map(|(id, mut s)| {
-            let m = |v: &mut Vec<f64>| {
-                v.sort_by(f64::total_cmp);
-                let n = v.len();
-                if n % 2 == 1 {
-                    v[n / 2]
-                } else {
-                    0.5 * (v[n / 2 - 1] + v[n / 2])
-                }
-            };
-            let [x, y, z] = &mut s;
-            (id, [m(x), m(y), m(z)])
+            let [x, y, z, sc] = &mut s;
+            (id, ([median(x), median(y), median(z)], median(sc)))
         })
         .collect();
     for r in rows.iter_mut() {
-        if r.extent.is_some() {
-            r.extent = medians.get(&r.track_id).copied();
+        if let Some(&(e, scale)) = medians.get(&r.track_id) {
+            r.extent = Some(e);
+            r.pose.scale = scale;
         }
     }
 }
@@ -716,9 +728,13 @@ mod tests {
             f1.pose
         );
         assert!((f1.score - 0.45).abs() < 1e-6);
-        // Every row, filled or not, carries its grid's box size (0.8 NOCS
-        // units at scale 1, to a voxel).
-        for r in &out {
+        // Detected rows carry their grid's box size (0.8 NOCS units at
+        // scale 1, to a voxel); the filled row none of its own, until
+        // steady_extents gives it the track's.
+        assert!(out[1].extent.is_none());
+        let mut steady = out.clone();
+        steady_extents(&mut steady);
+        for r in out.iter().filter(|r| r.frame != 1).chain(&steady) {
             let e = r.extent.expect("extent");
             assert!(e.iter().all(|v| (v - 0.8).abs() <= 1.0 / 32.0), "{e:?}");
         }
@@ -790,30 +806,36 @@ mod tests {
     }
 
     #[test]
-    fn every_row_of_a_track_gets_its_median_box_size() {
-        let sized = |id: u64, frame: usize, e: Option<[f64; 3]>| Track {
-            extent: e,
-            ..row(id, frame, 0.0, 0.0)
+    fn every_row_of_a_track_gets_its_median_box_size_and_scale() {
+        let sized = |id: u64, frame: usize, e: Option<[f64; 3]>, scale: f64| {
+            let mut r = Track {
+                extent: e,
+                ..row(id, frame, 0.0, 0.0)
+            };
+            r.pose.scale = scale;
+            r
         };
         let mut rows = vec![
-            sized(1, 0, Some([1.0, 0.7, 0.5])),
-            sized(1, 1, Some([1.2, 2.1, 0.4])),
-            sized(1, 2, Some([0.9, 0.8, 0.6])),
-            sized(2, 0, Some([0.3, 0.3, 0.3])),
-            sized(2, 1, Some([0.5, 0.5, 0.1])),
-            sized(3, 0, None),
+            sized(1, 0, Some([1.0, 0.7, 0.5]), 1.0),
+            sized(1, 1, Some([1.2, 2.1, 0.4]), 2.2),
+            sized(1, 2, None, 5.0), // a filled row: no size of its own
+            sized(1, 3, Some([0.9, 0.8, 0.6]), 1.1),
+            sized(2, 0, Some([0.3, 0.3, 0.3]), 0.4),
+            sized(2, 1, Some([0.5, 0.5, 0.1]), 0.6),
+            sized(3, 0, None, 0.7),
         ];
         steady_extents(&mut rows);
-        for r in &rows[..3] {
-            assert_eq!(r.extent, Some([1.0, 0.8, 0.5]));
+        for r in &rows[..4] {
+            assert_eq!((r.extent, r.pose.scale), (Some([1.0, 0.8, 0.5]), 1.1));
         }
-        for r in &rows[3..5] {
+        for r in &rows[4..6] {
             assert_eq!(r.extent, Some([0.4, 0.4, 0.2]));
+            assert!((r.pose.scale - 0.5).abs() < 1e-12);
         }
-        assert_eq!(rows[5].extent, None);
+        assert_eq!((rows[6].extent, rows[6].pose.scale), (None, 0.7));
         assert_eq!(
             rows.iter().map(|r| r.frame).collect::<Vec<_>>(),
-            [0, 1, 2, 0, 1, 0]
+            [0, 1, 2, 3, 0, 1, 0]
         );
     }
 

@@ -418,7 +418,8 @@ impl Tracker {
     /// The tracker's output for a sequence: one [`Track`] per detection,
     /// plus the filled gaps when `post.fill` is on and `views` are given,
     /// without the tracks shorter than `post.prune.min_len` detections,
-    /// with centres smoothed when `post.smooth` is on (see
+    /// with centres smoothed when `post.smooth` is on, and with each
+    /// track's median box size and scale on all its rows (see
     /// [`crate::post`]). Rows are ordered by frame, then track id.
     pub fn track_with(
         &self,

@@ -291,9 +291,10 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
         if let Some(q) = &mut rec.rotation {
             let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
             if n < 1e-9 {
+                let at = names.iter().position(|c| *c == "qw").unwrap_or(0);
                 return Err(err(
                     lno,
-                    "qw,qx,qy,qz".into(),
+                    colname(at),
                     "a zero quaternion is no rotation".into(),
                 ));
             }
@@ -301,15 +302,20 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
                 q.iter_mut().for_each(|v| *v /= n);
             }
         }
-        if let Some(e) = rec.extent.filter(|e| e.iter().any(|&v| v <= 0.0)) {
-            return Err(err(
-                lno,
-                "sx,sy,sz".into(),
-                format!("box size {e:?} is not positive"),
-            ));
+        if let Some(e) = rec.extent {
+            if let Some(k) = e.iter().position(|&v| v <= 0.0) {
+                let c = ["sx", "sy", "sz"][k];
+                let at = names.iter().position(|n| *n == c).unwrap_or(0);
+                return Err(err(
+                    lno,
+                    colname(at),
+                    format!("box size {} is not positive", e[k]),
+                ));
+            }
         }
         if let Some(s) = rec.scale.filter(|&s| s <= 0.0) {
-            return Err(err(lno, "scale".into(), format!("{s} is not positive")));
+            let at = names.iter().position(|n| *n == "scale").unwrap_or(0);
+            return Err(err(lno, colname(at), format!("{s} is not positive")));
         }
         Ok(rec)
     };
@@ -445,7 +451,8 @@ fn group<const N: usize>(
 /// values bit for bit.
 ///
 /// Fails if a sequence name is empty or contains a comma, quote or line
-/// break, or a number is not finite.
+/// break, a number is not finite, a quaternion is zero, or a box size or
+/// scale is not positive (what [`parse_tracks`] refuses).
 pub fn format_tracks(records: &[TrackRecord]) -> Result<String> {
     let has_rot = records.iter().any(|r| r.rotation.is_some());
     let has_ext = records.iter().any(|r| r.extent.is_some());
@@ -487,6 +494,17 @@ pub fn format_tracks(records: &[TrackRecord]) -> Result<String> {
             && r.score.is_none_or(f64::is_finite);
         if !finite {
             return Err(bad(i, "a number is not finite".into()));
+        }
+        // What the reader refuses is not written either.
+        if r.rotation
+            .is_some_and(|q| q.iter().map(|v| v * v).sum::<f64>().sqrt() < 1e-9)
+        {
+            return Err(bad(i, "a zero quaternion is no rotation".into()));
+        }
+        if r.extent.is_some_and(|e| e.iter().any(|&v| v <= 0.0))
+            || r.scale.is_some_and(|s| s <= 0.0)
+        {
+            return Err(bad(i, "a box size or scale is not positive".into()));
         }
         let [x, y, z] = r.position;
         let _ = write!(

@@ -419,7 +419,7 @@ impl fmt::Display for EvalReport {
         let o = &self.overall;
         writeln!(
             f,
-            "{} {}, {} frames; {}; {}; precision/recall {}",
+            "{} {}, {} {}; {}; {}; precision/recall {}",
             self.per_sequence.len(),
             if self.per_sequence.len() == 1 {
                 "sequence"
@@ -427,6 +427,11 @@ impl fmt::Display for EvalReport {
                 "sequences"
             },
             o.counts.num_frames,
+            if o.counts.num_frames == 1 {
+                "frame"
+            } else {
+                "frames"
+            },
             if c.class_aware {
                 "class-aware"
             } else {

@@ -116,9 +116,9 @@ fn select_predictions(
     let unknown: BTreeSet<String> = pred_seqs.difference(sequences).cloned().collect();
     if !sequences.is_empty() && !pred_seqs.is_empty() && unknown.len() == pred_seqs.len() {
         bail!(
-            "{}: none of its {} sequences ({}) is a ground-truth sequence ({})",
+            "{}: none of its {} ({}) is a ground-truth sequence ({})",
             pred_path.display(),
-            unknown.len(),
+            crate::count(unknown.len(), "sequence"),
             name_list(&unknown),
             name_list(sequences)
         );
@@ -134,9 +134,9 @@ fn select_predictions(
             sequences.len(),
             name_list(&unpredicted),
             if matches!(gt, GtSequences::Dataset(_)) {
-                " (--split scores one split)"
+                " (--split scores one split; --only-predicted-sequences only these tracks' scenes)"
             } else {
-                ""
+                " (--only-predicted-sequences scores only these tracks' sequences)"
             }
         );
     }
@@ -196,20 +196,39 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let pred = metrics::read_tracks(&a.pred)?;
     if a.only_predicted_sequences {
         let predicted: BTreeSet<&str> = pred.iter().map(|r| r.sequence.as_str()).collect();
-        gt.retain(|r| predicted.contains(r.sequence.as_str()));
         let (GtSequences::Dataset(s) | GtSequences::Csv(s)) = &mut sequences;
+        let left_out: BTreeSet<String> = s
+            .iter()
+            .filter(|n| !predicted.contains(n.as_str()))
+            .cloned()
+            .collect();
+        if s.len() == left_out.len() {
+            // Nothing would be scored: the wrong file, or misspelt names.
+            bail!(
+                "{}: --only-predicted-sequences, but none of its {} is a ground-truth \
+                 sequence ({})",
+                a.pred.display(),
+                crate::count(predicted.len(), "sequence"),
+                name_list(s)
+            );
+        }
+        if !left_out.is_empty() {
+            eprintln!(
+                "note: --only-predicted-sequences leaves out {} without prediction rows: {}",
+                crate::count(left_out.len(), "ground-truth sequence"),
+                name_list(&left_out)
+            );
+        }
+        gt.retain(|r| predicted.contains(r.sequence.as_str()));
         s.retain(|n| predicted.contains(n.as_str()));
     }
     if gt.is_empty() {
-        let (GtSequences::Dataset(s) | GtSequences::Csv(s)) = &sequences;
-        if !s.is_empty() {
-            bail!(
-                "{}: the ground truth holds no object in its {} (an imported capture has no \
-                 annotations: score its tracks against the generated scenes it came from)",
-                a.gt.display(),
-                crate::count(s.len(), "sequence")
-            );
-        }
+        eprintln!(
+            "note: {}: the ground truth holds no visible object, so every prediction counts as \
+             a false positive (an imported capture has no annotations: score its tracks against \
+             the generated scenes it came from, if every frame was imported)",
+            a.gt.display()
+        );
     }
     let pred = select_predictions(pred, &sequences, &a.pred)?;
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
@@ -333,6 +352,27 @@ mod tests {
             let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&js)?)?;
             assert_eq!(v["overall"]["mota"] == 1.0, mota_is_one, "{flag}");
         }
+        // With the flag, a file of no ground-truth sequence is still an error.
+        let typo1 = t.0.join("typo1.csv");
+        std::fs::write(
+            &typo1,
+            std::fs::read_to_string(&one)?.replace("\nscene_", "\nScene_"),
+        )?;
+        let e = run(&[
+            "mot",
+            "eval",
+            "--gt",
+            ds,
+            "--pred",
+            typo1.to_str().unwrap(),
+            "--only-predicted-sequences",
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("none of its 1 sequence is a ground-truth sequence"),
+            "{e}"
+        );
         // export-gt of a split that lists no scene is an error, not a
         // header-only file.
         let idx = motfront::io::read_dataset_index(&d)?;

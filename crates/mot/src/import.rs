@@ -126,7 +126,10 @@ impl std::str::FromStr for UpAxisArg {
 }
 
 fn parse_intrinsics(s: &str) -> Result<Intrinsics4, String> {
-    let [fx, fy, cx, cy] = if !s.contains(',') {
+    let words: Vec<&str> = s.split_whitespace().collect();
+    let numbers =
+        s.contains(',') || (words.len() == 4 && words.iter().all(|w| w.parse::<f64>().is_ok()));
+    let [fx, fy, cx, cy] = if !numbers {
         // A camera matrix file: ScanNet's intrinsic_color.txt (4×4) or a
         // plain 3×3 K, row-major.
         let text = std::fs::read_to_string(s).map_err(|e| format!("{s}: {e}"))?;
@@ -170,7 +173,8 @@ fn parse_intrinsics(s: &str) -> Result<Intrinsics4, String> {
         [k(0, 0), k(1, 1), k(0, 2), k(1, 2)]
     } else {
         let v: Vec<f64> = s
-            .split(',')
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|t| !t.is_empty())
             .map(|t| {
                 t.trim()
                     .parse::<f64>()
@@ -512,7 +516,7 @@ fn check_out(out: &Path, overwrite: bool) -> anyhow::Result<bool> {
             let n = e.file_name().to_string_lossy().into_owned();
             let frame = n
                 .strip_suffix(&format!(".{ext}"))
-                .is_some_and(|s| s.len() == 4 && s.bytes().all(|b| b.is_ascii_digit()));
+                .is_some_and(|s| s.len() >= 4 && s.bytes().all(|b| b.is_ascii_digit()));
             if !frame || !e.path().is_file() {
                 anyhow::bail!(
                     "--out {}: {} is not a frame mot import writes; --overwrite replaces only \
@@ -591,6 +595,24 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         eprintln!("note: --depth-scale applies to 16-bit PNG depth; EXR depth is read as metres");
     }
     std::fs::create_dir_all(&parent).with_context(|| format!("creating {}", parent.display()))?;
+    // A killed import (SIGKILL, SIGTERM, a crash) leaves its staging folder.
+    let prefix = format!(".{name}.import-");
+    let stale: Vec<String> = std::fs::read_dir(&parent)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&prefix))
+                .collect()
+        })
+        .unwrap_or_default();
+    if !stale.is_empty() {
+        eprintln!(
+            "note: {} holds {} of an interrupted import, which can be deleted: {}",
+            parent.display(),
+            crate::count(stale.len(), "staging folder"),
+            stale.join(", ")
+        );
+    }
     // The scene is written into a staging folder beside --out and moved
     // into place at the end, so a failed or interrupted import leaves
     // --out as it was.
@@ -906,7 +928,7 @@ fn summary(
         let _ = writeln!(
             s,
             "warning: {:.0}% of the pixels have no depth; the pose fit needs depth on the \
-             objects (check --depth and --depth-scale)",
+             objects (are these the depth maps, registered to the colour images?)",
             100.0 * missing
         );
     }
@@ -974,8 +996,10 @@ fn median_depth(out: &SceneDir, frames: usize) -> Option<f64> {
 mod tests {
     #[test]
     fn intrinsics_come_from_four_numbers_or_a_matrix_file() {
-        let k = super::parse_intrinsics("525, 525,319.5,239.5").unwrap();
-        assert_eq!(k.0, [525.0, 525.0, 319.5, 239.5]);
+        for s in ["525, 525,319.5,239.5", "525 525 319.5 239.5"] {
+            let k = super::parse_intrinsics(s).unwrap();
+            assert_eq!(k.0, [525.0, 525.0, 319.5, 239.5]);
+        }
         let dir = tempfile::tempdir().unwrap();
         let f4 = dir.path().join("intrinsic_color.txt");
         std::fs::write(

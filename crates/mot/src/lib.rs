@@ -38,7 +38,7 @@ pub struct Cli {
 pub enum Cmd {
     /// Validate a dataset root or one scene folder and print its statistics.
     Inspect(inspect::Args),
-    /// Evaluate predictions: CLEAR-MOT, IDF1, per-class and per-sequence tables.
+    /// Evaluate predictions: CLEAR-MOT, IDF1, a per-class table (per sequence too with --json).
     Eval(eval::Args),
     /// Score a detector on a generated dataset: box and mask AP50, recall, voxel IoU, NOCS L1, pose accuracy.
     EvalDetector(eval_detector::Args),

@@ -25,8 +25,8 @@ pub struct Args {
     /// ground truth. Only the rows of this scene's sequence are drawn
     #[arg(long)]
     pub tracks: PathBuf,
-    /// The folder for the drawn frames, `NNNN.png` by frame index (it may
-    /// not lie inside the scene folder)
+    /// The folder for the drawn frames, `NNNN.png` by frame index (not in
+    /// or above a scene or dataset folder)
     #[arg(long)]
     pub out: PathBuf,
     /// Frames of centre trail drawn behind each track (0 for none)
@@ -49,8 +49,8 @@ fn edges() -> impl Iterator<Item = (usize, usize)> {
 }
 
 /// The box of a row, in world coordinates: its extent when the CSV has
-/// one (ground truth), else the NOCS cube of its scale (side = the
-/// longest side; `mot track`'s rows). `None` without either.
+/// one (ground truth, and `mot track`'s rows), else the NOCS cube of its
+/// scale (side = the longest side). `None` without either.
 fn corners(r: &TrackRecord) -> Option<[[f64; 3]; 8]> {
     let rot = r
         .rotation
@@ -141,26 +141,21 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     motfront::validate::check_scene_name(&a.scene, &seq)?;
     // The drawn frames go into a folder of their own: not a scene, a
     // dataset or a folder of scenes, whose files they would mix with.
-    if a.out.join("scene.json").exists()
-        || motfront::io::is_dataset_root(&a.out)
+    let inside_scene = resolved(&a.out).is_some_and(|out| {
+        out.ancestors()
+            .any(|p| p.join("scene.json").is_file() || motfront::io::is_dataset_root(p))
+    });
+    if inside_scene
         || std::fs::read_dir(&a.out).is_ok_and(|d| {
             d.filter_map(|e| e.ok())
                 .any(|e| e.path().join("scene.json").is_file())
         })
     {
         anyhow::bail!(
-            "--out {} holds scenes; give a folder of its own for the drawn frames",
+            "--out {} lies in or holds a scene or dataset, whose files the drawn frames would \
+             mix with or overwrite; give a folder of its own",
             a.out.display()
         );
-    }
-    if let (Ok(scene), Some(out)) = (a.scene.canonicalize(), resolved(&a.out)) {
-        if out.starts_with(&scene) {
-            anyhow::bail!(
-                "--out {} lies inside the scene folder {}; the drawn frames would mix with its own",
-                a.out.display(),
-                a.scene.display()
-            );
-        }
     }
     let all = metrics::read_tracks(&a.tracks)?;
     let rows: Vec<&TrackRecord> = all.iter().filter(|r| r.sequence == seq.name).collect();
@@ -248,8 +243,21 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         })
         .collect();
     let mut boxes = 0;
+    let mut first_err = None;
     for d in drawn {
-        boxes += d?;
+        match d {
+            Ok(n) => boxes += n,
+            Err(e) => {
+                first_err.get_or_insert(e);
+            }
+        }
+    }
+    if let Some(e) = first_err {
+        // No partial set: the frames this run drew go again.
+        for &fi in &frames {
+            let _ = std::fs::remove_file(a.out.join(format!("{fi:04}.png")));
+        }
+        return Err(e);
     }
     println!(
         "drew {} of {} ({}) on {} -> {}",

@@ -252,7 +252,8 @@ pub struct Track {
     pub pose: Pose,
     /// Metric size of the object's box along its NOCS axes: the occupied
     /// span of the detection's voxel grid ([`voxel_extent`]) times the
-    /// pose's scale. `None` without a grid.
+    /// pose's scale (the graph tracker then gives every row of a track the
+    /// median of its rows'). `None` without a grid.
     pub extent: Option<[f64; 3]>,
     /// Confidence.
     pub score: f32,
