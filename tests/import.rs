@@ -140,6 +140,21 @@ fn a_tum_capture_imports_and_tracks_like_the_generated_scene() -> anyhow::Result
             .zip(&db)
             .all(|(x, y)| (x - y).abs() <= 1.0e-4 + 1e-6));
     }
+    // An import has no ground truth to export.
+    let gt_csv = dir.path().join("none.csv");
+    let e = mot(&[
+        "mot",
+        "export-gt",
+        &out_s,
+        "--out",
+        &gt_csv.to_string_lossy(),
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("no visible annotated object") && !gt_csv.exists(),
+        "{e}"
+    );
     // The conversion of the poses is what `to_scene_camera` documents.
     let c = to_scene_camera(&Isometry3::identity(), CameraAxes::OpenCv, UpAxis::PosZ);
     assert!((c.rotation * Vector3::z() + Vector3::z()).norm() < 1e-12);

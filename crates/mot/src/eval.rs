@@ -480,7 +480,7 @@ mod tests {
         let e = run(&["mot", "eval", "--gt", g, "--pred", only.to_str().unwrap()])
             .unwrap_err()
             .to_string();
-        assert!(e.contains("none of its 1 sequences (z)"), "{e}");
+        assert!(e.contains("none of its 1 sequence (z)"), "{e}");
         Ok(())
     }
 }

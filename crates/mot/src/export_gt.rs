@@ -27,6 +27,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     let rows = metrics::gt_from_dataset(&a.dataset, a.split.as_deref())
         .with_context(|| format!("reading ground truth from {}", a.dataset.display()))?;
+    if rows.is_empty() {
+        anyhow::bail!(
+            "{}: no visible annotated object in any frame, so no ground truth to export (an \
+             imported capture has none)",
+            a.dataset.display()
+        );
+    }
     metrics::write_tracks(&a.out, &rows)?;
     let seqs: std::collections::BTreeSet<&str> = rows.iter().map(|r| r.sequence.as_str()).collect();
     println!(
