@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use motfront::io::{is_dataset_root, read_dataset_index, SceneDir};
+use motfront::io::SceneDir;
 use motfront::Sequence;
 
 use crate::{Result, TrackRecord};
@@ -38,8 +38,8 @@ pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackReco
 
 /// [`gt_from_dataset`]'s records, and the sequence names it read, in its
 /// order: the `name` in `scene.json` of each scene of the dataset root (or
-/// of its `split`), or of the one scene folder (whatever the folder is
-/// called). The names include the sequences whose frames hold no visible
+/// of its `split`), of the one scene folder (whatever the folder is
+/// called), or of each scene of a folder of scene folders. The names include the sequences whose frames hold no visible
 /// object, and so give no record. Each `scene.json` is read once.
 pub fn dataset_ground_truth(
     path: &Path,
@@ -56,40 +56,5 @@ pub fn dataset_ground_truth(
 }
 
 fn scene_dirs(path: &Path, split: Option<&str>) -> Result<Vec<std::path::PathBuf>> {
-    Ok(if is_dataset_root(path) {
-        let idx = read_dataset_index(path)?;
-        let names = match split {
-            None => &idx.scenes,
-            Some("train") => &idx.splits.train,
-            Some("val") => &idx.splits.val,
-            Some("test") => &idx.splits.test,
-            Some(other) => {
-                return Err(crate::Error::Config {
-                    name: "split",
-                    message: format!("`{other}` is not one of train, val, test"),
-                })
-            }
-        };
-        names.iter().map(|n| path.join(n)).collect()
-    } else {
-        if !path.join("scene.json").is_file() {
-            return Err(crate::Error::Config {
-                name: "gt",
-                message: format!(
-                    "{}: neither a dataset root (dataset.json) nor a scene folder (scene.json)",
-                    path.display()
-                ),
-            });
-        }
-        if split.is_some() {
-            return Err(crate::Error::Config {
-                name: "split",
-                message: format!(
-                    "{} is a scene folder, not a dataset root with splits",
-                    path.display()
-                ),
-            });
-        }
-        vec![path.to_path_buf()]
-    })
+    Ok(motfront::io::scene_folders(path, split)?)
 }

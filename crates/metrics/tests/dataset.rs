@@ -36,6 +36,18 @@ fn ground_truth_from_dataset_root_and_scene() -> anyhow::Result<()> {
         .unwrap_err()
         .to_string();
     assert!(e.contains("neither a dataset root"), "{e}");
+    // A folder of scene folders without dataset.json (imported captures
+    // gathered in one folder) is its scenes.
+    let caps = dir.path().join("caps");
+    std::fs::create_dir_all(&caps)?;
+    for s in &seqs {
+        std::fs::rename(dir.path().join(&s.name), caps.join(&s.name))?;
+    }
+    assert_eq!(gt_from_dataset(&caps, None)?, gt);
+    assert!(gt_from_dataset(&caps, Some("test")).is_err());
+    for s in &seqs {
+        std::fs::rename(caps.join(&s.name), dir.path().join(&s.name))?;
+    }
     let (records, names) = metrics::dataset_ground_truth(dir.path(), None)?;
     assert_eq!(records, gt);
     assert_eq!(

@@ -10,7 +10,8 @@ use anyhow::{bail, Context};
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Ground truth: a tracks CSV file, or a generated dataset root (or one
-    /// scene folder) whose annotations are used.
+    /// scene folder, or a folder of scene folders) whose annotations are
+    /// used.
     #[arg(long)]
     pub gt: PathBuf,
     /// Predictions: a tracks CSV file. Against a dataset only its scenes

@@ -8,7 +8,7 @@ use anyhow::Context;
 /// Arguments of `mot export-gt`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// A dataset root (with `dataset.json`) or one scene folder.
+    /// A dataset root (with `dataset.json`), one scene folder, or a folder of scene folders.
     pub dataset: PathBuf,
     /// The tracks CSV file to write.
     #[arg(long)]

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 /// Arguments of `mot inspect`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// A dataset root (with `dataset.json`) or one scene folder.
+    /// A dataset root (with `dataset.json`), one scene folder, or a folder of scene folders.
     pub path: PathBuf,
 }
 

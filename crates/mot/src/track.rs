@@ -9,7 +9,7 @@ use graph_tracker::oracle::OracleConfig;
 use graph_tracker::post::PostConfig;
 use graph_tracker::source::{DetectionSource, SceneData};
 use graph_tracker::{GraphTracker, Tracker, TrackerKind};
-use motfront::io::{is_dataset_root, read_dataset_index};
+use motfront::io::is_dataset_root;
 
 /// Where detections come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -406,69 +406,12 @@ pub fn load_tracker(
     Ok(Tracker::Graph(Box::new(g)))
 }
 
-/// The complete scene folders (with `scene.json`) directly inside `dir`,
-/// hidden ones aside, in the numeric order of their names: a folder of
-/// imported captures.
-fn child_scenes(dir: &Path) -> Vec<PathBuf> {
-    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.path())
-                .filter(|p| {
-                    p.join("scene.json").is_file()
-                        && !p
-                            .file_name()
-                            .is_some_and(|n| n.to_string_lossy().starts_with('.'))
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    let name = |p: &PathBuf| {
-        p.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    };
-    out.sort_by(|a, b| motfront::import::natural_cmp(&name(a), &name(b)));
-    out
-}
-
 /// Scene folders of a dataset root (all scenes or one split), a single
 /// scene, or a folder of scene folders without `dataset.json` (imported
 /// captures; no splits).
 pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBuf>> {
-    if is_dataset_root(path) {
-        let idx = read_dataset_index(path)?;
-        let names = match split {
-            None => &idx.scenes,
-            Some("train") => &idx.splits.train,
-            Some("val") => &idx.splits.val,
-            Some("test") => &idx.splits.test,
-            Some(o) => bail!("--split {o}: expected train, val or test"),
-        };
-        Ok(names.iter().map(|n| path.join(n)).collect())
-    } else if path.join("scene.json").is_file() {
-        if split.is_some() {
-            bail!(
-                "--split needs a dataset root, but {} is a scene folder",
-                path.display()
-            );
-        }
-        Ok(vec![path.to_path_buf()])
-    } else {
-        let children = child_scenes(path);
-        if children.is_empty() {
-            bail!(
-                "{}: neither a dataset root (dataset.json), a scene folder (scene.json), nor a \
-                 folder of scene folders",
-                path.display()
-            )
-        }
-        if split.is_some() {
-            bail!(
-                "--split needs a dataset root (dataset.json), but {} is a folder of scene folders",
-                path.display()
-            );
-        }
+    let dirs = motfront::io::scene_folders(path, split)?;
+    if !is_dataset_root(path) && !path.join("scene.json").is_file() {
         let others: Vec<String> = std::fs::read_dir(path)
             .map(|d| {
                 d.filter_map(|e| e.ok())
@@ -479,20 +422,22 @@ pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBu
             })
             .unwrap_or_default();
         if !others.is_empty() {
+            let mut names = others.clone();
+            names.sort_by(|a, b| motfront::import::natural_cmp(a, b));
             eprintln!(
-                "note: {}: {} without scene.json left out (unfinished?): {}",
+                "note: {}: {} without scene.json left out (unfinished?): {}{}",
                 path.display(),
                 crate::count(others.len(), "folder"),
-                others
-                    .iter()
-                    .take(5)
-                    .cloned()
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                names.iter().take(5).cloned().collect::<Vec<_>>().join(", "),
+                if names.len() > 5 {
+                    format!(" and {} more", names.len() - 5)
+                } else {
+                    String::new()
+                }
             );
         }
-        Ok(children)
     }
+    Ok(dirs)
 }
 
 /// [`scene_dirs`], but an empty selection (a split that lists no scene, a

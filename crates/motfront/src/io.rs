@@ -605,6 +605,77 @@ pub fn is_dataset_root(dir: &Path) -> bool {
     dataset_json(dir).is_file()
 }
 
+/// The complete scene folders (with `scene.json`) directly inside `dir`,
+/// hidden ones aside, in [`crate::import::natural_cmp`] order of their
+/// names: a folder of imported captures.
+pub fn child_scenes(dir: &Path) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| {
+                    p.join("scene.json").is_file()
+                        && !p
+                            .file_name()
+                            .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let name = |p: &PathBuf| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    out.sort_by(|a, b| crate::import::natural_cmp(&name(a), &name(b)));
+    out
+}
+
+/// The scene folders that `path` names: a dataset root's scenes (all, or
+/// those of `split`: `train`, `val` or `test`), one scene folder, or a
+/// folder of scene folders without `dataset.json` ([`child_scenes`]; no
+/// splits). Errors name the path.
+pub fn scene_folders(path: &Path, split: Option<&str>) -> Result<Vec<PathBuf>> {
+    if is_dataset_root(path) {
+        let idx = read_dataset_index(path)?;
+        let names = match split {
+            None => &idx.scenes,
+            Some("train") => &idx.splits.train,
+            Some("val") => &idx.splits.val,
+            Some("test") => &idx.splits.test,
+            Some(o) => {
+                return Err(Error::invalid(
+                    dataset_json(path),
+                    "splits",
+                    format!("--split {o}: expected train, val or test"),
+                ))
+            }
+        };
+        return Ok(names.iter().map(|n| path.join(n)).collect());
+    }
+    let (found, what) = if path.join("scene.json").is_file() {
+        (vec![path.to_path_buf()], "a scene folder")
+    } else {
+        (child_scenes(path), "a folder of scene folders")
+    };
+    if found.is_empty() {
+        return Err(Error::invalid(
+            path,
+            "(folder)",
+            "neither a dataset root (dataset.json), a scene folder (scene.json), nor a folder \
+             of scene folders",
+        ));
+    }
+    if split.is_some() {
+        return Err(Error::invalid(
+            path,
+            "(folder)",
+            format!("--split needs a dataset root (dataset.json), but this is {what}"),
+        ));
+    }
+    Ok(found)
+}
+
 /// Reads `dataset.json` and checks that the splits only name listed scenes.
 pub fn read_dataset_index(root: &Path) -> Result<DatasetIndex> {
     let path = dataset_json(root);
