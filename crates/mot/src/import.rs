@@ -536,7 +536,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let name = out_path
         .file_name()
         .and_then(|n| n.to_str())
-        .with_context(|| format!("--out {}: the folder needs a UTF-8 name", a.out.display()))?
+        .with_context(|| {
+            format!(
+                "--out {}: give a folder with a (UTF-8) name",
+                a.out.display()
+            )
+        })?
         .to_string();
     // The name is the sequence's in the tracks CSV, and a hidden folder is
     // not a scene to the dataset tools.
