@@ -64,13 +64,13 @@ pub struct Args {
     /// looking down +z: TUM, ScanNet, ROS optical frames) or opengl (y up,
     /// looking down −z: ARKit) [default: opencv]
     #[arg(long)]
-    pub pose_axes: Option<CameraAxesArg>,
+    pub pose_axes: Option<CameraAxes>,
     /// The axis of the poses' world that points up: +x, -x, +y, -y, +z or
     /// -z. The scene's world is Z-up, which `mot track`'s default upright
     /// pose fit needs; with an unknown up axis track with
     /// `--pose-rotation free` [default: +z]
     #[arg(long, allow_hyphen_values = true)]
-    pub up: Option<UpAxisArg>,
+    pub up: Option<UpAxis>,
     /// Units per metre of 16-bit PNG depth maps [default: 1000
     /// (millimetres: RealSense, Azure Kinect, ScanNet); 5000 with --tum]
     #[arg(long, value_parser = crate::positive_finite)]
@@ -102,28 +102,6 @@ pub struct Args {
 /// `fx,fy,cx,cy`.
 #[derive(Clone, Copy, Debug)]
 pub struct Intrinsics4(pub [f64; 4]);
-
-/// [`CameraAxes`] for clap.
-#[derive(Clone, Copy, Debug)]
-pub struct CameraAxesArg(pub CameraAxes);
-
-impl std::str::FromStr for CameraAxesArg {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        s.parse().map(Self)
-    }
-}
-
-/// [`UpAxis`] for clap.
-#[derive(Clone, Copy, Debug)]
-pub struct UpAxisArg(pub UpAxis);
-
-impl std::str::FromStr for UpAxisArg {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        s.parse().map(Self)
-    }
-}
 
 fn parse_intrinsics(s: &str) -> Result<Intrinsics4, String> {
     let words: Vec<&str> = s.split_whitespace().collect();
@@ -768,8 +746,8 @@ fn import_into(
     }
     let first = &frames[0];
     let (axes, up) = (
-        a.pose_axes.map_or(CameraAxes::OpenCv, |x| x.0),
-        a.up.map_or(UpAxis::PosZ, |x| x.0),
+        a.pose_axes.unwrap_or(CameraAxes::OpenCv),
+        a.up.unwrap_or(UpAxis::PosZ),
     );
     let cameras: Vec<Isometry3<f64>> = sources
         .iter()
