@@ -83,6 +83,13 @@ impl TrackRecord {
     }
 }
 
+/// A quaternion shorter than this is no rotation (reader and writer).
+const ZERO_QUATERNION: f64 = 1e-9;
+
+fn quaternion_norm(q: &[f64; 4]) -> f64 {
+    q.iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
 /// The required columns, in the order the writer emits them.
 pub const REQUIRED_COLUMNS: [&str; 7] = ["sequence", "frame", "id", "class", "x", "y", "z"];
 
@@ -288,13 +295,13 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
         // A rotation must be one (its norm is taken out, as readers of
         // such files do), and a box and a scale must have a size: a zero
         // quaternion or a negative extent would score as an empty box.
+        let column = |name: &str| colname(names.iter().position(|c| *c == name).unwrap_or(0));
         if let Some(q) = &mut rec.rotation {
-            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-            if n < 1e-9 {
-                let at = names.iter().position(|c| *c == "qw").unwrap_or(0);
+            let n = quaternion_norm(q);
+            if n < ZERO_QUATERNION {
                 return Err(err(
                     lno,
-                    colname(at),
+                    column("qw"),
                     "a zero quaternion is no rotation".into(),
                 ));
             }
@@ -304,18 +311,15 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
         }
         if let Some(e) = rec.extent {
             if let Some(k) = e.iter().position(|&v| v <= 0.0) {
-                let c = ["sx", "sy", "sz"][k];
-                let at = names.iter().position(|n| *n == c).unwrap_or(0);
                 return Err(err(
                     lno,
-                    colname(at),
+                    column(["sx", "sy", "sz"][k]),
                     format!("box size {} is not positive", e[k]),
                 ));
             }
         }
         if let Some(s) = rec.scale.filter(|&s| s <= 0.0) {
-            let at = names.iter().position(|n| *n == "scale").unwrap_or(0);
-            return Err(err(lno, colname(at), format!("{s} is not positive")));
+            return Err(err(lno, column("scale"), format!("{s} is not positive")));
         }
         Ok(rec)
     };
@@ -497,7 +501,7 @@ pub fn format_tracks(records: &[TrackRecord]) -> Result<String> {
         }
         // What the reader refuses is not written either.
         if r.rotation
-            .is_some_and(|q| q.iter().map(|v| v * v).sum::<f64>().sqrt() < 1e-9)
+            .is_some_and(|q| quaternion_norm(&q) < ZERO_QUATERNION)
         {
             return Err(bad(i, "a zero quaternion is no rotation".into()));
         }

@@ -39,22 +39,20 @@ pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackReco
 /// [`gt_from_dataset`]'s records, and the sequence names it read, in its
 /// order: the `name` in `scene.json` of each scene of the dataset root (or
 /// of its `split`), of the one scene folder (whatever the folder is
-/// called), or of each scene of a folder of scene folders. The names include the sequences whose frames hold no visible
-/// object, and so give no record. Each `scene.json` is read once.
+/// called), or of each scene of a folder of scene folders
+/// (`motfront::io::scene_folders`). The names include the sequences whose
+/// frames hold no visible object, and so give no record. Each `scene.json`
+/// is read once.
 pub fn dataset_ground_truth(
     path: &Path,
     split: Option<&str>,
 ) -> Result<(Vec<TrackRecord>, Vec<String>)> {
     let mut out = Vec::new();
     let mut names = Vec::new();
-    for dir in scene_dirs(path, split)? {
+    for dir in motfront::io::scene_folders(path, split)? {
         let seq = SceneDir::new(dir).read_sequence()?;
         out.extend(gt_from_sequence(&seq));
         names.push(seq.name);
     }
     Ok((out, names))
-}
-
-fn scene_dirs(path: &Path, split: Option<&str>) -> Result<Vec<std::path::PathBuf>> {
-    Ok(motfront::io::scene_folders(path, split)?)
 }
