@@ -306,6 +306,16 @@ pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
     }
 }
 
+/// Sorts paths by [`natural_cmp`] of their last component.
+pub fn sort_by_name(paths: &mut [PathBuf]) {
+    let name = |p: &PathBuf| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    paths.sort_by(|a, b| natural_cmp(&name(a), &name(b)));
+}
+
 /// The files of `dir` whose extension (lower-cased) is one of `exts`, in
 /// [`natural_cmp`] order of their names. Hidden files are skipped.
 pub fn list_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
@@ -322,12 +332,7 @@ pub fn list_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
             out.push(p);
         }
     }
-    let name = |p: &PathBuf| {
-        p.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    };
-    out.sort_by(|a, b| natural_cmp(&name(a), &name(b)));
+    sort_by_name(&mut out);
     Ok(out)
 }
 

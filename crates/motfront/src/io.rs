@@ -622,12 +622,7 @@ pub fn child_scenes(dir: &Path) -> Vec<PathBuf> {
                 .collect()
         })
         .unwrap_or_default();
-    let name = |p: &PathBuf| {
-        p.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    };
-    out.sort_by(|a, b| crate::import::natural_cmp(&name(a), &name(b)));
+    crate::import::sort_by_name(&mut out);
     out
 }
 
