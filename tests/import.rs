@@ -7,14 +7,10 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use clap::Parser;
+use crate::mot;
 use motfront::import::{to_scene_camera, CameraAxes, UpAxis};
 use motfront::io::{encode_gray16, encode_rgb8, write_atomic, SceneDir};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-
-fn mot(args: &[&str]) -> anyhow::Result<std::process::ExitCode> {
-    mot::run(mot::Cli::try_parse_from(args)?)
-}
 
 /// Writes `scene` as a TUM folder at twice its resolution (each pixel
 /// repeated 2×2). Returns the intrinsics of the 640×480 camera.

@@ -1,13 +1,9 @@
 //! `mot overlay` end to end: ground-truth boxes drawn onto a generated
 //! scene enclose each visible object's mask box, in its track's colour.
 
-use clap::Parser;
+use crate::mot;
 use motfront::draw::palette;
 use motfront::io::{read_rgb8, SceneDir};
-
-fn mot(args: &[&str]) -> anyhow::Result<std::process::ExitCode> {
-    mot::run(mot::Cli::try_parse_from(args)?)
-}
 
 #[test]
 fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
@@ -64,56 +60,30 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
         &other,
         "sequence,frame,id,class,x,y,z\nelse,0,1,chair,0,0,0\n",
     )?;
-    let e = mot(&[
-        "mot",
-        "overlay",
-        &s,
-        "--tracks",
-        &other.to_string_lossy(),
-        "--out",
-        &o,
-    ])
-    .unwrap_err()
-    .to_string();
+    // The error of `mot overlay SCENE --tracks CSV --out OUT`.
+    let refused = |scene: &str, csv: &str, out: &str| -> String {
+        mot(&["mot", "overlay", scene, "--tracks", csv, "--out", out])
+            .unwrap_err()
+            .to_string()
+    };
+    let e = refused(&s, &other.to_string_lossy(), &o);
     assert!(
         e.contains("no row of sequence `scene_00001`") && e.contains("else"),
         "{e}"
     );
-    let inside = scene.join("overlay");
-    let e = mot(&[
-        "mot",
-        "overlay",
-        &s,
-        "--tracks",
-        &c,
-        "--out",
-        &inside.to_string_lossy(),
-    ])
-    .unwrap_err()
-    .to_string();
+    let e = refused(&s, &c, &scene.join("overlay").to_string_lossy());
     assert!(e.contains("lies in or holds a scene"), "{e}");
     // A dataset root is not a scene, and the frames do not go among scenes.
     let r = root.to_string_lossy();
-    let e = mot(&["mot", "overlay", &r, "--tracks", &c, "--out", &o])
-        .unwrap_err()
-        .to_string();
+    let e = refused(&r, &c, &o);
     assert!(e.contains("not a scene folder"), "{e}");
-    let e = mot(&["mot", "overlay", &s, "--tracks", &c, "--out", &r])
-        .unwrap_err()
-        .to_string();
+    let e = refused(&s, &c, &r);
     assert!(e.contains("lies in or holds a scene"), "{e}");
-    let other_rgb = root.join("scene_00000").join("rgb");
-    let e = mot(&[
-        "mot",
-        "overlay",
+    let e = refused(
         &s,
-        "--tracks",
         &c,
-        "--out",
-        &other_rgb.to_string_lossy(),
-    ])
-    .unwrap_err()
-    .to_string();
+        &root.join("scene_00000").join("rgb").to_string_lossy(),
+    );
     assert!(e.contains("lies in or holds a scene"), "{e}");
     Ok(())
 }
