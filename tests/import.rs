@@ -205,6 +205,31 @@ fn write_frame(
     Ok(())
 }
 
+/// `mot import --rgb RGB --depth DEPTH --intrinsics K --out OUT EXTRA...`.
+fn import_folders(
+    rgb: &Path,
+    depth: &Path,
+    k: &str,
+    out: &str,
+    extra: &[&str],
+) -> anyhow::Result<std::process::ExitCode> {
+    let (r, d) = (rgb.to_string_lossy(), depth.to_string_lossy());
+    let mut args = vec![
+        "mot",
+        "import",
+        "--rgb",
+        &r,
+        "--depth",
+        &d,
+        "--intrinsics",
+        k,
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    mot(&args)
+}
+
 #[test]
 fn folders_import_in_numeric_order_with_their_poses() -> anyhow::Result<()> {
     // ScanNet's layout: unpadded names, colour larger than depth, a pose
@@ -227,38 +252,11 @@ fn folders_import_in_numeric_order_with_their_poses() -> anyhow::Result<()> {
         std::fs::write(pose.join(format!("{i}.txt")), text)?;
     }
     let out = dir.path().join("scans").join("scene0000_00");
-    let (r, d, p, o) = (
-        rgb.to_string_lossy(),
-        depth.to_string_lossy(),
-        pose.to_string_lossy(),
-        out.to_string_lossy(),
-    );
-    let args = |extra: &[&'static str]| {
-        let mut v: Vec<String> = [
-            "mot",
-            "import",
-            "--rgb",
-            &r,
-            "--depth",
-            &d,
-            "--poses",
-            &p,
-            "--intrinsics",
-            "60,60,31.5,23.5",
-            "--size",
-            "32x24",
-            "--out",
-            &o,
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
-    };
-    let run = |extra: &[&'static str]| -> anyhow::Result<std::process::ExitCode> {
-        let v = args(extra);
-        mot(&v.iter().map(String::as_str).collect::<Vec<_>>())
+    let (p, o) = (pose.to_string_lossy(), out.to_string_lossy());
+    let run = |extra: &[&str]| {
+        let mut flags = vec!["--poses", &p, "--size", "32x24"];
+        flags.extend_from_slice(extra);
+        import_folders(&rgb, &depth, "60,60,31.5,23.5", &o, &flags)
     };
     assert_eq!(run(&[])?, std::process::ExitCode::SUCCESS);
     let sd = SceneDir::new(&out);
@@ -320,24 +318,7 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let (rgb, depth) = (dir.path().join("rgb"), dir.path().join("depth"));
     let out = dir.path().join("scene");
-    // `mot import` of the two folders into `o`, with `k` as intrinsics.
-    let run_to = |o: &str, k: &str, extra: &[&str]| -> anyhow::Result<std::process::ExitCode> {
-        let (r, d) = (rgb.to_string_lossy(), depth.to_string_lossy());
-        let mut args = vec![
-            "mot",
-            "import",
-            "--rgb",
-            &r,
-            "--depth",
-            &d,
-            "--intrinsics",
-            k,
-            "--out",
-            o,
-        ];
-        args.extend_from_slice(extra);
-        mot(&args)
-    };
+    let run_to = |o: &str, k: &str, extra: &[&str]| import_folders(&rgb, &depth, k, o, extra);
     let out_s = out.to_string_lossy().to_string();
     let run = |extra: &[&str]| run_to(&out_s, "60,60,15.5,11.5", extra);
     // Two frames of 32×24, depth in millimetres.
