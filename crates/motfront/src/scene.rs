@@ -268,17 +268,26 @@ pub fn voxel_extent(probs: &[f32], threshold: f32) -> Option<[f64; 3]> {
     if probs.len() != VOXEL_RES.pow(3) {
         return None;
     }
+    // Row by row along z: a row's occupancy as a 32-bit mask (a branch-free
+    // loop the compiler vectorises), whose lowest and highest set bits
+    // bound z; an occupied row bounds x and y. The tracker calls this for
+    // every detection, so no index division per voxel.
     let (mut lo, mut hi) = ([VOXEL_RES; 3], [0usize; 3]);
-    for (n, _) in probs.iter().enumerate().filter(|(_, &p)| p >= threshold) {
-        let ijk = [
-            n / (VOXEL_RES * VOXEL_RES),
-            n / VOXEL_RES % VOXEL_RES,
-            n % VOXEL_RES,
-        ];
-        for a in 0..3 {
-            lo[a] = lo[a].min(ijk[a]);
-            hi[a] = hi[a].max(ijk[a]);
+    for (r, row) in probs.chunks_exact(VOXEL_RES).enumerate() {
+        let mask = row
+            .iter()
+            .enumerate()
+            .fold(0u32, |m, (k, &p)| m | (u32::from(p >= threshold) << k));
+        if mask == 0 {
+            continue;
         }
+        let (k0, k1) = (
+            mask.trailing_zeros() as usize,
+            31 - mask.leading_zeros() as usize,
+        );
+        let (i, j) = (r / VOXEL_RES, r % VOXEL_RES);
+        lo = [lo[0].min(i), lo[1].min(j), lo[2].min(k0)];
+        hi = [hi[0].max(i), hi[1].max(j), hi[2].max(k1)];
     }
     (lo[0] < VOXEL_RES).then(|| [0, 1, 2].map(|a| (hi[a] + 1 - lo[a]) as f64 / VOXEL_RES as f64))
 }
@@ -340,6 +349,27 @@ impl VoxelGrid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        /// The row-wise scan equals the span over every occupied voxel.
+        #[test]
+        fn voxel_extent_matches_the_span_of_all_occupied_voxels(
+            seeds in proptest::collection::vec((0usize..32, 0usize..32, 0usize..32), 0..40)
+        ) {
+            let mut p = vec![0.0f32; VOXEL_RES.pow(3)];
+            let (mut lo, mut hi) = ([VOXEL_RES; 3], [0usize; 3]);
+            for &(i, j, k) in &seeds {
+                p[VoxelGrid::index(i, j, k)] = 0.7;
+                for (a, v) in [i, j, k].into_iter().enumerate() {
+                    lo[a] = lo[a].min(v);
+                    hi[a] = hi[a].max(v);
+                }
+            }
+            let want = (!seeds.is_empty())
+                .then(|| [0, 1, 2].map(|a| (hi[a] + 1 - lo[a]) as f64 / VOXEL_RES as f64));
+            proptest::prop_assert_eq!(voxel_extent(&p, 0.5), want);
+        }
+    }
 
     #[test]
     fn voxel_extent_is_the_occupied_span_per_axis() {
