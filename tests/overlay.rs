@@ -21,8 +21,9 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
         mot(&["mot", "export-gt", &s, "--out", &c])?,
         std::process::ExitCode::SUCCESS
     );
+    // Without labels, whose black plates may cover other boxes' edges.
     assert_eq!(
-        mot(&["mot", "overlay", &s, "--tracks", &c, "--out", &o])?,
+        mot(&["mot", "overlay", &s, "--tracks", &c, "--out", &o, "--label", "none"])?,
         std::process::ExitCode::SUCCESS
     );
     let sd = SceneDir::new(&scene);
@@ -54,6 +55,123 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
         }
     }
     assert!(checked > 20, "{checked} objects checked");
+    // The default labels put the frame index on a black plate in the
+    // corner, and a label by each box.
+    let labelled = dir.path().join("labelled");
+    let l = labelled.to_string_lossy();
+    assert_eq!(
+        mot(&["mot", "overlay", &s, "--tracks", &c, "--out", &l])?,
+        std::process::ExitCode::SUCCESS
+    );
+    let (mut with_objects, mut with_labels) = (0, 0);
+    for (fi, frame) in seq.frames.iter().enumerate() {
+        let name = format!("{fi:04}.png");
+        let (_, _, with) = read_rgb8(&labelled.join(&name))?;
+        let (_, _, without) = read_rgb8(&out.join(&name))?;
+        assert_eq!(&with[..3], &[0, 0, 0], "frame {fi}");
+        let changed = with
+            .chunks(3)
+            .zip(without.chunks(3))
+            .filter(|(a, b)| a != b)
+            .count();
+        // The corner plate ("frame N") is 58 (or 66) × 14 pixels at the
+        // default scale; a label's plate ("1 chair") about as large.
+        assert!(changed >= 700, "frame {fi}: {changed} pixels");
+        if frame.objects.iter().any(|o| o.visible) {
+            with_objects += 1;
+            with_labels += usize::from(changed > 1_300);
+        }
+    }
+    assert!(
+        2 * with_labels > with_objects,
+        "{with_labels} of {with_objects}"
+    );
+
+    // --gt draws every annotated box in grey under the tracks: here the rows
+    // of frame 0 only, so from frame 1 on only the grey boxes are drawn, and
+    // together they span every visible object's mask box. Without labels
+    // the frames are untouched elsewhere, the corner included.
+    let text = std::fs::read_to_string(&csv)?;
+    let frame0: String = text
+        .lines()
+        .take(1)
+        .chain(
+            text.lines()
+                .skip(1)
+                .filter(|l| l.split(',').nth(1) == Some("0")),
+        )
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let (csv0, out_gt) = (dir.path().join("frame0.csv"), dir.path().join("gt_view"));
+    std::fs::write(&csv0, frame0)?;
+    let (c0, og) = (csv0.to_string_lossy(), out_gt.to_string_lossy());
+    assert_eq!(
+        mot(&["mot", "overlay", &s, "--tracks", &c0, "--out", &og, "--gt", "--label", "none"])?,
+        std::process::ExitCode::SUCCESS
+    );
+    let grey = [170u8, 170, 170];
+    let mut framed = 0;
+    for (fi, frame) in seq.frames.iter().enumerate().skip(1) {
+        let (w, _, drawn) = read_rgb8(&out_gt.join(format!("{fi:04}.png")))?;
+        let (_, _, rgb) = read_rgb8(&sd.rgb(fi))?;
+        assert_eq!(&drawn[..3], &rgb[..3], "frame {fi}: no frame index");
+        let boxes: Vec<[u32; 4]> = frame
+            .objects
+            .iter()
+            .filter(|o| o.visible)
+            .filter_map(|o| o.bbox_2d)
+            .collect();
+        let (mut lo, mut hi) = ([u32::MAX; 2], [0u32; 2]);
+        for (i, (d, r)) in drawn.chunks(3).zip(rgb.chunks(3)).enumerate() {
+            if d == grey && d != r {
+                let (x, y) = ((i % w as usize) as u32, (i / w as usize) as u32);
+                lo = [lo[0].min(x), lo[1].min(y)];
+                hi = [hi[0].max(x), hi[1].max(y)];
+            } else {
+                assert_eq!(d, r, "frame {fi}: only grey boxes are drawn");
+            }
+        }
+        if let Some(&[x0, y0, x1, y1]) = boxes.first() {
+            let (x0, y0) = boxes
+                .iter()
+                .fold((x0, y0), |a, b| (a.0.min(b[0]), a.1.min(b[1])));
+            let (x1, y1) = boxes
+                .iter()
+                .fold((x1, y1), |a, b| (a.0.max(b[2]), a.1.max(b[3])));
+            assert!(
+                lo[0] <= x0 + 1 && lo[1] <= y0 + 1 && hi[0] + 2 >= x1 && hi[1] + 2 >= y1,
+                "frame {fi}: grey {lo:?}..{hi:?}, mask boxes {x0},{y0}..{x1},{y1}"
+            );
+            framed += 1;
+        }
+    }
+    assert!(framed > 10, "{framed} frames checked");
+
+    // A run that fails (a truncated frame) leaves the earlier run's frames
+    // as they were, and no staging folder.
+    let before: Vec<Vec<u8>> = (0..seq.num_frames)
+        .map(|fi| std::fs::read(out.join(format!("{fi:04}.png"))))
+        .collect::<Result<_, _>>()?;
+    let frame3 = sd.rgb(3);
+    let bytes = std::fs::read(&frame3)?;
+    std::fs::write(&frame3, &bytes[..bytes.len() / 2])?;
+    let e = mot(&["mot", "overlay", &s, "--tracks", &c, "--out", &o])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("0003.png"), "{e}");
+    for (fi, b) in before.iter().enumerate() {
+        assert_eq!(
+            &std::fs::read(out.join(format!("{fi:04}.png")))?,
+            b,
+            "frame {fi}"
+        );
+    }
+    let left: Vec<_> = std::fs::read_dir(&out)?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    std::fs::write(&frame3, &bytes)?;
     // A file without this scene's rows, and --out inside the scene, are refused.
     let other = dir.path().join("other.csv");
     std::fs::write(
@@ -85,5 +203,8 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
         &root.join("scene_00000").join("rgb").to_string_lossy(),
     );
     assert!(e.contains("lies in or holds a scene"), "{e}");
+    // A file as --out is named as such.
+    let e = refused(&s, &c, &csv.to_string_lossy());
+    assert!(e.contains("is a file"), "{e}");
     Ok(())
 }

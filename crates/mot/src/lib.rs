@@ -50,7 +50,7 @@ pub enum Cmd {
     Train(train::Args),
     /// Track a dataset or a scene and write a tracks CSV.
     Track(track::Args),
-    /// Draw a tracks CSV onto a scene's RGB frames: 3D boxes, ids and trails, one PNG per frame.
+    /// Draw a tracks CSV onto a scene's RGB frames: 3D boxes, labels and trails (and the ground truth's boxes with --gt), one PNG per frame.
     Overlay(overlay::Args),
     /// Generate 5 scenes, track them with the default model and the baselines, print the MOTA table.
     Demo(demo::Args),
@@ -117,8 +117,114 @@ pub(crate) fn non_negative_finite(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `path` made absolute with its symbolic links resolved, for a path that
+/// may not exist yet: its nearest existing ancestor canonicalized, then the
+/// rest. `None` when no ancestor resolves.
+pub(crate) fn resolved(path: &std::path::Path) -> Option<std::path::PathBuf> {
+    let mut rest = Vec::new();
+    let mut p = path;
+    loop {
+        if let Ok(c) = p.canonicalize() {
+            return Some(
+                rest.iter()
+                    .rev()
+                    .fold(c, |acc: std::path::PathBuf, n| acc.join(n)),
+            );
+        }
+        rest.push(p.file_name()?.to_os_string());
+        p = p
+            .parent()
+            .filter(|q| !q.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+    }
+}
+
+/// Refuses an output file (`flag`'s path `out`) that would replace part of
+/// a dataset or one of the command's own `inputs`: a file inside a scene
+/// folder (its `scene.json`, images or grids), a dataset's `dataset.json`,
+/// or an input file. A new file beside the scenes of a dataset root is
+/// fine. Run before any work, so that nothing is computed for nothing.
+pub(crate) fn check_output_file(
+    flag: &str,
+    out: &std::path::Path,
+    inputs: &[&std::path::Path],
+) -> anyhow::Result<()> {
+    let Some(real) = resolved(out) else {
+        return Ok(());
+    };
+    if let Some(scene) = real
+        .ancestors()
+        .skip(1)
+        .find(|p| p.join("scene.json").is_file())
+    {
+        anyhow::bail!(
+            "{flag} {} lies in the scene folder {}, whose files it would replace or mix with; \
+             write it elsewhere",
+            out.display(),
+            scene.display()
+        );
+    }
+    let parent = real.parent().unwrap_or(&real);
+    let name = real.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    if (name == "dataset.json" && motfront::io::is_dataset_root(parent))
+        || (name == "scene.json" && parent.join("rgb").is_dir())
+    {
+        anyhow::bail!(
+            "{flag} {} would replace the dataset's own {name}; write it elsewhere",
+            out.display()
+        );
+    }
+    for input in inputs {
+        if resolved(input).is_some_and(|i| i == real) {
+            anyhow::bail!(
+                "{flag} {} is also an input of this command, which it would replace; write it \
+                 elsewhere",
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn outputs_that_would_replace_dataset_files_or_inputs_are_refused() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(dir.path(), 1, 2)?;
+        let scene = std::fs::read_dir(dir.path())?
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .find(|p| p.join("scene.json").is_file())
+            .expect("a scene folder");
+        let check = |out: &std::path::Path, inputs: &[&std::path::Path]| {
+            super::check_output_file("--out", out, inputs).map_err(|e| anyhow::anyhow!("{e}"))
+        };
+        for inside in [
+            scene.join("scene.json"),
+            scene.join("voxels/1.npy"),
+            scene.join("new.csv"),
+        ] {
+            let e = check(&inside, &[]).unwrap_err().to_string();
+            assert!(e.contains("lies in the scene folder"), "{e}");
+        }
+        let e = check(&dir.path().join("dataset.json"), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("dataset's own dataset.json"), "{e}");
+        // Beside the scenes, or anywhere else: fine.
+        check(&dir.path().join("tracks.csv"), &[])?;
+        check(&dir.path().join("new/deeper/tracks.csv"), &[])?;
+        // The input itself, also by another spelling.
+        let input = dir.path().join("pred.csv");
+        std::fs::write(&input, "x")?;
+        std::fs::create_dir_all(dir.path().join("sub"))?;
+        let other = dir.path().join("sub/../pred.csv");
+        let e = check(&other, &[&input]).unwrap_err().to_string();
+        assert!(e.contains("is also an input"), "{e}");
+        Ok(())
+    }
+
     #[test]
     fn counts_are_singular_only_for_one() {
         assert_eq!(super::count(1, "scene"), "1 scene");

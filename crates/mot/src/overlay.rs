@@ -35,6 +35,47 @@ pub struct Args {
     /// Draw every Nth frame
     #[arg(long, default_value_t = 1, value_parser = crate::at_least_one)]
     pub stride: usize,
+    /// What each box's label says (next to its centre, in its colour); with
+    /// `none` the frame index in the top-left corner goes too
+    #[arg(long, value_enum, default_value = "class")]
+    pub label: Label,
+    /// Size of the labels' glyphs: pixels per cell of their 3×5 grid
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub text_scale: u32,
+    /// Also draw the scene's ground truth, its annotated objects' boxes in
+    /// grey under the tracks', for a side-by-side look at what a tracker
+    /// missed (a generated scene; an imported capture has none)
+    #[arg(long)]
+    pub gt: bool,
+}
+
+/// What a box's label says.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Label {
+    /// No labels, and no frame index.
+    None,
+    /// The track id.
+    Id,
+    /// The track id and the class.
+    Class,
+    /// The track id, the class and the score (rows without one: as `class`).
+    Score,
+}
+
+/// The colour of ground-truth boxes (`--gt`).
+const GT_COLOUR: [u8; 3] = [170, 170, 170];
+
+/// The label of a row.
+fn label(r: &TrackRecord, what: Label) -> Option<String> {
+    match what {
+        Label::None => None,
+        Label::Id => Some(r.id.to_string()),
+        Label::Class => Some(format!("{} {}", r.id, r.class)),
+        Label::Score => Some(match r.score {
+            Some(s) => format!("{} {} {s:.2}", r.id, r.class),
+            None => format!("{} {}", r.id, r.class),
+        }),
+    }
 }
 
 /// The 12 edges of a box of [`motfront::geometry::box_corners`]: the
@@ -66,29 +107,47 @@ fn corners(r: &TrackRecord) -> Option<[[f64; 3]; 8]> {
     Some(motfront::geometry::box_corners(&pose, &half))
 }
 
-/// Draws the rows of one frame, with the trails of their tracks.
+/// How one frame is drawn.
+struct Style {
+    trail: usize,
+    label: Label,
+    text_scale: i64,
+}
+
+/// Draws the box of a row in colour `c`.
+fn draw_box(canvas: &mut Canvas<'_>, cam: &Camera, r: &TrackRecord, c: [u8; 3]) {
+    if let Some(cs) = corners(r) {
+        let cs = cs.map(|p| cam.cam_to_world.inverse_transform_point(&Point3::from(p)));
+        for (a, b) in edges() {
+            if let Some((pa, pb)) = project_segment(&cam.intrinsics, &cs[a], &cs[b], NEAR) {
+                canvas.line(pa, pb, c);
+            }
+        }
+    }
+}
+
+/// Draws one frame: its ground-truth boxes (`gt`, may be empty), then its
+/// rows with the trails of their tracks, then (over every box) their
+/// labels and the frame index.
 fn draw_frame(
     canvas: &mut Canvas<'_>,
     cam: &Camera,
-    rows: &[&TrackRecord],
+    (gt, rows): (&[&TrackRecord], &[&TrackRecord]),
     centres: &BTreeMap<u64, BTreeMap<u32, [f64; 3]>>,
     frame: u32,
-    trail: usize,
+    style: &Style,
 ) {
     let k = &cam.intrinsics;
     let to_cam = |p: [f64; 3]| cam.cam_to_world.inverse_transform_point(&Point3::from(p));
+    for r in gt {
+        draw_box(canvas, cam, r, GT_COLOUR);
+    }
+    let mut labels = Vec::new();
     for r in rows {
         let c = palette(r.id);
-        if let Some(cs) = corners(r) {
-            let cs = cs.map(to_cam);
-            for (a, b) in edges() {
-                if let Some((pa, pb)) = project_segment(k, &cs[a], &cs[b], NEAR) {
-                    canvas.line(pa, pb, c);
-                }
-            }
-        }
+        draw_box(canvas, cam, r, c);
         if let Some(track) = centres.get(&r.id) {
-            let from = frame.saturating_sub(trail as u32);
+            let from = frame.saturating_sub(style.trail as u32);
             let pts: Vec<Point3<f64>> =
                 track.range(from..=frame).map(|(_, p)| to_cam(*p)).collect();
             for w in pts.windows(2) {
@@ -101,27 +160,18 @@ fn draw_frame(
             if u.is_finite() && v.is_finite() {
                 let (u, v) = (u.clamp(-1e6, 1e6) as i64, v.clamp(-1e6, 1e6) as i64);
                 canvas.fill(u - 1, v - 1, u + 2, v + 2, c);
-                canvas.number(u + 3, v - 8, r.id, 2, c);
+                if let Some(t) = label(r, style.label) {
+                    labels.push((u, v, t, c));
+                }
             }
         }
     }
-}
-
-/// `path` made absolute with its symbolic links resolved, for a path that
-/// may not exist yet: its nearest existing ancestor canonicalized, then the
-/// rest. `None` when no ancestor resolves.
-fn resolved(path: &std::path::Path) -> Option<PathBuf> {
-    let mut rest = Vec::new();
-    let mut p = path;
-    loop {
-        if let Ok(c) = p.canonicalize() {
-            return Some(rest.iter().rev().fold(c, |acc: PathBuf, n| acc.join(n)));
-        }
-        rest.push(p.file_name()?.to_os_string());
-        p = p
-            .parent()
-            .filter(|q| !q.as_os_str().is_empty())
-            .unwrap_or(std::path::Path::new("."));
+    let s = style.text_scale;
+    for (u, v, t, c) in labels {
+        canvas.text(u + 3, v - 4 * s, &t, s, c);
+    }
+    if style.label != Label::None {
+        canvas.text(0, 0, &format!("frame {frame}"), s, [255, 255, 255]);
     }
 }
 
@@ -141,7 +191,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     motfront::validate::check_scene_name(&a.scene, &seq)?;
     // The drawn frames go into a folder of their own: not a scene, a
     // dataset or a folder of scenes, whose files they would mix with.
-    let inside_scene = resolved(&a.out).is_some_and(|out| {
+    let inside_scene = crate::resolved(&a.out).is_some_and(|out| {
         out.ancestors()
             .any(|p| p.join("scene.json").is_file() || motfront::io::is_dataset_root(p))
     });
@@ -193,11 +243,39 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         by_frame.entry(r.frame).or_default().push(r);
         centres.entry(r.id).or_default().insert(r.frame, r.position);
     }
+    let gt_rows = if a.gt {
+        let gt = metrics::gt_from_sequence(&seq);
+        if gt.is_empty() {
+            anyhow::bail!(
+                "--gt: {} annotates no visible object in any frame (an imported capture has no \
+                 ground truth), so there is none to draw",
+                a.scene.display()
+            );
+        }
+        gt
+    } else {
+        Vec::new()
+    };
+    let mut gt_by_frame: BTreeMap<u32, Vec<&TrackRecord>> = BTreeMap::new();
+    for r in &gt_rows {
+        gt_by_frame.entry(r.frame).or_default().push(r);
+    }
+    let style = Style {
+        trail: a.trail,
+        label: a.label,
+        text_scale: i64::from(a.text_scale),
+    };
     let frames: Vec<usize> = (0..seq.num_frames).step_by(a.stride).collect();
     // Every frame's image exists before any is drawn, so that a missing
     // one does not leave a partial set behind.
     if let Some(p) = frames.iter().map(|&f| sd.rgb(f)).find(|p| !p.is_file()) {
         anyhow::bail!("{}: no such frame image", p.display());
+    }
+    if a.out.exists() && !a.out.is_dir() {
+        anyhow::bail!(
+            "--out {} is a file; give a folder for the drawn frames",
+            a.out.display()
+        );
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let stale = std::fs::read_dir(&a.out)
@@ -220,6 +298,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             crate::count(stale, "frame image")
         );
     }
+    // The frames are drawn into a staging folder inside --out and moved
+    // into place only once every one is drawn, so a failed run leaves the
+    // frames of an earlier one as they were.
+    let staging = tempfile::Builder::new()
+        .prefix(".overlay-")
+        .tempdir_in(&a.out)
+        .with_context(|| format!("creating a staging folder in {}", a.out.display()))?;
     let drawn: Vec<anyhow::Result<usize>> = frames
         .par_iter()
         .map(|&fi| {
@@ -235,9 +320,17 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 );
             }
             let here = by_frame.get(&(fi as u32)).map_or(&[][..], Vec::as_slice);
+            let gt_here = gt_by_frame.get(&(fi as u32)).map_or(&[][..], Vec::as_slice);
             let mut canvas = Canvas::new(w, h, &mut px).context("image buffer")?;
-            draw_frame(&mut canvas, &cam, here, &centres, fi as u32, a.trail);
-            let out = a.out.join(format!("{fi:04}.png"));
+            draw_frame(
+                &mut canvas,
+                &cam,
+                (gt_here, here),
+                &centres,
+                fi as u32,
+                &style,
+            );
+            let out = staging.path().join(format!("{fi:04}.png"));
             write_atomic(&out, &encode_rgb8(&out, w, h, &px)?)?;
             Ok(here.len())
         })
@@ -253,14 +346,24 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         }
     }
     if let Some(e) = first_err {
-        // No partial set: the frames this run drew go again.
-        for &fi in &frames {
-            let _ = std::fs::remove_file(a.out.join(format!("{fi:04}.png")));
-        }
         return Err(e);
     }
+    for &fi in &frames {
+        let name = format!("{fi:04}.png");
+        std::fs::rename(staging.path().join(&name), a.out.join(&name))
+            .with_context(|| format!("moving {name} into {}", a.out.display()))?;
+    }
+    let gt_note = if a.gt {
+        let drawn: usize = frames
+            .iter()
+            .map(|&f| gt_by_frame.get(&(f as u32)).map_or(0, Vec::len))
+            .sum();
+        format!(" and {} in grey", crate::count(drawn, "ground-truth box"))
+    } else {
+        String::new()
+    };
     println!(
-        "drew {} of {} ({}) on {} -> {}",
+        "drew {} of {} ({}){gt_note} on {} -> {}",
         crate::count(boxes, "row"),
         crate::count(centres.len(), "track"),
         seq.name,

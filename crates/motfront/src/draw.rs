@@ -1,4 +1,4 @@
-//! Drawing on 8-bit RGB images: lines, rectangles, digits and a palette,
+//! Drawing on 8-bit RGB images: lines, rectangles, text and a palette,
 //! for overlays (`mot overlay`) and contact sheets. Nothing here
 //! allocates per pixel; every primitive clips to the image, whatever its
 //! coordinates.
@@ -23,7 +23,9 @@ pub struct Canvas<'a> {
     px: &'a mut [u8],
 }
 
-/// 3×5 glyphs of the digits 0–9, one row per entry, bit 2 the left column.
+/// 3×5 glyphs, one row per entry, bit 2 the left column: the digits, then
+/// the letters (drawn as capitals, lower and upper case alike), then the
+/// punctuation of [`PUNCT`]. Any other character is drawn as [`UNKNOWN`].
 const DIGITS: [[u8; 5]; 10] = [
     [0b111, 0b101, 0b101, 0b101, 0b111],
     [0b010, 0b110, 0b010, 0b010, 0b111],
@@ -36,6 +38,67 @@ const DIGITS: [[u8; 5]; 10] = [
     [0b111, 0b101, 0b111, 0b101, 0b111],
     [0b111, 0b101, 0b111, 0b001, 0b111],
 ];
+
+/// A to Z.
+const LETTERS: [[u8; 5]; 26] = [
+    [0b010, 0b101, 0b111, 0b101, 0b101],
+    [0b110, 0b101, 0b110, 0b101, 0b110],
+    [0b011, 0b100, 0b100, 0b100, 0b011],
+    [0b110, 0b101, 0b101, 0b101, 0b110],
+    [0b111, 0b100, 0b110, 0b100, 0b111],
+    [0b111, 0b100, 0b110, 0b100, 0b100],
+    [0b011, 0b100, 0b101, 0b101, 0b011],
+    [0b101, 0b101, 0b111, 0b101, 0b101],
+    [0b111, 0b010, 0b010, 0b010, 0b111],
+    [0b001, 0b001, 0b001, 0b101, 0b010],
+    [0b101, 0b101, 0b110, 0b101, 0b101],
+    [0b100, 0b100, 0b100, 0b100, 0b111],
+    [0b101, 0b111, 0b111, 0b101, 0b101],
+    [0b110, 0b101, 0b101, 0b101, 0b101],
+    [0b010, 0b101, 0b101, 0b101, 0b010],
+    [0b110, 0b101, 0b110, 0b100, 0b100],
+    [0b010, 0b101, 0b101, 0b110, 0b011],
+    [0b110, 0b101, 0b110, 0b101, 0b101],
+    [0b011, 0b100, 0b010, 0b001, 0b110],
+    [0b111, 0b010, 0b010, 0b010, 0b010],
+    [0b101, 0b101, 0b101, 0b101, 0b111],
+    [0b101, 0b101, 0b101, 0b101, 0b010],
+    [0b101, 0b101, 0b111, 0b111, 0b101],
+    [0b101, 0b101, 0b010, 0b101, 0b101],
+    [0b101, 0b101, 0b010, 0b010, 0b010],
+    [0b111, 0b001, 0b010, 0b100, 0b111],
+];
+
+/// The punctuation with glyphs of its own, in the order of [`PUNCT_GLYPHS`].
+const PUNCT: &[u8] = b" _.-:/%#()";
+const PUNCT_GLYPHS: [[u8; 5]; 10] = [
+    [0, 0, 0, 0, 0],
+    [0, 0, 0, 0, 0b111],
+    [0, 0, 0, 0, 0b010],
+    [0, 0, 0b111, 0, 0],
+    [0, 0b010, 0, 0b010, 0],
+    [0b001, 0b001, 0b010, 0b100, 0b100],
+    [0b101, 0b001, 0b010, 0b100, 0b101],
+    [0b101, 0b111, 0b101, 0b111, 0b101],
+    [0b001, 0b010, 0b010, 0b010, 0b001],
+    [0b100, 0b010, 0b010, 0b010, 0b100],
+];
+
+/// The glyph of a character without one of its own: a question mark.
+const UNKNOWN: [u8; 5] = [0b111, 0b001, 0b010, 0b000, 0b010];
+
+/// The glyph of `ch`.
+fn glyph(ch: char) -> &'static [u8; 5] {
+    match ch {
+        '0'..='9' => &DIGITS[ch as usize - '0' as usize],
+        'a'..='z' => &LETTERS[ch as usize - 'a' as usize],
+        'A'..='Z' => &LETTERS[ch as usize - 'A' as usize],
+        _ => u8::try_from(ch)
+            .ok()
+            .and_then(|b| PUNCT.iter().position(|&p| p == b))
+            .map_or(&UNKNOWN, |i| &PUNCT_GLYPHS[i]),
+    }
+}
 
 impl<'a> Canvas<'a> {
     /// A canvas over `px`; `None` when its length is not `3·width·height`.
@@ -129,18 +192,23 @@ impl<'a> Canvas<'a> {
         }
     }
 
-    /// The decimal digits of `n` with their top-left corner at `(x, y)`,
-    /// each glyph 3×5 cells of `scale` pixels, on a black plate one cell
-    /// wider all round. Returns the plate's width.
+    /// The decimal digits of `n`, as [`Canvas::text`] draws them.
     pub fn number(&mut self, x: i64, y: i64, n: u64, scale: i64, c: [u8; 3]) -> i64 {
-        let text = n.to_string();
+        self.text(x, y, &n.to_string(), scale, c)
+    }
+
+    /// `text` with its top-left corner at `(x, y)`, each glyph 3×5 cells
+    /// of `scale` pixels (letters as capitals; a character without a glyph
+    /// as `?`), on a black plate one cell wider all round. Returns the
+    /// plate's width.
+    pub fn text(&mut self, x: i64, y: i64, text: &str, scale: i64, c: [u8; 3]) -> i64 {
         let s = scale.max(1);
-        let wide = (4 * text.len() as i64 + 1) * s;
+        let n = text.chars().count() as i64;
+        let wide = (4 * n + 1) * s;
         self.fill(x, y, x + wide, y + 7 * s, [0, 0, 0]);
-        for (k, ch) in text.bytes().enumerate() {
-            let g = &DIGITS[usize::from(ch - b'0')];
+        for (k, ch) in text.chars().enumerate() {
             let gx = x + (1 + 4 * k as i64) * s;
-            for (row, bits) in g.iter().enumerate() {
+            for (row, bits) in glyph(ch).iter().enumerate() {
                 for col in 0..3 {
                     if bits >> (2 - col) & 1 == 1 {
                         let (px, py) = (gx + col * s, y + (1 + row as i64) * s);
@@ -235,6 +303,40 @@ mod tests {
         assert_eq!(c.get(10, 0), [7; 3], "outside the plate");
         // Off the image: nothing, and no panic.
         c.number(-100, 50, 123, 3, [1, 1, 1]);
+    }
+
+    #[test]
+    fn text_draws_one_distinct_glyph_per_character() {
+        // Every character with a glyph of its own looks different from every
+        // other (the space and an unknown character aside).
+        let chars: Vec<char> = ('0'..='9')
+            .chain('a'..='z')
+            .chain("_.-:/%#()".chars())
+            .collect();
+        for (i, a) in chars.iter().enumerate() {
+            assert_ne!(glyph(*a), &UNKNOWN, "{a}");
+            assert_ne!(glyph(*a), glyph(' '), "{a}");
+            for b in &chars[i + 1..] {
+                assert_ne!(glyph(*a), glyph(*b), "{a} and {b}");
+            }
+        }
+        let draw = |t: &str| {
+            let mut px = vec![9u8; 3 * 40 * 9];
+            let mut c = Canvas::new(40, 9, &mut px).unwrap();
+            let w = c.text(1, 1, t, 1, [255, 0, 0]);
+            (w, px)
+        };
+        let (w, upper) = draw("TV_STAND");
+        assert_eq!(w, 33);
+        assert_eq!(draw("tv_stand").1, upper, "letters are capitals either way");
+        assert_eq!(draw("é").1, draw("?").1);
+        // "A" at (1, 1): its apex in the middle column of glyph row 0, one
+        // cell below and right of the plate's corner.
+        let (_, px) = draw("A");
+        let at = |x: usize, y: usize| &px[3 * (y * 40 + x)..3 * (y * 40 + x) + 3];
+        assert_eq!(at(3, 2), [255, 0, 0]);
+        assert_eq!(at(2, 2), [0, 0, 0], "plate");
+        assert_eq!(at(6, 1), [9, 9, 9], "beyond the plate");
     }
 
     #[test]
