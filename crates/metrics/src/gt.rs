@@ -36,23 +36,52 @@ pub fn gt_from_dataset(path: &Path, split: Option<&str>) -> Result<Vec<TrackReco
     Ok(dataset_ground_truth(path, split)?.0)
 }
 
-/// [`gt_from_dataset`]'s records, and the sequence names it read, in its
-/// order: the `name` in `scene.json` of each scene of the dataset root (or
-/// of its `split`), of the one scene folder (whatever the folder is
+/// A sequence of a ground-truth dataset, as [`dataset_ground_truth`]
+/// lists it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GtSequence {
+    /// The scene's name (`scene.json`), the tracks' `sequence`.
+    pub name: String,
+    /// Its number of frames.
+    pub num_frames: usize,
+}
+
+/// [`gt_from_dataset`]'s records, and the sequences it read, in its order:
+/// the `name` in `scene.json` of each scene of the dataset root (or of its
+/// `split`), of the one scene folder (whatever the folder is
 /// called), or of each scene of a folder of scene folders
-/// (`motfront::io::scene_folders`). The names include the sequences whose
+/// (`motfront::io::scene_folders`). They include the sequences whose
 /// frames hold no visible object, and so give no record. Each `scene.json`
-/// is read once.
+/// is read once. Two scenes of the same name (a copied scene folder) are
+/// an error naming both: their rows could not be told apart.
 pub fn dataset_ground_truth(
     path: &Path,
     split: Option<&str>,
-) -> Result<(Vec<TrackRecord>, Vec<String>)> {
+) -> Result<(Vec<TrackRecord>, Vec<GtSequence>)> {
     let mut out = Vec::new();
     let mut names = Vec::new();
+    let mut seen: std::collections::HashMap<String, std::path::PathBuf> =
+        std::collections::HashMap::new();
     for dir in motfront::io::scene_folders(path, split)? {
-        let seq = SceneDir::new(dir).read_sequence()?;
+        let seq = SceneDir::new(&dir).read_sequence()?;
+        if let Some(first) = seen.insert(seq.name.clone(), dir.clone()) {
+            return Err(motfront::Error::Invalid {
+                path: dir.join("scene.json"),
+                field: "name".into(),
+                message: format!(
+                    "`{}` is also the name of the scene in {}: each scene's name must be its \
+                     own (the name is the tracks' sequence); was a folder copied or renamed?",
+                    seq.name,
+                    first.display()
+                ),
+            }
+            .into());
+        }
         out.extend(gt_from_sequence(&seq));
-        names.push(seq.name);
+        names.push(GtSequence {
+            name: seq.name,
+            num_frames: seq.num_frames,
+        });
     }
     Ok((out, names))
 }

@@ -36,4 +36,4 @@ pub use csv::{
 };
 pub use error::{Error, Result};
 pub use eval::{evaluate, f1_score, Averaging, EvalConfig, EvalReport, Summary};
-pub use gt::{dataset_ground_truth, gt_from_dataset, gt_from_sequence};
+pub use gt::{dataset_ground_truth, gt_from_dataset, gt_from_sequence, GtSequence};

@@ -48,11 +48,32 @@ fn ground_truth_from_dataset_root_and_scene() -> anyhow::Result<()> {
     for s in &seqs {
         std::fs::rename(caps.join(&s.name), dir.path().join(&s.name))?;
     }
+    // A copied scene folder has the same name as its original: refused.
+    let copy = dir.path().join("copy");
+    for sub in ["a", "b"] {
+        std::fs::create_dir_all(copy.join(sub))?;
+        std::fs::copy(
+            dir.path().join(&seqs[0].name).join("scene.json"),
+            copy.join(sub).join("scene.json"),
+        )?;
+    }
+    let e = metrics::dataset_ground_truth(&copy, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("is also the name of the scene in") && e.contains("scene.json"),
+        "{e}"
+    );
     let (records, names) = metrics::dataset_ground_truth(dir.path(), None)?;
     assert_eq!(records, gt);
     assert_eq!(
         names,
-        seqs.iter().map(|s| s.name.clone()).collect::<Vec<_>>()
+        seqs.iter()
+            .map(|s| metrics::GtSequence {
+                name: s.name.clone(),
+                num_frames: s.num_frames
+            })
+            .collect::<Vec<_>>()
     );
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! `mot eval`: CLEAR-MOT, IDF1 and per-class tables for a tracks CSV.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -77,16 +77,22 @@ enum GtSequences {
     Csv(BTreeSet<String>),
 }
 
+/// The number of frames of each ground-truth sequence, when the ground
+/// truth is a dataset (a CSV does not say).
+type FrameCounts = BTreeMap<String, usize>;
+
 /// Reads ground truth from a tracks CSV file or a dataset folder, with its
 /// sequences.
 fn read_gt(
     path: &Path,
     split: Option<&str>,
-) -> anyhow::Result<(Vec<metrics::TrackRecord>, GtSequences)> {
+) -> anyhow::Result<(Vec<metrics::TrackRecord>, GtSequences, FrameCounts)> {
     if path.is_dir() {
-        let (gt, names) = metrics::dataset_ground_truth(path, split)
+        let (gt, seqs) = metrics::dataset_ground_truth(path, split)
             .with_context(|| format!("reading ground truth from dataset {}", path.display()))?;
-        Ok((gt, GtSequences::Dataset(names.into_iter().collect())))
+        let names = seqs.iter().map(|s| s.name.clone()).collect();
+        let frames = seqs.into_iter().map(|s| (s.name, s.num_frames)).collect();
+        Ok((gt, GtSequences::Dataset(names), frames))
     } else {
         if split.is_some() {
             bail!(
@@ -96,7 +102,7 @@ fn read_gt(
         }
         let gt = metrics::read_tracks(path)?;
         let names = gt.iter().map(|r| r.sequence.clone()).collect();
-        Ok((gt, GtSequences::Csv(names)))
+        Ok((gt, GtSequences::Csv(names), FrameCounts::new()))
     }
 }
 
@@ -176,6 +182,52 @@ fn select_predictions(
     }
 }
 
+/// Rows in frames a ground-truth scene does not have (a tracks file of a
+/// longer sequence, or of another import of the capture) are scored as
+/// false positives, as they should be, but with a note: they are likely a
+/// mismatch of files rather than a tracker's output. The note, if any.
+fn rows_past_the_end(
+    pred: &[metrics::TrackRecord],
+    frames: &FrameCounts,
+    path: &Path,
+) -> Option<String> {
+    let mut past: BTreeMap<&str, (usize, u32)> = BTreeMap::new();
+    for r in pred {
+        if let Some(&n) = frames.get(&r.sequence) {
+            if r.frame as usize >= n {
+                let e = past.entry(r.sequence.as_str()).or_insert((0, r.frame));
+                e.0 += 1;
+                e.1 = e.1.max(r.frame);
+            }
+        }
+    }
+    if past.is_empty() {
+        return None;
+    }
+    let rows: usize = past.values().map(|v| v.0).sum();
+    let names: Vec<String> = past
+        .iter()
+        .take(5)
+        .map(|(name, (_, last))| {
+            format!(
+                "{name} (up to frame {last}; the scene has {})",
+                crate::count(frames[*name], "frame")
+            )
+        })
+        .collect();
+    Some(format!(
+        "note: {}: {} past their scene's last frame count as false positives: {}{}",
+        path.display(),
+        crate::count(rows, "row"),
+        names.join(", "),
+        if past.len() > 5 {
+            format!(" … and {} more", past.len() - 5)
+        } else {
+            String::new()
+        }
+    ))
+}
+
 /// At most five names, then how many more.
 fn name_list(names: &BTreeSet<String>) -> String {
     let mut s: Vec<&str> = names.iter().take(5).map(String::as_str).collect();
@@ -193,7 +245,10 @@ fn name_list(names: &BTreeSet<String>) -> String {
 /// Evaluates, prints the tables and writes the JSON report.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let cfg = a.to_config()?;
-    let (mut gt, mut sequences) = read_gt(&a.gt, a.split.as_deref())?;
+    if let Some(p) = &a.json {
+        crate::check_output_file("--json", p, &[&a.gt, &a.pred])?;
+    }
+    let (mut gt, mut sequences, frame_counts) = read_gt(&a.gt, a.split.as_deref())?;
     let pred = metrics::read_tracks(&a.pred)?;
     if a.only_predicted_sequences {
         let predicted: BTreeSet<&str> = pred.iter().map(|r| r.sequence.as_str()).collect();
@@ -232,6 +287,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     let pred = select_predictions(pred, &sequences, &a.pred)?;
+    if let Some(note) = rows_past_the_end(&pred, &frame_counts, &a.pred) {
+        eprintln!("{note}");
+    }
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
     print!("{report}");
     if let Some(p) = &a.json {
@@ -244,7 +302,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
 
 #[cfg(test)]
 mod tests {
+    use super::{rows_past_the_end, FrameCounts};
     use clap::Parser;
+    use std::path::Path;
 
     struct TempDir(std::path::PathBuf);
     impl TempDir {
@@ -277,6 +337,27 @@ mod tests {
 
     fn run(args: &[&str]) -> anyhow::Result<std::process::ExitCode> {
         crate::run(crate::Cli::try_parse_from(args)?)
+    }
+
+    #[test]
+    fn rows_past_a_scenes_last_frame_are_named() {
+        let frames: FrameCounts = [("a".to_string(), 25), ("b".to_string(), 10)].into();
+        let row = |seq: &str, frame| {
+            metrics::TrackRecord::new(seq, frame, 1, motfront::Class::Chair, [0.0; 3])
+        };
+        let p = Path::new("t.csv");
+        let inside = [row("a", 24), row("b", 9), row("other", 99)];
+        assert_eq!(rows_past_the_end(&inside, &frames, p), None);
+        let past = [row("a", 24), row("b", 10), row("b", 12), row("a", 25)];
+        let note = rows_past_the_end(&past, &frames, p).unwrap();
+        assert_eq!(
+            note,
+            "note: t.csv: 3 rows past their scene's last frame count as false positives: \
+             a (up to frame 25; the scene has 25 frames), b (up to frame 12; the scene has 10 \
+             frames)"
+        );
+        // Without frame counts (ground truth from a CSV) nothing is said.
+        assert_eq!(rows_past_the_end(&past, &FrameCounts::new(), p), None);
     }
 
     #[test]

@@ -172,6 +172,7 @@ pub fn render(m: &ValMetrics, cfg: &EvalConfig) -> String {
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let cfg = a.to_config()?;
     if let Some(p) = &a.json {
+        crate::check_output_file("--json", p, &[])?;
         motfront::io::check_writable(p).context("--json")?;
     }
     let dirs = crate::track::some_scene_dirs(&a.data, a.split.as_deref())?;

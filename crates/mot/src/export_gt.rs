@@ -21,6 +21,7 @@ pub struct Args {
 /// Writes one row per visible annotated object per frame: id = instance id,
 /// x,y,z = box centre, qw..qz = rotation, sx..sz = box extent.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    crate::check_output_file("--out", &a.out, &[])?;
     // An empty split (or dataset) is an error, not a header-only file.
     if a.dataset.join("dataset.json").is_file() {
         crate::track::some_scene_dirs(&a.dataset, a.split.as_deref())?;

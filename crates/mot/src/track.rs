@@ -543,6 +543,7 @@ fn check_annotated(scenes: &[SceneData]) -> anyhow::Result<()> {
 /// Runs `mot track`.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     // Before minutes of detection, not after.
+    crate::check_output_file("--out", &a.out, &[])?;
     motfront::io::check_writable(&a.out).context("--out")?;
     let kind: TrackerKind = a.tracker.parse()?;
     let tracker = load_tracker(
