@@ -4,7 +4,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use motfront::io::{read_depth_exr, SceneDir};
+use motfront::io::SceneDir;
 use motfront::{Detection, Sequence, VoxelGrid};
 use rayon::prelude::*;
 
@@ -63,19 +63,7 @@ impl SceneData {
             .collect::<motfront::Result<Vec<_>>>()?;
         let depth = (0..n)
             .into_par_iter()
-            .map(|t| -> Result<Vec<f32>> {
-                let path = sd.depth(t);
-                let (w, h, d) = read_depth_exr(&path)?;
-                let k = self.seq.intrinsics;
-                if (w, h) != (k.width, k.height) {
-                    return Err(crate::Error::invalid(
-                        path.display().to_string(),
-                        "size",
-                        format!("{w}×{h}, but the intrinsics say {}×{}", k.width, k.height),
-                    ));
-                }
-                Ok(d)
-            })
+            .map(|t| -> Result<Vec<f32>> { Ok(sd.read_depth(&self.seq, t)?) })
             .collect::<Result<Vec<_>>>()?;
         Ok(Some(SceneViews { cameras, depth }))
     }
@@ -145,6 +133,30 @@ impl DetectionSource {
 mod tests {
     use super::*;
     use crate::synth::random_sequence;
+
+    #[test]
+    fn views_refuse_depth_that_is_not_a_distance() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let seqs = motfront::fixture::write_tiny_dataset(dir.path(), 1, 2)?;
+        let scene_dir = dir.path().join(&seqs[0].name);
+        let scene = SceneData::read(&scene_dir)?;
+        assert_eq!(scene.views()?.expect("read from disk").depth.len(), 2);
+        let k = seqs[0].intrinsics;
+        let mut depth = vec![1.5f32; (k.width * k.height) as usize];
+        depth[k.width as usize + 3] = f32::NAN;
+        let p = SceneDir::new(&scene_dir).depth(1);
+        motfront::io::write_atomic(
+            &p,
+            &motfront::io::encode_depth_exr(&p, k.width, k.height, &depth)?,
+        )?;
+        let e = scene
+            .views()
+            .map(|_| ())
+            .expect_err("NaN depth")
+            .to_string();
+        assert!(e.contains("0001.exr") && e.contains("Z[x=3, y=1]"), "{e}");
+        Ok(())
+    }
 
     #[test]
     fn precomputed_detections_are_looked_up_and_checked() {

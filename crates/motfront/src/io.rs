@@ -530,6 +530,15 @@ impl SceneDir {
         let p = self.rgb(index);
         let (rw, rh, rgb) = read_rgb8(&p)?;
         check_size(&p, (rw, rh), (w, h))?;
+        Ok((rgb, self.read_depth(seq, index)?))
+    }
+
+    /// Reads frame `index`'s depth map in metres, checked as
+    /// [`SceneDir::read_rgbd`] checks it: its size matches the intrinsics,
+    /// and every value is a finite, non-negative distance (0: no
+    /// measurement).
+    pub fn read_depth(&self, seq: &Sequence, index: usize) -> Result<Vec<f32>> {
+        let (w, h) = (seq.intrinsics.width, seq.intrinsics.height);
         let p = self.depth(index);
         let (dw, dh, depth) = read_depth_exr(&p)?;
         check_size(&p, (dw, dh), (w, h))?;
@@ -544,7 +553,7 @@ impl SceneDir {
                 format!("depth {} is not a finite, non-negative distance", depth[i]),
             ));
         }
-        Ok((rgb, depth))
+        Ok(depth)
     }
 
     /// Writes the voxel grid of an object atomically.
@@ -688,6 +697,22 @@ pub fn read_dataset_index(root: &Path) -> Result<DatasetIndex> {
     }
     let mut seen = std::collections::HashSet::new();
     for (i, n) in idx.scenes.iter().enumerate() {
+        // A scene is a folder of the root: `../x` or `/abs` would read (and
+        // `mot track` would score) scenes from elsewhere.
+        let plain = {
+            let mut c = Path::new(n).components();
+            matches!(
+                (c.next(), c.next()),
+                (Some(std::path::Component::Normal(_)), None)
+            )
+        };
+        if !plain || n.contains(['/', '\\']) {
+            return Err(Error::invalid(
+                &path,
+                format!("scenes[{i}]"),
+                format!("`{n}` is not a folder name: scenes are folders of the dataset root"),
+            ));
+        }
         if !seen.insert(n) {
             return Err(Error::invalid(
                 &path,

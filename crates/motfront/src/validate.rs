@@ -28,9 +28,34 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
         );
     }
     for (name, v) in [("fx", k.fx), ("fy", k.fy), ("cx", k.cx), ("cy", k.cy)] {
-        if !v.is_finite() || ((name == "fx" || name == "fy") && v <= 0.0) {
-            return bad(format!("intrinsics.{name}"), format!("invalid value {v}"));
+        if !v.is_finite() {
+            return bad(format!("intrinsics.{name}"), format!("{v} is not finite"));
         }
+        if (name == "fx" || name == "fy") && v <= 0.0 {
+            return bad(
+                format!("intrinsics.{name}"),
+                format!("{v}: a focal length in pixels must be positive"),
+            );
+        }
+    }
+    // The principal point lies in the image (pixel centres at integers),
+    // or nothing the camera sees would project into it.
+    for (name, v, size) in [("cx", k.cx, k.width), ("cy", k.cy, k.height)] {
+        if !(-0.5..=f64::from(size) - 0.5).contains(&v) {
+            return bad(
+                format!("intrinsics.{name}"),
+                format!(
+                    "{v}: the principal point lies outside the image (0 to {} pixels)",
+                    size - 1
+                ),
+            );
+        }
+    }
+    if seq.frames.is_empty() {
+        return bad(
+            "frames".into(),
+            "is empty: a scene has at least one frame".into(),
+        );
     }
     if seq.num_frames != seq.frames.len() {
         return bad(

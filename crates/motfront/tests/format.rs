@@ -305,8 +305,9 @@ fn dataset_split_naming_unknown_scene_is_named() -> R {
     Ok(())
 }
 
-/// dataset.json: an unknown format version, a scene listed twice and a
-/// scene in two splits are errors naming the field.
+/// dataset.json: an unknown format version, a scene listed twice, a scene
+/// in two splits and a scene that is not a folder of the root are errors
+/// naming the field.
 #[test]
 fn dataset_index_version_duplicates_and_overlapping_splits_are_named() -> R {
     let tmp = tempfile::tempdir()?;
@@ -316,7 +317,7 @@ fn dataset_index_version_duplicates_and_overlapping_splits_are_named() -> R {
     let train0 = good["splits"]["train"][0].clone();
     let scene0 = good["scenes"][0].clone();
     type Edit = Box<dyn Fn(&mut serde_json::Value)>;
-    let cases: [(&str, Edit, &str); 3] = [
+    let mut cases: Vec<(&str, Edit, &str)> = vec![
         (
             "format_version",
             Box::new(|v| v["format_version"] = serde_json::json!(3)),
@@ -343,6 +344,14 @@ fn dataset_index_version_duplicates_and_overlapping_splits_are_named() -> R {
             "also in splits.train",
         ),
     ];
+    // A scene entry that is not a folder of the root.
+    for bad in ["../elsewhere", "/tmp/abs", "a/b", ".", "..", "a\\b", ""] {
+        cases.push((
+            "scenes[0]",
+            Box::new(move |v| v["scenes"][0] = serde_json::json!(bad)),
+            "is not a folder name",
+        ));
+    }
     for (field, edit, msg) in cases {
         let mut v = good.clone();
         edit(&mut v);
