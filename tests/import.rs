@@ -106,6 +106,46 @@ fn a_tum_capture_imports_and_tracks_like_the_generated_scene() -> anyhow::Result
     // A second import into the same folder is refused.
     let e = mot(&args).unwrap_err().to_string();
     assert!(e.contains("--overwrite"), "{e}");
+    // associate.py's output, run as `associate.py depth.txt rgb.txt` and
+    // so listing depth first, in reverse time order: the same pairs, read
+    // as colour and depth by their images, give the same scene.
+    let assoc = tum.join("associations.txt");
+    let n = SceneDir::new(&scene).read_sequence()?.num_frames;
+    let lines: Vec<String> = (0..n)
+        .rev()
+        .map(|fi| {
+            let t = 100.0 + fi as f64 / 30.0;
+            format!("{:.6} depth/{fi}.png {t:.6} rgb/{fi}.png", t + 0.004)
+        })
+        .collect();
+    std::fs::write(&assoc, lines.join("\n") + "\n")?;
+    let out2 = dir.path().join("imported2").join("scene_00000");
+    let (a_s, out2_s) = (assoc.to_string_lossy(), out2.to_string_lossy());
+    let mut args2 = args.to_vec();
+    args2.truncate(args2.len() - 1);
+    args2.extend([out2_s.as_ref(), "--associations", a_s.as_ref()]);
+    assert_eq!(mot(&args2)?, std::process::ExitCode::SUCCESS);
+    for sub in ["rgb", "depth"] {
+        let names = |d: &Path| -> anyhow::Result<Vec<String>> {
+            let mut v: Vec<String> = std::fs::read_dir(d.join(sub))?
+                .map(|e| Ok(e?.file_name().to_string_lossy().into_owned()))
+                .collect::<anyhow::Result<_>>()?;
+            v.sort();
+            Ok(v)
+        };
+        assert_eq!(names(&out)?, names(&out2)?);
+        for n in names(&out)? {
+            let (x, y) = (out.join(sub).join(&n), out2.join(sub).join(&n));
+            assert!(std::fs::read(&x)? == std::fs::read(&y)?, "{sub}/{n}");
+        }
+    }
+    let (s1, s2) = (
+        SceneDir::new(&out).read_sequence()?,
+        SceneDir::new(&out2).read_sequence()?,
+    );
+    for fi in 0..s1.num_frames {
+        assert_eq!(s1.camera(fi)?.cam_to_world, s2.camera(fi)?.cam_to_world);
+    }
     // The imported scene validates and equals the generated one.
     assert_eq!(
         mot(&["mot", "inspect", &out_s])?,

@@ -34,6 +34,13 @@ pub struct Args {
     /// outside it are left out)
     #[arg(long, conflicts_with_all = ["rgb", "depth"], required_unless_present = "rgb")]
     pub tum: Option<PathBuf>,
+    /// With --tum: an associations file (associate.py's output, as ORB-SLAM
+    /// reads it: `t_rgb rgb/… t_depth depth/…` lines, paths relative to the
+    /// --tum folder) to pair the frames as it does, instead of pairing
+    /// rgb.txt and depth.txt. A file that lists depth first is recognised by
+    /// its images
+    #[arg(long, requires = "tum")]
+    pub associations: Option<PathBuf>,
     /// A folder of RGB images (PNG or JPEG), in the numeric order of their
     /// names (`2.jpg` before `10.jpg`)
     #[arg(long, requires = "depth")]
@@ -202,9 +209,45 @@ struct Found {
     posed: bool,
 }
 
-/// The frames of a TUM RGB-D folder, and how many colour frames were left
-/// out (no depth within 0.02 s, no pose).
-fn tum_sources(dir: &Path, poses: Option<&Path>) -> anyhow::Result<Found> {
+/// The colour and depth lists of a TUM folder, and their pairs (indices
+/// into the lists): from rgb.txt and depth.txt paired by time, or from an
+/// associations file, paired as it says (in its colour frames' time order).
+#[allow(clippy::type_complexity)]
+fn tum_pairs(
+    dir: &Path,
+    associations: Option<&Path>,
+) -> anyhow::Result<(
+    Vec<(f64, PathBuf)>,
+    Vec<(f64, PathBuf)>,
+    Vec<(usize, usize)>,
+)> {
+    if let Some(p) = associations {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("--associations: reading {}", p.display()))?;
+        let mut pairs = import::parse_tum_associations(p, &text, dir)?;
+        // associate.py pairs its two lists in the order it is given them:
+        // `associate.py depth.txt rgb.txt` lists depth first.
+        if let Some([a, b]) = pairs.first() {
+            let (da, db) = (
+                import::looks_like_depth(&a.1)?,
+                import::looks_like_depth(&b.1)?,
+            );
+            if da && !db {
+                eprintln!(
+                    "note: {} lists depth first ({}); its pairs are read as depth, colour",
+                    p.display(),
+                    a.1.display()
+                );
+                for q in &mut pairs {
+                    q.swap(0, 1);
+                }
+                pairs.sort_by(|a, b| a[0].0.total_cmp(&b[0].0));
+            }
+        }
+        let n = pairs.len();
+        let (rgb, depth) = pairs.into_iter().map(|[a, b]| (a, b)).unzip();
+        return Ok((rgb, depth, (0..n).map(|i| (i, i)).collect()));
+    }
     let list = |name: &str| -> anyhow::Result<Vec<(f64, PathBuf)>> {
         let p = dir.join(name);
         let text = std::fs::read_to_string(&p)
@@ -215,6 +258,19 @@ fn tum_sources(dir: &Path, poses: Option<&Path>) -> anyhow::Result<Found> {
     let ta: Vec<f64> = rgb.iter().map(|x| x.0).collect();
     let tb: Vec<f64> = depth.iter().map(|x| x.0).collect();
     let pairs = import::associate(&ta, &tb, TUM_MAX_DT);
+    Ok((rgb, depth, pairs))
+}
+
+/// The frames of a TUM RGB-D folder, and how many colour frames were left
+/// out (no depth within 0.02 s, no pose).
+fn tum_sources(
+    dir: &Path,
+    associations: Option<&Path>,
+    poses: Option<&Path>,
+) -> anyhow::Result<Found> {
+    let (rgb, depth, pairs) = tum_pairs(dir, associations)?;
+    let ta: Vec<f64> = rgb.iter().map(|x| x.0).collect();
+    let tb: Vec<f64> = depth.iter().map(|x| x.0).collect();
     let gt = dir.join("groundtruth.txt");
     let traj_path = poses
         .map(Path::to_path_buf)
@@ -254,11 +310,14 @@ fn tum_sources(dir: &Path, poses: Option<&Path>) -> anyhow::Result<Found> {
             pose,
         });
     }
-    let mut note = format!(
-        "{} with a depth map of {}",
-        crate::count(pairs.len(), "colour frame"),
-        rgb.len()
-    );
+    let mut note = match associations {
+        Some(p) => format!("{} from {}", crate::count(pairs.len(), "pair"), p.display()),
+        None => format!(
+            "{} with a depth map of {}",
+            crate::count(pairs.len(), "colour frame"),
+            rgb.len()
+        ),
+    };
     if let Some(p) = &traj_path {
         note += &format!(", {} within {}'s poses", sources.len(), p.display());
         if sources.is_empty() && !pairs.is_empty() {
@@ -546,7 +605,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let replacing = check_out(&out_path, a.overwrite)?;
     if replacing {
         // --overwrite must not delete the capture it reads.
-        let inputs = [&a.tum, &a.rgb, &a.depth, &a.poses];
+        let inputs = [&a.tum, &a.associations, &a.rgb, &a.depth, &a.poses];
         for p in inputs.into_iter().flatten() {
             if normalized(p)?.starts_with(&out_path) {
                 anyhow::bail!(
@@ -558,7 +617,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         }
     }
     let found = match (&a.tum, &a.rgb, &a.depth) {
-        (Some(dir), _, _) => tum_sources(dir, a.poses.as_deref())?,
+        (Some(dir), _, _) => tum_sources(dir, a.associations.as_deref(), a.poses.as_deref())?,
         (None, Some(rgb), Some(depth)) => folder_sources(rgb, depth, a.poses.as_deref())?,
         _ => anyhow::bail!("give --tum DIR, or --rgb DIR and --depth DIR"),
     };

@@ -363,6 +363,63 @@ pub fn parse_tum_list(path: &Path, text: &str) -> Result<Vec<(f64, PathBuf)>> {
     Ok(out)
 }
 
+/// A TUM associations file (the output of `associate.py`, as ORB-SLAM's
+/// RGB-D examples read it): `t1 path1 t2 path2` lines, paths relative to
+/// `base` (the sequence folder). Further fields (associate.py run again
+/// against `groundtruth.txt`) are ignored. Returned as pairs in the time
+/// order of `t1` (stable), whatever the file's order.
+pub fn parse_tum_associations(
+    path: &Path,
+    text: &str,
+    base: &Path,
+) -> Result<Vec<[(f64, PathBuf); 2]>> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let field = format!("line {}", i + 1);
+        let w: Vec<&str> = line.split_whitespace().take(4).collect();
+        let &[t1, p1, t2, p2] = w.as_slice() else {
+            return Err(Error::invalid(
+                path,
+                field,
+                "expected `timestamp path timestamp path`",
+            ));
+        };
+        let stamp = |t: &str| {
+            t.parse::<f64>()
+                .ok()
+                .filter(|t| t.is_finite())
+                .ok_or_else(|| Error::invalid(path, &field, format!("`{t}` is not a timestamp")))
+        };
+        out.push([(stamp(t1)?, base.join(p1)), (stamp(t2)?, base.join(p2))]);
+    }
+    out.sort_by(|a, b| a[0].0.total_cmp(&b[0].0));
+    Ok(out)
+}
+
+/// Whether the image at `path` is a depth map as captures store them: a
+/// 16-bit single-channel PNG, or an EXR. Reads the header only.
+pub fn looks_like_depth(path: &Path) -> Result<bool> {
+    use image::ImageDecoder as _;
+    if path
+        .extension()
+        .is_some_and(|x| x.eq_ignore_ascii_case("exr"))
+    {
+        return Ok(true);
+    }
+    let colour = image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .into_decoder()
+        .map_err(|e| Error::image(path, format!("reading the image header: {e}")))?
+        .color_type();
+    Ok(colour == image::ColorType::L16)
+}
+
 /// Pairs each entry of `a` with the entry of `b` closest in time, less than
 /// `max_dt` seconds apart and each used once, closest pairs first (the
 /// rule of TUM's `associate.py`). Returns index pairs in `a`'s order.
@@ -925,6 +982,46 @@ mod tests {
         let depth = [1.005, 1.008, 1.07, 1.9];
         assert_eq!(associate(&rgb, &depth, 0.02), vec![(0, 0), (2, 2)]);
         assert_eq!(associate(&rgb, &depth, 0.03), vec![(0, 0), (1, 1), (2, 2)]);
+    }
+
+    #[test]
+    fn associations_files_pair_as_written_in_time_order() {
+        let p = Path::new("/data/fr1/associations.txt");
+        let base = Path::new("/data/fr1");
+        let text = "# made by associate.py\n\
+                    2.0 rgb/2.png 2.01 depth/2.png 2.0 1 2 3 0 0 0 1\n\
+                    1.0 rgb/1.png 0.99 depth/1.png\n";
+        let a = parse_tum_associations(p, text, base).unwrap();
+        assert_eq!(a.len(), 2);
+        assert_eq!(a[0][0], (1.0, PathBuf::from("/data/fr1/rgb/1.png")));
+        assert_eq!(a[0][1], (0.99, PathBuf::from("/data/fr1/depth/1.png")));
+        assert_eq!(a[1][1].0, 2.01);
+        for (bad, what) in [
+            ("1.0 rgb/1.png 1.0\n", "line 1"),
+            (
+                "\n1.0 rgb/1.png nan depth/1.png\n",
+                "`nan` is not a timestamp",
+            ),
+        ] {
+            let e = parse_tum_associations(p, bad, base)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(what) && e.contains("associations.txt"), "{e}");
+        }
+    }
+
+    #[test]
+    fn depth_maps_are_told_from_colour_by_their_header() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let (d, c) = (dir.path().join("d.png"), dir.path().join("c.png"));
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::new(4, 3).save(&d)?;
+        image::RgbImage::new(4, 3).save(&c)?;
+        assert!(looks_like_depth(&d)?);
+        assert!(!looks_like_depth(&c)?);
+        assert!(looks_like_depth(Path::new("x.EXR"))?);
+        std::fs::write(&c, b"not a png")?;
+        assert!(looks_like_depth(&c).is_err());
+        Ok(())
     }
 
     #[test]
