@@ -131,11 +131,23 @@ fn column_kind(name: &str) -> Col {
 
 /// Reads a tracks CSV file. See [`parse_tracks`].
 pub fn read_tracks(path: &Path) -> Result<Vec<TrackRecord>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+    let bytes = std::fs::read(path).map_err(|e| Error::Io {
         path: path.into(),
         source: e,
     })?;
-    parse_tracks(&text, path)
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        let at = e.valid_up_to();
+        let line = bytes[..at].iter().filter(|&&b| b == b'\n').count() + 1;
+        Error::Csv {
+            path: path.into(),
+            line,
+            column: "text".into(),
+            message: format!(
+                "not UTF-8 text (byte {at}): a tracks CSV is text; is this the right file?"
+            ),
+        }
+    })?;
+    parse_tracks(text, path)
 }
 
 /// Parses tracks CSV text; `path` is only used in error messages.
@@ -175,7 +187,26 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
             None => return Err(err(1, "header".into(), "empty file: no header row".into())),
         }
     };
+    if header.contains('\r') {
+        return Err(err(
+            hline,
+            "header".into(),
+            "lines end in bare carriage returns (classic Mac OS); end them in \\n or \\r\\n".into(),
+        ));
+    }
     let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    if !REQUIRED_COLUMNS.iter().any(|req| names.contains(req)) {
+        let shown: String = header.chars().take(60).collect();
+        return Err(err(
+            hline,
+            "header".into(),
+            format!(
+                "no header row: the first line must name the columns (required: {}), but it is \
+                 `{shown}`",
+                REQUIRED_COLUMNS.join(",")
+            ),
+        ));
+    }
     let kinds: Vec<Col> = names.iter().map(|n| column_kind(n)).collect();
     for (i, n) in names.iter().enumerate() {
         if let Some(k) = names[..i].iter().position(|m| m == n) {
@@ -627,6 +658,14 @@ mod tests {
             ),
             (String::new(), "f.csv:1: column header: empty file"),
             (
+                "s,0,1,chair,1,2,3\ns,1,1,chair,1,2,3\n".into(),
+                "f.csv:1: column header: no header row: the first line must name the columns",
+            ),
+            (
+                format!("{H}s,0,1,chair,1,2,3\n").replace('\n', "\r"),
+                "f.csv:1: column header: lines end in bare carriage returns",
+            ),
+            (
                 "sequence,frame,id,class,x,y,z,qw,qx,qy,qz\ns,0,1,chair,1,2,3,1,0,,0\n".to_string(),
                 "f.csv:2: column 10 (qy): partial group",
             ),
@@ -635,6 +674,18 @@ mod tests {
             let e = err(&text);
             assert!(e.starts_with(want), "got `{e}`, want prefix `{want}`");
         }
+    }
+
+    #[test]
+    fn a_file_that_is_not_text_is_named_with_its_line() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let p = dir.path().join("t.csv");
+        let mut bytes = format!("{H}s,0,1,chair,1,2,3\n").into_bytes();
+        bytes.extend([0xff, 0xfe, 0x00]);
+        std::fs::write(&p, bytes)?;
+        let e = read_tracks(&p).unwrap_err().to_string();
+        assert!(e.contains("t.csv:3: column text: not UTF-8 text"), "{e}");
+        Ok(())
     }
 
     #[test]

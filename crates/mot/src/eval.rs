@@ -90,6 +90,13 @@ fn read_gt(
     if path.is_dir() {
         let (gt, seqs) = metrics::dataset_ground_truth(path, split)
             .with_context(|| format!("reading ground truth from dataset {}", path.display()))?;
+        if seqs.is_empty() {
+            // Nothing to score against: an error, as for `mot track`.
+            match split {
+                Some(s) => bail!("{}: the {s} split lists no scenes", path.display()),
+                None => bail!("{}: the dataset lists no scenes", path.display()),
+            }
+        }
         let names = seqs.iter().map(|s| s.name.clone()).collect();
         let frames = seqs.into_iter().map(|s| (s.name, s.num_frames)).collect();
         Ok((gt, GtSequences::Dataset(names), frames))
@@ -563,6 +570,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("none of its 1 sequence (z)"), "{e}");
+        // Against a dataset split that lists no scene there is nothing to
+        // score: an error, not a table of dashes.
+        let ds = t.0.join("ds");
+        motfront::fixture::write_tiny_dataset(&ds, 2, 2)?;
+        let d = ds.to_str().unwrap();
+        let e = run(&["mot", "eval", "--gt", d, "--pred", x, "--split", "val"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("the val split lists no scenes"), "{e}");
         Ok(())
     }
 }

@@ -127,7 +127,10 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
 /// path of the offending field.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = read_bytes(path)?;
-    let de = &mut serde_json::Deserializer::from_slice(&bytes);
+    // A byte-order mark (some Windows editors write one) is not JSON, but
+    // it is not an error in the file's content either.
+    let body = bytes.strip_prefix(b"\xef\xbb\xbf").unwrap_or(&bytes);
+    let de = &mut serde_json::Deserializer::from_slice(body);
     serde_path_to_error::deserialize(de).map_err(|e| {
         // At the top level (an empty or cut-short file) the path is `.`
         // or `?`, which names nothing.
@@ -135,12 +138,31 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
             p if p == "." || p == "?" => "(document)".to_string(),
             p => p,
         };
+        let inner = e.into_inner();
+        let mut message = inner.to_string();
+        if let Some(word) = non_json_number(body, inner.line(), inner.column()) {
+            message += &format!(
+                " (`{word}` is not a JSON number: JSON has no NaN or infinity; the writer \
+                 produced a non-finite value)"
+            );
+        }
         Error::Json {
             path: path.into(),
             field,
-            message: e.into_inner().to_string(),
+            message,
         }
     })
+}
+
+/// `NaN` or `Infinity` (as Python's json module writes non-finite floats)
+/// within a few bytes of the 1-based `line` and `column` serde_json
+/// reported.
+fn non_json_number(body: &[u8], line: usize, column: usize) -> Option<&'static str> {
+    let l = body.split(|&b| b == b'\n').nth(line.checked_sub(1)?)?;
+    let window = &l[column.saturating_sub(12).min(l.len())..(column + 10).min(l.len())];
+    ["NaN", "Infinity"]
+        .into_iter()
+        .find(|w| window.windows(w.len()).any(|x| x == w.as_bytes()))
 }
 
 fn encode_png(

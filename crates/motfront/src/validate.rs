@@ -391,6 +391,13 @@ pub fn inspect(path: &Path) -> Report {
                 Vec::new()
             }
         }
+    } else if path.is_file() {
+        rep.problems.push(Problem {
+            scene: path.into(),
+            message: "is a file; give a dataset root, a scene folder or a folder of scene folders"
+                .into(),
+        });
+        Vec::new()
     } else if path.join("scene.json").exists() || !path.is_dir() {
         vec![path.to_path_buf()]
     } else {

@@ -128,6 +128,36 @@ fn wrong_json_type_names_the_field_path() -> R {
     Ok(())
 }
 
+/// A NaN written by a non-strict JSON writer (Python's json module) is
+/// named as such; a byte-order mark is not an error.
+#[test]
+fn nan_in_json_is_named_and_a_byte_order_mark_is_fine() -> R {
+    let (_t, dir) = setup()?;
+    let p = dir.join("scene.json");
+    let good = fs::read_to_string(&p)?;
+    let mut bom = b"\xef\xbb\xbf".to_vec();
+    bom.extend(good.as_bytes());
+    fs::write(&p, bom)?;
+    SceneDir::new(&dir).read_sequence()?;
+    // The first camera entry becomes NaN, in the pretty layout the
+    // generator writes and on one line.
+    let mut v: serde_json::Value = serde_json::from_str(&good)?;
+    v["frames"][0]["camera_to_world"][0][3] = serde_json::json!(987654.125);
+    for text in [
+        serde_json::to_string_pretty(&v)?,
+        serde_json::to_string(&v)?,
+    ] {
+        assert_eq!(text.matches("987654.125").count(), 1);
+        fs::write(&p, text.replace("987654.125", "NaN"))?;
+        let e = err_of(&dir);
+        assert!(
+            e.contains("camera_to_world") && e.contains("`NaN` is not a JSON number"),
+            "{e}"
+        );
+    }
+    Ok(())
+}
+
 #[test]
 fn unknown_class_names_the_field_and_valid_classes() -> R {
     let (_t, dir) = setup()?;
@@ -395,6 +425,12 @@ fn inspect_of_nothing_valid_prints_no_statistics() {
         !text.contains("num chairs") && text.contains("problems: 1"),
         "{text}"
     );
+    // A file (a tracks CSV given by mistake) is named as a file.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let csv = tmp.path().join("tracks.csv");
+    fs::write(&csv, "sequence,frame,id,class,x,y,z\n").expect("write");
+    let text = inspect(&csv).to_string();
+    assert!(text.contains("is a file; give a dataset root"), "{text}");
 }
 
 /// A folder with `scene.json` but no rendered frames (what `motfront-gen
