@@ -26,7 +26,7 @@ fn inspect_accepts_a_valid_dataset_and_a_single_scene() -> anyhow::Result<()> {
 #[test]
 fn inspect_fails_on_each_corruption() -> anyhow::Result<()> {
     type Corrupt = fn(&std::path::Path) -> std::io::Result<()>;
-    let cases: [(&str, Corrupt); 5] = [
+    let cases: [(&str, Corrupt); 6] = [
         ("missing rgb", |s| fs::remove_file(s.join("rgb/0001.png"))),
         ("truncated exr", |s| {
             let b = fs::read(s.join("depth/0000.exr"))?;
@@ -38,6 +38,11 @@ fn inspect_fails_on_each_corruption() -> anyhow::Result<()> {
         ("no scene.json", |s| fs::remove_file(s.join("scene.json"))),
         ("missing voxels", |s| {
             fs::remove_file(s.join("voxels/1.npy"))
+        }),
+        ("empty voxel grid", |s| {
+            motfront::io::SceneDir::new(s)
+                .write_voxels(1, &motfront::VoxelGrid::default())
+                .map_err(std::io::Error::other)
         }),
     ];
     for (what, corrupt) in cases {

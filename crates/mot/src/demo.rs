@@ -43,8 +43,8 @@ pub struct Args {
     /// computed once for every tracker.
     #[arg(long)]
     pub data: Option<PathBuf>,
-    /// With `--data`: only this split (train, val, test).
-    #[arg(long, requires = "data")]
+    /// With `--data`: only this split.
+    #[arg(long, value_parser = ["train", "val", "test"], requires = "data")]
     pub split: Option<String>,
     /// Which detections to track: both tables, or one.
     #[arg(long, value_enum, default_value = "both")]

@@ -32,9 +32,8 @@ pub struct Args {
     /// precision and recall averaged per sequence, F1 from the averages.
     #[arg(long)]
     pub paper_protocol: bool,
-    /// With a dataset as ground truth: only the scenes of this split
-    /// (train, val or test).
-    #[arg(long)]
+    /// With a dataset as ground truth: only the scenes of this split.
+    #[arg(long, value_parser = ["train", "val", "test"])]
     pub split: Option<String>,
     /// Score only the ground-truth sequences that the predictions have rows
     /// for (tracks of a few scenes, such as imported copies of them, against

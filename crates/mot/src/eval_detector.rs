@@ -17,9 +17,9 @@ pub struct Args {
     /// annotations.
     #[arg(long)]
     pub data: PathBuf,
-    /// With a dataset root: only the scenes of this split (train, val or
-    /// test). Default: every scene.
-    #[arg(long)]
+    /// With a dataset root: only the scenes of this split. Default: every
+    /// scene.
+    #[arg(long, value_parser = ["train", "val", "test"])]
     pub split: Option<String>,
     /// The detector's model folder [default: $MOT_DETECTOR_MODEL when set,
     /// else models/default/detector].

@@ -13,8 +13,8 @@ pub struct Args {
     /// The tracks CSV file to write.
     #[arg(long)]
     pub out: PathBuf,
-    /// Only the scenes of this split (train, val or test).
-    #[arg(long)]
+    /// Only the scenes of this split.
+    #[arg(long, value_parser = ["train", "val", "test"])]
     pub split: Option<String>,
 }
 

@@ -261,8 +261,8 @@ pub struct Args {
     /// Graph ablation: node features only (a model trained without pose).
     #[arg(long)]
     pub no_pose: bool,
-    /// With a dataset root: only the scenes of this split (train, val, test).
-    #[arg(long)]
+    /// With a dataset root: only the scenes of this split.
+    #[arg(long, value_parser = ["train", "val", "test"])]
     pub split: Option<String>,
     /// Post-association settings.
     #[command(flatten)]

@@ -337,7 +337,18 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
         }
     }
     for o in &seq.objects {
-        sd.read_voxels(o.instance_id)?;
+        // An empty grid is a shape of nothing: a failed voxelisation, and a
+        // 3D IoU of 0 against any prediction.
+        if sd.read_voxels(o.instance_id)?.data.iter().all(|&v| v == 0) {
+            return Err(Error::invalid(
+                sd.voxels(o.instance_id),
+                "(grid)",
+                format!(
+                    "object {}'s voxel grid has no occupied voxel",
+                    o.instance_id
+                ),
+            ));
+        }
     }
     Ok(seq)
 }
