@@ -601,19 +601,33 @@ mod tests {
             (
                 &geometry,
                 &tc4,
-                "model.use_geometry: false in the run, true now",
+                "run.model.use_geometry: false in the run, true now",
             ),
             (
                 &file_with_model(),
                 &lr,
-                "train.lr: 0.003 in the run, 0.5 now",
+                "run.train.lr: 0.003 in the run, 0.5 now",
             ),
         ] {
             let e = train_into(f.clone(), t, dir.path())
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains(want) && e.contains("config.json"), "{e}");
+            assert!(e.contains(want) && e.contains("state.json"), "{e}");
         }
+        // A state written before the settings were recorded in it is
+        // checked against the run's config.json.
+        let state_path = dir.path().join("state.json");
+        let mut v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&state_path).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("run");
+        std::fs::write(&state_path, serde_json::to_vec(&v).unwrap()).unwrap();
+        let e = train_into(file_with_model(), &lr, dir.path())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("train.lr: 0.003 in the run, 0.5 now") && e.contains("config.json"),
+            "{e}"
+        );
         assert_eq!(std::fs::read(dir.path().join(WEIGHTS_FILE)).unwrap(), w1);
         // A folder with a model but no run to resume (a finished or
         // shipped model, another stage's folder) is not overwritten.

@@ -107,6 +107,30 @@ pub struct TrainState {
     pub w_act: f64,
     /// Per-epoch figures.
     pub history: Vec<EpochStats>,
+    /// The settings the run was started with ([`run_settings`]), which a
+    /// resume must repeat. Null in states written before 2026-12-21,
+    /// whose runs are checked against their `config.json` instead.
+    #[serde(default)]
+    pub run: serde_json::Value,
+}
+
+/// What a run must keep across a resume: the model file's sections, the
+/// training settings but the epochs, and the caller's `info.data` (the
+/// data the run trains on, as the caller describes it: its dataset, scene
+/// lists, detection source).
+pub fn run_settings(file: &ModelFile, tc: &TrainConfig) -> serde_json::Value {
+    let mut train = json(tc);
+    if let Some(t) = train.as_object_mut() {
+        t.remove("epochs");
+    }
+    serde_json::json!({
+        "model": json(&file.model),
+        "graph": json(&file.graph),
+        "assembly": json(&file.assembly),
+        "post": json(&file.post),
+        "train": train,
+        "data": file.info.get("data").cloned().unwrap_or(serde_json::Value::Null),
+    })
 }
 
 /// Ground-truth instance of each detection by 3D IoU (`None` below `tau`).
@@ -507,6 +531,37 @@ fn same_run(path: &Path, file: &ModelFile, tc: &TrainConfig) -> Result<()> {
     ))
 }
 
+/// Whether `out` holds a run to resume (its `checkpoint.safetensors` and
+/// `state.json`), after checking that the run was started with these
+/// settings ([`run_settings`]; its `config.json` for runs before
+/// 2026-12-21): an error lists each difference. [`train`] checks the same;
+/// calling this first refuses a resume before any costly preparation
+/// (computing model detections, say).
+pub fn check_resume(file: &ModelFile, tc: &TrainConfig, out: &Path) -> Result<bool> {
+    let state_path = out.join("state.json");
+    if !(out.join("checkpoint.safetensors").is_file() && state_path.is_file()) {
+        return Ok(false);
+    }
+    let state: TrainState = motfront::io::read_json(&state_path)?;
+    if state.run.is_null() {
+        same_run(&out.join(CONFIG_FILE), file, tc)?;
+        return Ok(true);
+    }
+    let diffs = motfront::io::json_diffs("run", &state.run, &run_settings(file, tc));
+    match diffs.first() {
+        None => Ok(true),
+        Some(first) => Err(Error::invalid(
+            state_path.display().to_string(),
+            first.split(':').next().unwrap_or("run"),
+            format!(
+                "the run to resume was started with other settings ({}); resume it with the \
+                 settings it was started with, or train into another folder",
+                diffs.join("; ")
+            ),
+        )),
+    }
+}
+
 /// `v` as JSON (`Null` if it cannot be).
 fn json<T: Serialize>(v: &T) -> serde_json::Value {
     serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
@@ -559,8 +614,9 @@ pub fn train(
             }
         }
     }
+    let settings = run_settings(&file, tc);
     if resuming {
-        same_run(&out.join(CONFIG_FILE), &file, tc)?;
+        check_resume(&file, tc, out)?;
         state = motfront::io::read_json(&state_path)?;
         let e = adam.load(&ckpt)?;
         if e != state.epoch {
@@ -666,10 +722,17 @@ pub fn train(
         ));
         state.history.push(stats);
         state.epoch = epoch;
+        state.run = settings.clone();
         adam.save(&ckpt, epoch)?;
         motfront::io::write_json(&state_path, &state)?;
         let mut f = file.clone();
-        f.info = serde_json::json!({ "train": tc, "state": &state });
+        let mut info = match &file.info {
+            serde_json::Value::Object(m) => m.clone(),
+            _ => serde_json::Map::new(),
+        };
+        info.insert("train".into(), json(tc));
+        info.insert("state".into(), json(&state));
+        f.info = serde_json::Value::Object(info);
         GraphTracker::save(out, &f, &varmap)?;
     }
     Ok(state)

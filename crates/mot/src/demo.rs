@@ -275,7 +275,13 @@ fn table(
         }
         post.prune.min_len = min_len;
         let t_row = std::time::Instant::now();
-        let tracks = track_scenes(tracker, scenes, &source, det.settings.oracle_seed, &post)?;
+        let tracks = track_scenes(
+            tracker,
+            scenes,
+            &source,
+            det.settings.oracle_seed.unwrap_or(0),
+            &post,
+        )?;
         let pred: Vec<metrics::TrackRecord> = tracks
             .iter()
             .map(metrics::TrackRecord::from_track)

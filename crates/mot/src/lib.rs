@@ -186,6 +186,32 @@ pub(crate) fn check_output_file(
     Ok(())
 }
 
+/// Refuses an output folder (`flag`'s `out`: a model folder, say) that is
+/// or lies in a scene folder or a dataset root: its files would mix with
+/// the dataset's, which `mot inspect` then reports as unlisted scenes.
+pub(crate) fn check_output_folder(flag: &str, out: &std::path::Path) -> anyhow::Result<()> {
+    let Some(real) = resolved(out) else {
+        return Ok(());
+    };
+    if let Some(d) = real
+        .ancestors()
+        .find(|p| p.join("scene.json").is_file() || motfront::io::is_dataset_root(p))
+    {
+        anyhow::bail!(
+            "{flag} {} is or lies in the {} {}, whose files it would mix with; write it \
+             elsewhere (nothing was changed)",
+            out.display(),
+            if d.join("scene.json").is_file() {
+                "scene folder"
+            } else {
+                "dataset"
+            },
+            d.display()
+        );
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -208,6 +234,17 @@ mod tests {
             let e = check(&inside, &[]).unwrap_err().to_string();
             assert!(e.contains("lies in the scene folder"), "{e}");
         }
+        for folder in [
+            dir.path().to_path_buf(),
+            scene.clone(),
+            dir.path().join("models/x"),
+        ] {
+            let e = super::check_output_folder("--out", &folder)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("is or lies in the"), "{e}");
+        }
+        super::check_output_folder("--out", &dir.path().with_extension("models"))?;
         let e = check(&dir.path().join("dataset.json"), &[])
             .unwrap_err()
             .to_string();

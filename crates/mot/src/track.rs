@@ -95,9 +95,11 @@ pub struct SourceSettings {
     /// Oracle corruption.
     #[arg(long, value_enum, default_value = "moderate")]
     pub oracle_noise: NoiseArg,
-    /// Seed of the oracle corruption.
-    #[arg(long, default_value_t = 0)]
-    pub oracle_seed: u64,
+    /// Seed of the oracle corruption of `mot track` and `mot demo`
+    /// [default: 0]. Training draws each epoch's corruption from its
+    /// `--seed` instead
+    #[arg(long)]
+    pub oracle_seed: Option<u64>,
     /// Detector model folder for `--detections model` [default:
     /// $MOT_DETECTOR_MODEL when set, else models/default/detector].
     #[arg(long)]
@@ -565,7 +567,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         &tracker,
         &scenes,
         &source,
-        a.det.settings.oracle_seed,
+        a.det.settings.oracle_seed.unwrap_or(0),
         &post,
     )?;
     let frames: usize = scenes.iter().map(|s| s.seq.frames.len()).sum();

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use graph_tracker::model::ModelConfig;
 use graph_tracker::post::{FillConfig, PostConfig, SmoothConfig};
-use graph_tracker::train::{train, TrainConfig};
+use graph_tracker::train::{check_resume, train, TrainConfig};
 use graph_tracker::ModelFile;
 
 use crate::track::{read_scenes, scene_dirs, DetectionArgs, DetectionsArg};
@@ -119,6 +119,7 @@ impl TrackerArgs {
 /// file), unless `overwrite`: the fitting stages write a whole model there
 /// and would replace it.
 pub(crate) fn refuse_model_in(out: &std::path::Path, overwrite: bool) -> anyhow::Result<()> {
+    crate::check_output_folder("--out", out)?;
     let w = out.join(detector::WEIGHTS_FILE);
     if w.exists() && !overwrite {
         anyhow::bail!(
@@ -179,9 +180,55 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// The scenes a run trains or validates on, as the resume check compares
+/// them: how many, and a digest of their names in order (FNV-1a), so that
+/// another dataset or `--max-scenes` shows without listing every name.
+fn scene_list(dirs: &[PathBuf]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for d in dirs {
+        for b in d
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+            .bytes()
+            .chain([0])
+        {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    format!("{} ({h:016x})", crate::count(dirs.len(), "scene"))
+}
+
+/// What a tracker run trains on, recorded in its state so that a resume
+/// on other data (another dataset, `--max-scenes`, another detection
+/// source or corruption) is refused instead of mixing two trainings.
+fn data_record(a: &TrackerArgs, train: &[PathBuf], val: &[PathBuf]) -> serde_json::Value {
+    let root = a.data.canonicalize().unwrap_or_else(|_| a.data.clone());
+    let detections = match a.det.detections {
+        DetectionsArg::Oracle => {
+            serde_json::json!({ "source": "oracle", "noise": format!("{:?}", a.det.settings.oracle_noise) })
+        }
+        DetectionsArg::Model => {
+            serde_json::json!({ "source": "model", "settings": format!("{:?}", a.det.settings) })
+        }
+    };
+    serde_json::json!({
+        "root": root.display().to_string(),
+        "train": scene_list(train),
+        "val": scene_list(val),
+        "detections": detections,
+    })
+}
+
 fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     if a.no_geometry && a.no_pose {
         anyhow::bail!("--no-geometry and --no-pose together leave the network no features");
+    }
+    if a.det.settings.oracle_seed.is_some() {
+        anyhow::bail!(
+            "--oracle-seed sets the corruption of `mot track` and `mot demo`; training draws \
+             each epoch's corruption anew from --seed"
+        );
     }
     if !motfront::io::is_dataset_root(&a.data) {
         anyhow::bail!(
@@ -190,6 +237,7 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
             a.data.display()
         );
     }
+    crate::check_output_folder("--out", &a.out)?;
     let mut train_dirs = scene_dirs(&a.data, Some("train"))?;
     if let Some(m) = a.max_scenes {
         train_dirs.truncate(m);
@@ -205,6 +253,7 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     let file = ModelFile {
         model,
         post: a.post()?,
+        info: serde_json::json!({ "data": data_record(a, &train_dirs, &val_dirs) }),
         ..Default::default()
     };
     let tc = TrainConfig {
@@ -214,6 +263,8 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         seed: a.seed,
         ..Default::default()
     };
+    // Before the detections are computed (minutes with the detector).
+    check_resume(&file, &tc, &a.out).with_context(|| format!("resuming {}", a.out.display()))?;
     eprintln!(
         "training on {}, validating on {}",
         crate::count(train_sc.len(), "scene"),
@@ -351,6 +402,66 @@ mod tests {
             "{e}"
         );
         assert!(!out.exists());
+        Ok(())
+    }
+
+    #[test]
+    fn a_resume_on_other_data_or_corruption_is_refused() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let (ds, other) = (dir.path().join("ds"), dir.path().join("other"));
+        motfront::fixture::write_tiny_dataset(&ds, 3, 3)?;
+        motfront::fixture::write_tiny_dataset(&other, 3, 3)?;
+        let out = dir.path().join("out");
+        let (d, o, d2) = (
+            ds.to_str().unwrap_or_default(),
+            out.to_str().unwrap_or_default(),
+            other.to_str().unwrap_or_default(),
+        );
+        let run = |extra: &[&str]| -> anyhow::Result<ExitCode> {
+            let base = ["x", "--data", d, "--out", o, "--quiet"];
+            run_tracker(&Wrap::try_parse_from(base.iter().chain(extra))?.t)
+        };
+        assert_eq!(run(&["--epochs", "1"])?, ExitCode::SUCCESS);
+        for (extra, field) in [
+            (
+                &["--epochs", "2", "--max-scenes", "1"][..],
+                "run.data.train",
+            ),
+            (
+                &["--epochs", "2", "--oracle-noise", "none"][..],
+                "run.data.detections.noise",
+            ),
+            (&["--epochs", "2", "--lr", "0.5"][..], "run.train.lr"),
+        ] {
+            let e = format!("{:#}", run(extra).expect_err("other settings"));
+            assert!(
+                e.contains(field) && e.contains("other settings"),
+                "{extra:?}: {e}"
+            );
+        }
+        let w = Wrap::try_parse_from(["x", "--data", d2, "--out", o, "--epochs", "2"])?;
+        let e = format!("{:#}", run_tracker(&w.t).expect_err("other dataset"));
+        assert!(e.contains("run.data.root"), "{e}");
+        let e = run(&["--epochs", "2", "--oracle-seed", "3"]).expect_err("oracle seed");
+        assert!(e.to_string().contains("--oracle-seed"), "{e}");
+        // A model folder inside the dataset is refused.
+        let inside = ds.join("model");
+        let w = Wrap::try_parse_from([
+            "x",
+            "--data",
+            d,
+            "--out",
+            inside.to_str().unwrap_or_default(),
+        ])?;
+        let e = run_tracker(&w.t)
+            .expect_err("inside the dataset")
+            .to_string();
+        assert!(
+            e.contains("is or lies in the dataset") && !inside.exists(),
+            "{e}"
+        );
+        // The same settings resume.
+        assert_eq!(run(&["--epochs", "2"])?, ExitCode::SUCCESS);
         Ok(())
     }
 }

@@ -101,6 +101,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     tc.eval.max_frames = a.val_frames;
+    crate::check_output_folder("--out", &a.out)?;
     let dev = a.dev.open()?;
     let asked = tc.clone();
     let mut trainer =

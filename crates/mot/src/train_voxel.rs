@@ -123,6 +123,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
     };
     bar.set_style(style);
     bar.set_message("caching RoI features");
+    crate::check_output_folder("--out", &a.out)?;
     let dev = a.dev.open()?;
     let asked = cfg.clone();
     let mut stage = VoxelStage::new(
