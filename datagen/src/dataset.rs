@@ -67,9 +67,19 @@ impl GenerateOptions {
         }
     }
 
-    /// Checks the shard and the split fractions (each in [0, 1], summing
-    /// to at most 1).
+    /// Checks the scene count (at most [`MAX_SCENES`]), the shard and the
+    /// split fractions (each in [0, 1], summing to at most 1).
     pub fn validate(&self) -> Result<()> {
+        if self.scenes > MAX_SCENES {
+            return Err(Error::Config {
+                field: "scenes".into(),
+                message: format!(
+                    "{}: at most {MAX_SCENES} scenes (scene_00000 to scene_{:05})",
+                    self.scenes,
+                    MAX_SCENES - 1
+                ),
+            });
+        }
         if let Some((k, n)) = self.shard {
             if n == 0 || k >= n {
                 return Err(Error::Config {
@@ -95,6 +105,104 @@ impl GenerateOptions {
             None => (0..self.scenes).collect(),
         }
     }
+}
+
+/// The most scenes a dataset holds: scene names have five digits. (The
+/// MOTFront dataset has about 3,000.)
+pub const MAX_SCENES: usize = 100_000;
+
+/// What the generator writes at the top of a scene folder: its image and
+/// grid folders, and `scene.json` (last; its temporary file starts with
+/// `.scene.json`).
+const SCENE_ENTRIES: [&str; 6] = ["rgb", "depth", "depth_clean", "instance", "nocs", "voxels"];
+
+/// Refuses an `--out` the generator would damage, before anything is
+/// written: a file; a `dataset.json` that is not a dataset index (another
+/// tool's file, which the index would replace); an unfinished scene folder
+/// (which is regenerated from scratch) holding entries the generator does
+/// not write; and complete scenes beyond `opts.scenes`, which the new
+/// index would leave out.
+fn check_out(opts: &GenerateOptions) -> Result<()> {
+    let out = &opts.out;
+    let refuse = |message: String| Error::Config {
+        field: "out".into(),
+        message: format!("{message} (nothing was written)"),
+    };
+    if out.exists() && !out.is_dir() {
+        return Err(refuse(format!(
+            "{} is a file; give a folder for the dataset",
+            out.display()
+        )));
+    }
+    let index = out.join("dataset.json");
+    if index.exists() {
+        if let Err(e) = motfront::io::read_dataset_index(out) {
+            return Err(refuse(format!(
+                "{} is not a dataset index the generator can extend ({e}); generate into \
+                 another folder",
+                index.display()
+            )));
+        }
+    }
+    for i in opts.indices() {
+        let dir = out.join(scene_name(i));
+        if !dir.is_dir() || scene_is_complete(&dir) {
+            continue;
+        }
+        let foreign: Vec<String> = std::fs::read_dir(&dir)
+            .map_err(io_err(&dir))?
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !SCENE_ENTRIES.contains(&n.as_str()) && !n.starts_with(".scene.json"))
+            .collect();
+        if let Some(first) = foreign.first() {
+            return Err(refuse(format!(
+                "{} is an unfinished scene, which is generated again from scratch, but it holds \
+                 {first}{}, which the generator did not write; move it, or generate into another \
+                 folder",
+                dir.display(),
+                match foreign.len() {
+                    1 => String::new(),
+                    n => format!(" and {} more", n - 1),
+                }
+            )));
+        }
+    }
+    let beyond: Vec<String> = std::fs::read_dir(out)
+        .map(|d| {
+            let mut v: Vec<String> = d
+                .filter_map(|e| e.ok())
+                .filter_map(|e| {
+                    let n = e.file_name().to_string_lossy().into_owned();
+                    let i: usize = n.strip_prefix("scene_")?.parse().ok()?;
+                    (i >= opts.scenes && scene_name(i) == n && scene_is_complete(&e.path()))
+                        .then_some(n)
+                })
+                .collect();
+            v.sort();
+            v
+        })
+        .unwrap_or_default();
+    if let (Some(first), Some(last)) = (beyond.first(), beyond.last()) {
+        let keep = last
+            .strip_prefix("scene_")
+            .and_then(|s| s.parse::<usize>().ok())
+            .map_or(0, |i| i + 1);
+        return Err(refuse(format!(
+            "{} holds {} complete scene{} beyond --scenes {} ({first}{}), which the new index \
+             would leave out; pass --scenes {keep} to keep them, or generate into another folder",
+            out.display(),
+            beyond.len(),
+            if beyond.len() == 1 { "" } else { "s" },
+            opts.scenes,
+            if beyond.len() > 1 {
+                format!(" to {last}")
+            } else {
+                String::new()
+            }
+        )));
+    }
+    Ok(())
 }
 
 /// Parses `K/N` (the `--shard` flag).
@@ -192,6 +300,8 @@ pub fn generate(
     assets: &crate::assets::AssetLibrary,
     opts: &GenerateOptions,
 ) -> Result<Summary> {
+    opts.validate()?;
+    check_out(opts)?;
     check_complete_scenes_match(opts, &cfg.to_json())?;
     generate_with(opts, &cfg.render, |index| {
         crate::sample::sample_scene(cfg, assets, opts.seed, index as u64)
@@ -255,6 +365,7 @@ where
     F: Fn(usize) -> Result<SceneSpec> + Sync,
 {
     opts.validate()?;
+    check_out(opts)?;
     render.validate()?;
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::Io {
         path: opts.out.clone(),

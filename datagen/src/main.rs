@@ -183,6 +183,16 @@ fn load_assets(dir: &Option<PathBuf>, quiet: bool) -> anyhow::Result<AssetLibrar
 }
 
 fn sample(a: &SampleArgs) -> anyhow::Result<()> {
+    let max = motfront_gen::dataset::MAX_SCENES as u64;
+    if a.first.checked_add(a.scenes).is_none_or(|end| end > max) {
+        anyhow::bail!(
+            "--first {} --scenes {}: scene indices run from 0 to {} (a dataset holds at most {max} \
+             scenes)",
+            a.first,
+            a.scenes,
+            max - 1
+        );
+    }
     let cfg = a.cfg.load()?;
     let assets = load_assets(&a.assets, a.quiet)?;
     let pool = rayon::ThreadPoolBuilder::new()

@@ -462,6 +462,64 @@ fn resume_skips_complete_scenes_and_redoes_partial_ones() -> Result<()> {
     same_tree(&full, &resumed)
 }
 
+/// The generator refuses, before writing anything, an --out it would
+/// damage: another tool's dataset.json, an unfinished scene folder holding
+/// the user's files, complete scenes a smaller --scenes would drop from
+/// the index, a file, and more scenes than names exist.
+#[test]
+fn outputs_the_generator_would_damage_are_refused() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let cfg = RenderConfig::default();
+    let refused = |o: &GenerateOptions| -> Result<String> {
+        match generate_with(o, &cfg, sampler) {
+            Ok(s) => anyhow::bail!("generated {s:?}"),
+            Err(e) => Ok(e.to_string()),
+        }
+    };
+    // Another tool's dataset.json is kept.
+    let other = tmp.path().join("other");
+    std::fs::create_dir_all(&other)?;
+    std::fs::write(other.join("dataset.json"), b"{\"x\": 1}")?;
+    let e = refused(&opts(&other, 2))?;
+    ensure!(e.contains("not a dataset index"), "{e}");
+    ensure!(std::fs::read(other.join("dataset.json"))? == b"{\"x\": 1}");
+    ensure!(!other.join(scene_name(0)).exists());
+    // A scene folder without scene.json holding a file of the user's.
+    let mine = tmp.path().join("mine");
+    std::fs::create_dir_all(mine.join(scene_name(0)))?;
+    std::fs::write(mine.join(scene_name(0)).join("important.txt"), b"mine")?;
+    let e = refused(&opts(&mine, 2))?;
+    ensure!(
+        e.contains("important.txt") && e.contains("did not write"),
+        "{e}"
+    );
+    ensure!(mine.join(scene_name(0)).join("important.txt").is_file());
+    // Fewer scenes than a complete dataset holds.
+    let ds = tmp.path().join("ds");
+    generate_with(&opts(&ds, 2), &cfg, sampler)?;
+    let index = std::fs::read(ds.join("dataset.json"))?;
+    let e = refused(&GenerateOptions {
+        scenes: 1,
+        ..opts(&ds, 2)
+    })?;
+    ensure!(
+        e.contains("2 complete scenes beyond --scenes 1 (scene_00001 to scene_00002)")
+            && e.contains("--scenes 3"),
+        "{e}"
+    );
+    ensure!(std::fs::read(ds.join("dataset.json"))? == index);
+    // A file, and more scenes than there are names.
+    let file = tmp.path().join("file");
+    std::fs::write(&file, b"x")?;
+    ensure!(refused(&opts(&file, 2))?.contains("is a file"));
+    let e = refused(&GenerateOptions {
+        scenes: usize::MAX,
+        ..opts(&tmp.path().join("huge"), 2)
+    })?;
+    ensure!(e.contains("at most 100000 scenes"), "{e}");
+    Ok(())
+}
+
 #[test]
 fn bad_specs_are_errors_not_panics() -> Result<()> {
     let mut spec = demo_scene(2, 1, 1);
