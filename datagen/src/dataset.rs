@@ -70,6 +70,12 @@ impl GenerateOptions {
     /// Checks the scene count (at most [`MAX_SCENES`]), the shard and the
     /// split fractions (each in [0, 1], summing to at most 1).
     pub fn validate(&self) -> Result<()> {
+        if self.scenes == 0 {
+            return Err(Error::Config {
+                field: "scenes".into(),
+                message: "0: a dataset has at least 1 scene".into(),
+            });
+        }
         if self.scenes > MAX_SCENES {
             return Err(Error::Config {
                 field: "scenes".into(),

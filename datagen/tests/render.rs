@@ -517,6 +517,11 @@ fn outputs_the_generator_would_damage_are_refused() -> Result<()> {
         ..opts(&tmp.path().join("huge"), 2)
     })?;
     ensure!(e.contains("at most 100000 scenes"), "{e}");
+    let e = refused(&GenerateOptions {
+        scenes: 0,
+        ..opts(&tmp.path().join("none"), 2)
+    })?;
+    ensure!(e.contains("at least 1 scene"), "{e}");
     Ok(())
 }
 

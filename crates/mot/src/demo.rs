@@ -52,7 +52,7 @@ pub struct Args {
     /// Drop every track with fewer than N detections, in every row of
     /// both tables (default: 5 for model detections, 1 for oracle ones;
     /// `mot track --min-track-len`).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::at_least_one)]
     pub min_track_len: Option<usize>,
     /// The sources' settings.
     #[command(flatten)]

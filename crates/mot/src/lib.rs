@@ -190,6 +190,9 @@ pub(crate) fn check_output_file(
 /// or lies in a scene folder or a dataset root: its files would mix with
 /// the dataset's, which `mot inspect` then reports as unlisted scenes.
 pub(crate) fn check_output_folder(flag: &str, out: &std::path::Path) -> anyhow::Result<()> {
+    if out.is_file() {
+        anyhow::bail!("{flag} {} is a file; give a folder", out.display());
+    }
     let Some(real) = resolved(out) else {
         return Ok(());
     };
@@ -245,6 +248,13 @@ mod tests {
             assert!(e.contains("is or lies in the"), "{e}");
         }
         super::check_output_folder("--out", &dir.path().with_extension("models"))?;
+        let file = dir.path().with_extension("file");
+        std::fs::write(&file, "x")?;
+        let e = super::check_output_folder("--out", &file)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("is a file"), "{e}");
+        std::fs::remove_file(&file)?;
         let e = check(&dir.path().join("dataset.json"), &[])
             .unwrap_err()
             .to_string();

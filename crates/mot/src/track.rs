@@ -299,7 +299,7 @@ pub struct PostArgs {
     /// Drop every track with fewer than N detections (1 keeps all).
     /// Default: 5 with `--detections model`, chosen on validation scenes
     /// for MOTA (docs/results.md); 1 with oracle detections.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::at_least_one)]
     pub min_track_len: Option<usize>,
 }
 
@@ -390,6 +390,13 @@ pub fn load_tracker(
     if kind != TrackerKind::Graph {
         if no_geometry || no_pose {
             bail!("--no-geometry / --no-pose apply to --tracker graph only");
+        }
+        if let Some(m) = model {
+            bail!(
+                "--model {} applies to --tracker graph only; the {} baseline has no model",
+                m.display(),
+                kind
+            );
         }
         return Ok(Tracker::baseline(kind)?);
     }

@@ -230,6 +230,9 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
              each epoch's corruption anew from --seed"
         );
     }
+    if !a.data.exists() {
+        anyhow::bail!("--data {}: no such folder", a.data.display());
+    }
     if !motfront::io::is_dataset_root(&a.data) {
         anyhow::bail!(
             "--data {}: training needs a dataset root (dataset.json with train and val splits), \
@@ -264,7 +267,19 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     // Before the detections are computed (minutes with the detector).
-    check_resume(&file, &tc, &a.out).with_context(|| format!("resuming {}", a.out.display()))?;
+    if check_resume(&file, &tc, &a.out).with_context(|| format!("resuming {}", a.out.display()))? {
+        let state: graph_tracker::train::TrainState =
+            motfront::io::read_json(&a.out.join("state.json"))?;
+        if state.epoch >= a.epochs {
+            eprintln!(
+                "note: {} has been trained for {} already; --epochs {} asks for no more, so \
+                 nothing is trained (pass more --epochs to continue)",
+                a.out.display(),
+                crate::count(state.epoch, "epoch"),
+                a.epochs
+            );
+        }
+    }
     eprintln!(
         "training on {}, validating on {}",
         crate::count(train_sc.len(), "scene"),

@@ -392,6 +392,12 @@ pub fn inspect(path: &Path) -> Report {
                         }
                     }
                 }
+                if idx.scenes.is_empty() {
+                    rep.problems.push(Problem {
+                        scene: path.into(),
+                        message: "dataset.json lists no scenes".into(),
+                    });
+                }
                 idx.scenes.iter().map(|s| path.join(s)).collect()
             }
             Err(e) => {

@@ -431,6 +431,14 @@ fn inspect_of_nothing_valid_prints_no_statistics() {
     fs::write(&csv, "sequence,frame,id,class,x,y,z\n").expect("write");
     let text = inspect(&csv).to_string();
     assert!(text.contains("is a file; give a dataset root"), "{text}");
+    // A dataset that lists no scene says so.
+    let empty = tmp.path().join("empty");
+    write_tiny_dataset(&empty, 0, 1).expect("an empty dataset");
+    let rep = inspect(&empty);
+    assert!(
+        !rep.ok() && rep.to_string().contains("lists no scenes"),
+        "{rep}"
+    );
 }
 
 /// A folder with `scene.json` but no rendered frames (what `motfront-gen
