@@ -71,14 +71,14 @@ impl GenerateOptions {
     /// split fractions (each in [0, 1], summing to at most 1).
     pub fn validate(&self) -> Result<()> {
         if self.scenes == 0 {
-            return Err(Error::Config {
-                field: "scenes".into(),
+            return Err(Error::Option {
+                flag: "--scenes".into(),
                 message: "0: a dataset has at least 1 scene".into(),
             });
         }
         if self.scenes > MAX_SCENES {
-            return Err(Error::Config {
-                field: "scenes".into(),
+            return Err(Error::Option {
+                flag: "--scenes".into(),
                 message: format!(
                     "{}: at most {MAX_SCENES} scenes (scene_00000 to scene_{:05})",
                     self.scenes,
@@ -88,16 +88,16 @@ impl GenerateOptions {
         }
         if let Some((k, n)) = self.shard {
             if n == 0 || k >= n {
-                return Err(Error::Config {
-                    field: "shard".into(),
+                return Err(Error::Option {
+                    flag: "--shard".into(),
                     message: format!("{k}/{n}: need 0 <= K < N"),
                 });
             }
         }
         let (v, t) = (self.val_fraction, self.test_fraction);
         if !(0.0..=1.0).contains(&v) || !(0.0..=1.0).contains(&t) || v + t > 1.0 {
-            return Err(Error::Config {
-                field: "val_fraction/test_fraction".into(),
+            return Err(Error::Option {
+                flag: "--val-fraction/--test-fraction".into(),
                 message: format!("{v} and {t} must be in [0, 1] and sum to at most 1"),
             });
         }
@@ -130,8 +130,8 @@ const SCENE_ENTRIES: [&str; 6] = ["rgb", "depth", "depth_clean", "instance", "no
 /// index would leave out.
 fn check_out(opts: &GenerateOptions) -> Result<()> {
     let out = &opts.out;
-    let refuse = |message: String| Error::Config {
-        field: "out".into(),
+    let refuse = |message: String| Error::Option {
+        flag: "--out".into(),
         message: format!("{message} (nothing was written)"),
     };
     if out.exists() && !out.is_dir() {
@@ -213,8 +213,8 @@ fn check_out(opts: &GenerateOptions) -> Result<()> {
 
 /// Parses `K/N` (the `--shard` flag).
 pub fn parse_shard(s: &str) -> Result<(usize, usize)> {
-    let bad = || Error::Config {
-        field: "shard".into(),
+    let bad = || Error::Option {
+        flag: "--shard".into(),
         message: format!("`{s}` is not K/N with 0 <= K < N"),
     };
     let (k, n) = s.split_once('/').ok_or_else(bad)?;
@@ -351,8 +351,8 @@ fn check_complete_scenes_match(
         } else {
             continue;
         };
-        return Err(Error::Config {
-            field: "out".into(),
+        return Err(Error::Option {
+            flag: "--out".into(),
             message: format!(
                 "{} is complete but was generated with {what}: keeping it would mix two \
                  datasets; generate into another folder, or remove the old scenes (nothing \
@@ -413,8 +413,8 @@ where
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
-        .map_err(|e| Error::Config {
-            field: "threads".into(),
+        .map_err(|e| Error::Option {
+            flag: "--threads".into(),
             message: e.to_string(),
         })?;
     let res = pool.install(run);

@@ -16,6 +16,15 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A run option (a command-line flag: `--out`, `--scenes`, ...) that
+    /// is out of range, or an output folder the run would damage.
+    #[error("{flag}: {message}")]
+    Option {
+        /// The flag, as typed (`--out`).
+        flag: String,
+        /// What was wrong.
+        message: String,
+    },
     /// A configuration value that is out of range or malformed.
     #[error("config field `{field}`: {message}")]
     Config {
