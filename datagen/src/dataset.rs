@@ -119,8 +119,17 @@ pub const MAX_SCENES: usize = 100_000;
 
 /// What the generator writes at the top of a scene folder: its image and
 /// grid folders, and `scene.json` (last; its temporary file starts with
-/// `.scene.json`).
-const SCENE_ENTRIES: [&str; 6] = ["rgb", "depth", "depth_clean", "instance", "nocs", "voxels"];
+/// `.scene.json`). `motfront-gen sample` writes `scene.json` alone, which
+/// `generate` then renders.
+const SCENE_ENTRIES: [&str; 7] = [
+    "rgb",
+    "depth",
+    "depth_clean",
+    "instance",
+    "nocs",
+    "voxels",
+    "scene.json",
+];
 
 /// Refuses an `--out` the generator would damage, before anything is
 /// written: a file; a `dataset.json` that is not a dataset index (another

@@ -508,6 +508,19 @@ fn outputs_the_generator_would_damage_are_refused() -> Result<()> {
         "{e}"
     );
     ensure!(std::fs::read(ds.join("dataset.json"))? == index);
+    // A scene folder of `motfront-gen sample` (scene.json alone, no frames)
+    // is rendered, as is one whose scene.json is cut short.
+    let sampled = tmp.path().join("sampled");
+    std::fs::create_dir_all(sampled.join(scene_name(0)))?;
+    std::fs::copy(
+        ds.join(scene_name(0)).join("scene.json"),
+        sampled.join(scene_name(0)).join("scene.json"),
+    )?;
+    std::fs::create_dir_all(sampled.join(scene_name(1)))?;
+    std::fs::write(sampled.join(scene_name(1)).join(".scene.json.tmp77"), b"{")?;
+    let s = generate_with(&opts(&sampled, 2), &cfg, sampler)?;
+    ensure!(s.generated == 3, "{s:?}");
+    same_tree(&ds, &sampled)?;
     // A file, and more scenes than there are names.
     let file = tmp.path().join("file");
     std::fs::write(&file, b"x")?;
