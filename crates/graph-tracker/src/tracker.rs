@@ -583,6 +583,13 @@ mod tests {
         );
         train_into(file_with_model(), &tc4, dir3.path()).unwrap();
         assert_eq!(std::fs::read(dir3.path().join(WEIGHTS_FILE)).unwrap(), w1);
+        // The model's config carries no wall times (state.json does), so
+        // the two runs' model folders are byte-identical.
+        let config = std::fs::read(dir3.path().join(CONFIG_FILE)).unwrap();
+        assert_eq!(config, std::fs::read(dir.path().join(CONFIG_FILE)).unwrap());
+        assert!(!String::from_utf8_lossy(&config).contains("\"seconds\""));
+        let state = std::fs::read_to_string(dir3.path().join("state.json")).unwrap();
+        assert!(state.contains("\"seconds\""));
 
         // Resuming with other settings is refused, naming each with both
         // values, and changes nothing.

@@ -731,7 +731,16 @@ pub fn train(
             _ => serde_json::Map::new(),
         };
         info.insert("train".into(), json(tc));
-        info.insert("state".into(), json(&state));
+        // Without the epochs' wall times, so that the model folder's
+        // files (weights and config) are byte-identical whatever the
+        // machine's load or thread count; state.json keeps them.
+        let mut st = json(&state);
+        if let Some(h) = st.get_mut("history").and_then(|h| h.as_array_mut()) {
+            for e in h.iter_mut().filter_map(|e| e.as_object_mut()) {
+                e.remove("seconds");
+            }
+        }
+        info.insert("state".into(), st);
         f.info = serde_json::Value::Object(info);
         GraphTracker::save(out, &f, &varmap)?;
     }
