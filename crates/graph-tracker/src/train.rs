@@ -547,7 +547,8 @@ pub fn check_resume(file: &ModelFile, tc: &TrainConfig, out: &Path) -> Result<bo
         same_run(&out.join(CONFIG_FILE), file, tc)?;
         return Ok(true);
     }
-    let diffs = motfront::io::json_diffs("run", &state.run, &run_settings(file, tc));
+    let diffs =
+        motfront::io::json_diffs("run", &normalized_run(&state.run), &run_settings(file, tc));
     match diffs.first() {
         None => Ok(true),
         Some(first) => Err(Error::invalid(
@@ -560,6 +561,43 @@ pub fn check_resume(file: &ModelFile, tc: &TrainConfig, out: &Path) -> Result<bo
             ),
         )),
     }
+}
+
+/// A recorded [`run_settings`] read back through its sections' types and
+/// written again, so that a field added since (with its serde default)
+/// compares equal instead of as `null`; a section that no longer parses
+/// is compared as it was written.
+fn normalized_run(run: &serde_json::Value) -> serde_json::Value {
+    fn through<T: Serialize + serde::de::DeserializeOwned>(
+        v: &serde_json::Value,
+    ) -> serde_json::Value {
+        serde_json::from_value::<T>(v.clone()).map_or_else(|_| v.clone(), |t| json(&t))
+    }
+    let mut out = run.clone();
+    if let Some(o) = out.as_object_mut() {
+        for (key, v) in o.iter_mut() {
+            *v = match key.as_str() {
+                "model" => through::<crate::model::ModelConfig>(v),
+                "graph" => through::<crate::graph::GraphConfig>(v),
+                "assembly" => through::<crate::assemble::AssemblyConfig>(v),
+                "post" => through::<crate::post::PostConfig>(v),
+                "train" => {
+                    // Recorded without its epochs, which the type needs.
+                    let mut with = v.clone();
+                    if let Some(m) = with.as_object_mut() {
+                        m.entry("epochs").or_insert(serde_json::json!(0));
+                    }
+                    let mut t = through::<TrainConfig>(&with);
+                    if let Some(m) = t.as_object_mut() {
+                        m.remove("epochs");
+                    }
+                    t
+                }
+                _ => v.clone(),
+            };
+        }
+    }
+    out
 }
 
 /// `v` as JSON (`Null` if it cannot be).
@@ -749,6 +787,27 @@ pub fn train(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_recorded_run_missing_a_field_added_since_still_matches() {
+        let (file, tc) = (super::ModelFile::default(), super::TrainConfig::default());
+        let now = super::run_settings(&file, &tc);
+        let mut old = now.clone();
+        // A run recorded before these fields existed.
+        for (section, key) in [
+            ("post", "smooth"),
+            ("train", "lr"),
+            ("model", "edge_hidden"),
+        ] {
+            let removed = old[section].as_object_mut().and_then(|m| m.remove(key));
+            assert!(removed.is_some(), "{section}.{key}");
+        }
+        assert_eq!(super::normalized_run(&old), now);
+        // Another value is still a difference.
+        let mut other = now.clone();
+        other["train"]["lr"] = serde_json::json!(0.5);
+        assert_ne!(super::normalized_run(&other), now);
+    }
+
     #[test]
     fn edge_f1_is_zero_without_predicted_edges_and_the_harmonic_mean_otherwise() {
         assert_eq!(super::edge_f1(0, 0, 7), 0.0);

@@ -11,6 +11,7 @@ use graph_tracker::train::{check_resume, train, TrainConfig};
 use graph_tracker::ModelFile;
 
 use crate::track::{read_scenes, scene_dirs, DetectionArgs, DetectionsArg};
+use graph_tracker::source::SceneData;
 
 /// Arguments of `mot train`.
 #[derive(Debug, clap::Args)]
@@ -181,39 +182,63 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
 }
 
 /// The scenes a run trains or validates on, as the resume check compares
-/// them: how many, and a digest of their names in order (FNV-1a), so that
-/// another dataset or `--max-scenes` shows without listing every name.
-fn scene_list(dirs: &[PathBuf]) -> String {
+/// them: how many, and a digest (FNV-1a) of each one's name, seed, frame
+/// count and objects, so that another dataset (even one with the same
+/// scene names) or another `--max-scenes` shows without listing every
+/// scene, while the same data moved to another folder still matches.
+fn scene_list(scenes: &[SceneData]) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for d in dirs {
-        for b in d
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-            .bytes()
-            .chain([0])
-        {
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
             h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
         }
+    };
+    for s in scenes {
+        let q = &s.seq;
+        eat(q.name.as_bytes());
+        eat(&[0]);
+        eat(&q.seed.to_le_bytes());
+        eat(&(q.num_frames as u64).to_le_bytes());
+        for o in &q.objects {
+            eat(&o.instance_id.to_le_bytes());
+            eat(o.class.name().as_bytes());
+        }
     }
-    format!("{} ({h:016x})", crate::count(dirs.len(), "scene"))
+    format!("{} ({h:016x})", crate::count(scenes.len(), "scene"))
 }
 
 /// What a tracker run trains on, recorded in its state so that a resume
 /// on other data (another dataset, `--max-scenes`, another detection
-/// source or corruption) is refused instead of mixing two trainings.
-fn data_record(a: &TrackerArgs, train: &[PathBuf], val: &[PathBuf]) -> serde_json::Value {
-    let root = a.data.canonicalize().unwrap_or_else(|_| a.data.clone());
+/// source, corruption or detector setting) is refused instead of mixing
+/// two trainings. Each setting is its own field, named in a refusal; the
+/// detector folder is the one loaded (`--detector-model`,
+/// `$MOT_DETECTOR_MODEL` or the default), resolved.
+fn data_record(a: &TrackerArgs, train: &[SceneData], val: &[SceneData]) -> serde_json::Value {
+    let s = &a.det.settings;
     let detections = match a.det.detections {
-        DetectionsArg::Oracle => {
-            serde_json::json!({ "source": "oracle", "noise": format!("{:?}", a.det.settings.oracle_noise) })
-        }
+        DetectionsArg::Oracle => serde_json::json!({
+            "source": "oracle",
+            "oracle_noise": format!("{:?}", s.oracle_noise),
+        }),
         DetectionsArg::Model => {
-            serde_json::json!({ "source": "model", "settings": format!("{:?}", a.det.settings) })
+            let dir = match &s.detector_model {
+                Some(d) => d.clone(),
+                None => detector::default_model_dir().unwrap_or_default(),
+            };
+            let dir = dir.canonicalize().unwrap_or(dir);
+            serde_json::json!({
+                "source": "model",
+                "detector_model": dir.display().to_string(),
+                "detector_threshold": s.detector_threshold,
+                "detector_cross_class_nms": s.detector_cross_class_nms,
+                "detector_proposals": s.detector_proposals,
+                "detector_rescorer": s.detector_rescorer,
+                "no_centre_refiner": s.no_centre_refiner,
+                "pose_rotation": format!("{:?}", s.pose_rotation),
+            })
         }
     };
     serde_json::json!({
-        "root": root.display().to_string(),
         "train": scene_list(train),
         "val": scene_list(val),
         "detections": detections,
@@ -256,7 +281,12 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     let file = ModelFile {
         model,
         post: a.post()?,
-        info: serde_json::json!({ "data": data_record(a, &train_dirs, &val_dirs) }),
+        info: serde_json::json!({
+            "data": data_record(a, &train_sc, &val_sc),
+            // Where the data was, for the record; not compared on resume,
+            // so the same data may move.
+            "dataset_root": a.data.canonicalize().unwrap_or_else(|_| a.data.clone()),
+        }),
         ..Default::default()
     };
     let tc = TrainConfig {
@@ -425,7 +455,7 @@ mod tests {
         let dir = tempfile::tempdir()?;
         let (ds, other) = (dir.path().join("ds"), dir.path().join("other"));
         motfront::fixture::write_tiny_dataset(&ds, 3, 3)?;
-        motfront::fixture::write_tiny_dataset(&other, 3, 3)?;
+        motfront::fixture::write_tiny_dataset(&other, 4, 3)?;
         let out = dir.path().join("out");
         let (d, o, d2) = (
             ds.to_str().unwrap_or_default(),
@@ -444,7 +474,7 @@ mod tests {
             ),
             (
                 &["--epochs", "2", "--oracle-noise", "none"][..],
-                "run.data.detections.noise",
+                "run.data.detections.oracle_noise",
             ),
             (&["--epochs", "2", "--lr", "0.5"][..], "run.train.lr"),
         ] {
@@ -456,7 +486,14 @@ mod tests {
         }
         let w = Wrap::try_parse_from(["x", "--data", d2, "--out", o, "--epochs", "2"])?;
         let e = format!("{:#}", run_tracker(&w.t).expect_err("other dataset"));
-        assert!(e.contains("run.data.root"), "{e}");
+        assert!(e.contains("run.data.train"), "{e}");
+        // The same data in another folder resumes.
+        let moved = dir.path().join("moved");
+        std::fs::rename(&ds, &moved)?;
+        let m = moved.to_str().unwrap_or_default();
+        let w = Wrap::try_parse_from(["x", "--data", m, "--out", o, "--epochs", "1", "--quiet"])?;
+        assert_eq!(run_tracker(&w.t)?, ExitCode::SUCCESS);
+        std::fs::rename(&moved, &ds)?;
         let e = run(&["--epochs", "2", "--oracle-seed", "3"]).expect_err("oracle seed");
         assert!(e.to_string().contains("--oracle-seed"), "{e}");
         // A model folder inside the dataset is refused.
