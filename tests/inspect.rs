@@ -60,6 +60,12 @@ fn inspect_fails_on_each_corruption() -> anyhow::Result<()> {
             rep.problems[0].scene.ends_with("scene_00000"),
             "{what}: {rep}"
         );
+        if what == "empty voxel grid" {
+            assert!(
+                rep.problems[0].message.contains("has no occupied voxel"),
+                "{rep}"
+            );
+        }
     }
     Ok(())
 }

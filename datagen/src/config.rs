@@ -336,10 +336,10 @@ impl GenConfig {
             ("intrinsics.cx", k.cx, k.width),
             ("intrinsics.cy", k.cy, k.height),
         ] {
-            if !(v.is_finite() && (0.0..=f64::from(size)).contains(&v)) {
+            if !motfront::validate::principal_point_inside(v, size) {
                 return Err(cfg_err(
                     name,
-                    format!("{v} is outside the image (0 to {size})"),
+                    format!("{v} is outside the image (−0.5 to {size})"),
                 ));
             }
         }

@@ -118,8 +118,8 @@ impl GenerateOptions {
 pub const MAX_SCENES: usize = 100_000;
 
 /// What the generator writes at the top of a scene folder: its image and
-/// grid folders, and `scene.json` (last; its temporary file starts with
-/// `.scene.json`). `motfront-gen sample` writes `scene.json` alone, which
+/// grid folders, and `scene.json` (written last, through a hidden
+/// temporary file). `motfront-gen sample` writes `scene.json` alone, which
 /// `generate` then renders.
 const SCENE_ENTRIES: [&str; 7] = [
     "rgb",
@@ -168,7 +168,9 @@ fn check_out(opts: &GenerateOptions) -> Result<()> {
             .map_err(io_err(&dir))?
             .filter_map(|e| e.ok())
             .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| !SCENE_ENTRIES.contains(&n.as_str()) && !n.starts_with(".scene.json"))
+            // Hidden entries are temporary files or the system's
+            // (`.DS_Store`), not a user's work.
+            .filter(|n| !SCENE_ENTRIES.contains(&n.as_str()) && !n.starts_with('.'))
             .collect();
         if let Some(first) = foreign.first() {
             return Err(refuse(format!(
@@ -315,8 +317,9 @@ pub fn generate(
     assets: &crate::assets::AssetLibrary,
     opts: &GenerateOptions,
 ) -> Result<Summary> {
+    // Before anything is read; `generate_with` then checks the output
+    // folder (`check_out`).
     opts.validate()?;
-    check_out(opts)?;
     check_complete_scenes_match(opts, &cfg.to_json())?;
     generate_with(opts, &cfg.render, |index| {
         crate::sample::sample_scene(cfg, assets, opts.seed, index as u64)

@@ -32,6 +32,11 @@ pub fn index(a: &IndexArgs) -> anyhow::Result<()> {
         anyhow::bail!("--out {}: no such dataset folder", a.out.display());
     }
     let scenes = usize::try_from(a.scenes)?;
+    // The scene count and fractions first: a huge count would scan forever.
+    let mut probe = dataset::GenerateOptions::new(&a.out, scenes, 0);
+    probe.val_fraction = a.val_fraction;
+    probe.test_fraction = a.test_fraction;
+    probe.validate()?;
     let made = (0..scenes)
         .map(|i| a.out.join(dataset::scene_name(i)))
         .find(|d| motfront::io::scene_is_complete(d));

@@ -111,8 +111,6 @@ fn count(n: u64, noun: &str) -> String {
 }
 
 fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
-    let cfg = a.cfg.load()?;
-    let assets = load_assets(&a.assets, a.quiet)?;
     let mut opts = motfront_gen::dataset::GenerateOptions::new(&a.out, a.scenes, a.seed);
     opts.shard = a
         .shard
@@ -121,6 +119,10 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
         .transpose()?;
     opts.quiet = a.quiet;
     opts.threads = a.threads;
+    // The run's options before the config and the assets are loaded.
+    opts.validate()?;
+    let cfg = a.cfg.load()?;
+    let assets = load_assets(&a.assets, a.quiet)?;
     let summary = motfront_gen::dataset::generate(&cfg, &assets, &opts)
         .with_context(|| format!("generating into {}", a.out.display()))?;
     if !a.quiet {

@@ -518,6 +518,7 @@ fn outputs_the_generator_would_damage_are_refused() -> Result<()> {
     )?;
     std::fs::create_dir_all(sampled.join(scene_name(1)))?;
     std::fs::write(sampled.join(scene_name(1)).join(".scene.json.tmp77"), b"{")?;
+    std::fs::write(sampled.join(scene_name(1)).join(".DS_Store"), b"junk")?;
     let s = generate_with(&opts(&sampled, 2), &cfg, sampler)?;
     ensure!(s.generated == 3, "{s:?}");
     same_tree(&ds, &sampled)?;

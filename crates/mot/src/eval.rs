@@ -87,15 +87,12 @@ fn read_gt(
     split: Option<&str>,
 ) -> anyhow::Result<(Vec<metrics::TrackRecord>, GtSequences, FrameCounts)> {
     if path.is_dir() {
+        // Nothing to score against is an error, as for `mot track`.
+        if motfront::io::is_dataset_root(path) {
+            crate::track::some_scene_dirs(path, split)?;
+        }
         let (gt, seqs) = metrics::dataset_ground_truth(path, split)
             .with_context(|| format!("reading ground truth from dataset {}", path.display()))?;
-        if seqs.is_empty() {
-            // Nothing to score against: an error, as for `mot track`.
-            match split {
-                Some(s) => bail!("{}: the {s} split lists no scenes", path.display()),
-                None => bail!("{}: the dataset lists no scenes", path.display()),
-            }
-        }
         let names = seqs.iter().map(|s| s.name.clone()).collect();
         let frames = seqs.into_iter().map(|s| (s.name, s.num_frames)).collect();
         Ok((gt, GtSequences::Dataset(names), frames))

@@ -866,7 +866,8 @@ fn import_into(
 /// camera (the depth sensor's, say) would put every point in the wrong place.
 fn check_camera(f: &ImportedFrame, k: &[f64; 4], rgb: &Path) -> anyhow::Result<()> {
     let (w, h) = (f64::from(f.rgb_size.0), f64::from(f.rgb_size.1));
-    if !(-0.5..=w - 0.5).contains(&k[2]) || !(-0.5..=h - 0.5).contains(&k[3]) {
+    let inside = motfront::validate::principal_point_inside;
+    if !inside(k[2], f.rgb_size.0) || !inside(k[3], f.rgb_size.1) {
         anyhow::bail!(
             "--intrinsics: the principal point ({}, {}) lies outside the {}x{} colour image {}; \
              give the colour camera's intrinsics, in its own pixels",

@@ -119,10 +119,26 @@ pub(crate) fn non_negative_finite(s: &str) -> Result<f64, String> {
 
 /// `path` made absolute with its symbolic links resolved, for a path that
 /// may not exist yet: its nearest existing ancestor canonicalized, then the
-/// rest. `None` when no ancestor resolves.
+/// rest. A `..` steps up from where the path has got to, resolved when that
+/// exists (so `new/../ds` is `ds`, and `link/..` the link target's
+/// parent). `None` when no ancestor resolves.
 pub(crate) fn resolved(path: &std::path::Path) -> Option<std::path::PathBuf> {
+    use std::path::Component;
+    let mut walked = std::env::current_dir().ok()?;
+    for c in path.components() {
+        match c {
+            Component::ParentDir => {
+                if let Ok(real) = walked.canonicalize() {
+                    walked = real;
+                }
+                walked.pop();
+            }
+            Component::CurDir => {}
+            other => walked.push(other),
+        }
+    }
     let mut rest = Vec::new();
-    let mut p = path;
+    let mut p = walked.as_path();
     loop {
         if let Ok(c) = p.canonicalize() {
             return Some(
@@ -237,15 +253,16 @@ mod tests {
             let e = check(&inside, &[]).unwrap_err().to_string();
             assert!(e.contains("lies in the scene folder"), "{e}");
         }
-        for folder in [
-            dir.path().to_path_buf(),
-            scene.clone(),
-            dir.path().join("models/x"),
+        for (folder, kind) in [
+            (dir.path().to_path_buf(), "the dataset"),
+            (scene.clone(), "the scene folder"),
+            (scene.join("rgb"), "the scene folder"),
+            (dir.path().join("models/x"), "the dataset"),
         ] {
             let e = super::check_output_folder("--out", &folder)
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains("is or lies in the"), "{e}");
+            assert!(e.contains(&format!("is or lies in {kind}")), "{e}");
         }
         super::check_output_folder("--out", &dir.path().with_extension("models"))?;
         let file = dir.path().with_extension("file");
@@ -269,6 +286,14 @@ mod tests {
         let other = dir.path().join("sub/../pred.csv");
         let e = check(&other, &[&input]).unwrap_err().to_string();
         assert!(e.contains("is also an input"), "{e}");
+        // A `..` after a folder that does not exist yet still resolves.
+        let sneaky = dir
+            .path()
+            .join("not-yet/../")
+            .join(scene.file_name().unwrap())
+            .join("x.csv");
+        let e = check(&sneaky, &[]).unwrap_err().to_string();
+        assert!(e.contains("lies in the scene folder"), "{e}");
         Ok(())
     }
 

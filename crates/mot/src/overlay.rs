@@ -191,11 +191,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     motfront::validate::check_scene_name(&a.scene, &seq)?;
     // The drawn frames go into a folder of their own: not a scene, a
     // dataset or a folder of scenes, whose files they would mix with.
-    let inside_scene = crate::resolved(&a.out).is_some_and(|out| {
-        out.ancestors()
-            .any(|p| p.join("scene.json").is_file() || motfront::io::is_dataset_root(p))
-    });
-    if inside_scene
+    if a.out.exists() && !a.out.is_dir() {
+        anyhow::bail!(
+            "--out {} is a file; give a folder for the drawn frames",
+            a.out.display()
+        );
+    }
+    if crate::check_output_folder("--out", &a.out).is_err()
         || std::fs::read_dir(&a.out).is_ok_and(|d| {
             d.filter_map(|e| e.ok())
                 .any(|e| e.path().join("scene.json").is_file())
@@ -270,12 +272,6 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     // one does not leave a partial set behind.
     if let Some(p) = frames.iter().map(|&f| sd.rgb(f)).find(|p| !p.is_file()) {
         anyhow::bail!("{}: no such frame image", p.display());
-    }
-    if a.out.exists() && !a.out.is_dir() {
-        anyhow::bail!(
-            "--out {} is a file; give a folder for the drawn frames",
-            a.out.display()
-        );
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let stale = std::fs::read_dir(&a.out)

@@ -155,14 +155,22 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 }
 
 /// `NaN` or `Infinity` (as Python's json module writes non-finite floats)
-/// within a few bytes of the 1-based `line` and `column` serde_json
-/// reported.
+/// as a bare value (not inside a string or a longer word) within a few
+/// bytes of the 1-based `line` and `column` serde_json reported.
 fn non_json_number(body: &[u8], line: usize, column: usize) -> Option<&'static str> {
     let l = body.split(|&b| b == b'\n').nth(line.checked_sub(1)?)?;
-    let window = &l[column.saturating_sub(12).min(l.len())..(column + 10).min(l.len())];
-    ["NaN", "Infinity"]
-        .into_iter()
-        .find(|w| window.windows(w.len()).any(|x| x == w.as_bytes()))
+    let (from, to) = (
+        column.saturating_sub(12).min(l.len()),
+        (column + 10).min(l.len()),
+    );
+    let word = |b: u8| b.is_ascii_alphanumeric() || b == b'"' || b == b'_';
+    ["NaN", "Infinity"].into_iter().find(|w| {
+        (from..to.saturating_sub(w.len() - 1)).any(|i| {
+            l[i..].starts_with(w.as_bytes())
+                && (i == 0 || !word(l[i - 1]))
+                && l.get(i + w.len()).is_none_or(|&b| !word(b))
+        })
+    })
 }
 
 fn encode_png(

@@ -8,6 +8,15 @@ use crate::io::{is_dataset_root, read_dataset_index, SceneDir};
 use crate::scene::{rows_to_mat4, Sequence, FORMAT_VERSION};
 use crate::{Class, Error, Result};
 
+/// Whether a principal point coordinate `v` (pixels, pixel centres at
+/// integers) lies in an image `size` pixels wide or high, its border
+/// included: `−0.5 ≤ v ≤ size`. One rule for the reader, the generator's
+/// config and `mot import`: far outside, nothing the camera sees would
+/// project into the image.
+pub fn principal_point_inside(v: f64, size: u32) -> bool {
+    v.is_finite() && (-0.5..=f64::from(size)).contains(&v)
+}
+
 /// Structural checks on a parsed `scene.json` that need no images.
 pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
     let bad = |field: String, msg: String| Err(Error::invalid(path, field, msg));
@@ -41,13 +50,10 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
     // The principal point lies in the image (pixel centres at integers),
     // or nothing the camera sees would project into it.
     for (name, v, size) in [("cx", k.cx, k.width), ("cy", k.cy, k.height)] {
-        if !(-0.5..=f64::from(size) - 0.5).contains(&v) {
+        if !principal_point_inside(v, size) {
             return bad(
                 format!("intrinsics.{name}"),
-                format!(
-                    "{v}: the principal point lies outside the image (0 to {} pixels)",
-                    size - 1
-                ),
+                format!("{v}: the principal point lies outside the image (−0.5 to {size})"),
             );
         }
     }

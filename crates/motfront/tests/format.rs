@@ -155,6 +155,15 @@ fn nan_in_json_is_named_and_a_byte_order_mark_is_fine() -> R {
             "{e}"
         );
     }
+    // The word inside a string is not taken for a non-finite number.
+    let mut v: serde_json::Value = serde_json::from_str(&good)?;
+    v["num_frames"] = serde_json::json!("NaN");
+    fs::write(&p, serde_json::to_string(&v)?)?;
+    let e = err_of(&dir);
+    assert!(
+        e.contains("num_frames") && !e.contains("not a JSON number"),
+        "{e}"
+    );
     Ok(())
 }
 
