@@ -336,28 +336,35 @@ pub fn list_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// The content lines of a TUM text file, each with its field name (`line
+/// N`): comments (`#` to the end of the line) and blank lines skipped.
+fn tum_lines(text: &str) -> impl Iterator<Item = (String, &str)> {
+    text.lines().enumerate().filter_map(|(i, line)| {
+        let line = line.split('#').next().unwrap_or("").trim();
+        (!line.is_empty()).then(|| (format!("line {}", i + 1), line))
+    })
+}
+
+/// A TUM timestamp: a finite number of seconds.
+fn tum_stamp(path: &Path, field: &str, t: &str) -> Result<f64> {
+    t.parse::<f64>()
+        .ok()
+        .filter(|t| t.is_finite())
+        .ok_or_else(|| Error::invalid(path, field, format!("`{t}` is not a timestamp")))
+}
+
 /// A TUM RGB-D list file (`rgb.txt`, `depth.txt`): `timestamp path` lines,
 /// paths relative to the list's folder. Returned in time order (stable:
 /// equal stamps keep their lines' order), whatever the file's order.
 pub fn parse_tum_list(path: &Path, text: &str) -> Result<Vec<(f64, PathBuf)>> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        let field = format!("line {}", i + 1);
+    for (field, line) in tum_lines(text) {
         let mut it = line.split_whitespace();
         let (Some(t), Some(file), None) = (it.next(), it.next(), it.next()) else {
             return Err(Error::invalid(path, field, "expected `timestamp path`"));
         };
-        let t: f64 = t
-            .parse()
-            .ok()
-            .filter(|t: &f64| t.is_finite())
-            .ok_or_else(|| Error::invalid(path, &field, format!("`{t}` is not a timestamp")))?;
-        out.push((t, dir.join(file)));
+        out.push((tum_stamp(path, &field, t)?, dir.join(file)));
     }
     out.sort_by(|a, b| a.0.total_cmp(&b.0));
     Ok(out)
@@ -374,12 +381,7 @@ pub fn parse_tum_associations(
     base: &Path,
 ) -> Result<Vec<[(f64, PathBuf); 2]>> {
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        let field = format!("line {}", i + 1);
+    for (field, line) in tum_lines(text) {
         let w: Vec<&str> = line.split_whitespace().take(4).collect();
         let &[t1, p1, t2, p2] = w.as_slice() else {
             return Err(Error::invalid(
@@ -388,13 +390,10 @@ pub fn parse_tum_associations(
                 "expected `timestamp path timestamp path`",
             ));
         };
-        let stamp = |t: &str| {
-            t.parse::<f64>()
-                .ok()
-                .filter(|t| t.is_finite())
-                .ok_or_else(|| Error::invalid(path, &field, format!("`{t}` is not a timestamp")))
-        };
-        out.push([(stamp(t1)?, base.join(p1)), (stamp(t2)?, base.join(p2))]);
+        out.push([
+            (tum_stamp(path, &field, t1)?, base.join(p1)),
+            (tum_stamp(path, &field, t2)?, base.join(p2)),
+        ]);
     }
     out.sort_by(|a, b| a[0].0.total_cmp(&b[0].0));
     Ok(out)
