@@ -98,6 +98,25 @@ pub(crate) fn at_least_one(s: &str) -> Result<usize, String> {
     }
 }
 
+/// Parses a count of boosting rounds (`--trees`): 1 to 100,000. A huge
+/// count would only exhaust memory before the first tree.
+pub(crate) fn tree_count(s: &str) -> Result<usize, String> {
+    match at_least_one(s)? {
+        n if n <= 100_000 => Ok(n),
+        n => Err(format!("{n}: at most 100000")),
+    }
+}
+
+/// Parses a count of jittered copies per box (`--jitter-boxes`): 0 to 16.
+/// Each copy caches another RoI per object (about 50 kB).
+pub(crate) fn jitter_count(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n <= 16 => Ok(n),
+        Ok(n) => Err(format!("{n}: at most 16")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// Parses a positive, finite number (`--lr`): NaN, infinite, zero or
 /// negative learning rates would train nothing or write NaN weights.
 pub(crate) fn positive_finite(s: &str) -> Result<f64, String> {
@@ -156,9 +175,10 @@ pub(crate) fn resolved(path: &std::path::Path) -> Option<std::path::PathBuf> {
 }
 
 /// Refuses an output file (`flag`'s path `out`) that would replace part of
-/// a dataset or one of the command's own `inputs`: a file inside a scene
-/// folder (its `scene.json`, images or grids), a dataset's `dataset.json`,
-/// or an input file. A new file beside the scenes of a dataset root is
+/// a dataset, a model or one of the command's own `inputs`: a file inside
+/// a scene folder (its `scene.json`, images or grids) or a model folder
+/// (one holding `model.safetensors`: a detector's or a tracker's), a
+/// dataset's `dataset.json`, or an input file. A new file beside the scenes of a dataset root is
 /// fine. Run before any work, so that nothing is computed for nothing.
 pub(crate) fn check_output_file(
     flag: &str,
@@ -178,6 +198,18 @@ pub(crate) fn check_output_file(
              write it elsewhere",
             out.display(),
             scene.display()
+        );
+    }
+    if let Some(model) = real
+        .ancestors()
+        .skip(1)
+        .find(|p| p.join(detector::WEIGHTS_FILE).is_file())
+    {
+        anyhow::bail!(
+            "{flag} {} lies in the model folder {}, whose files it would replace or mix with; \
+             write it elsewhere",
+            out.display(),
+            model.display()
         );
     }
     let parent = real.parent().unwrap_or(&real);
@@ -276,6 +308,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("dataset's own dataset.json"), "{e}");
+        // Inside a model folder (the detector's or the tracker's).
+        let model = dir.path().with_extension("model");
+        std::fs::create_dir_all(&model)?;
+        std::fs::write(model.join(detector::WEIGHTS_FILE), "w")?;
+        for f in [detector::WEIGHTS_FILE, "config.json", "new.json"] {
+            let e = check(&model.join(f), &[]).unwrap_err().to_string();
+            assert!(e.contains("lies in the model folder"), "{e}");
+        }
+        std::fs::remove_dir_all(&model)?;
         // Beside the scenes, or anywhere else: fine.
         check(&dir.path().join("tracks.csv"), &[])?;
         check(&dir.path().join("new/deeper/tracks.csv"), &[])?;

@@ -354,7 +354,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             .iter()
             .map(|&f| gt_by_frame.get(&(f as u32)).map_or(0, Vec::len))
             .sum();
-        format!(" and {} in grey", crate::count(drawn, "ground-truth box"))
+        let boxes = if drawn == 1 { "box" } else { "boxes" };
+        format!(" and {drawn} ground-truth {boxes} in grey")
     } else {
         String::new()
     };

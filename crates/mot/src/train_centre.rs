@@ -52,7 +52,7 @@ pub struct CentreArgs {
     #[arg(long, default_value_t = 200, value_parser = crate::at_least_one)]
     pub val_frames: usize,
     /// Boosting rounds per class and axis.
-    #[arg(long, default_value_t = 300, value_parser = crate::at_least_one)]
+    #[arg(long, default_value_t = 300, value_parser = crate::tree_count)]
     pub trees: usize,
     /// Depth of each tree.
     #[arg(long, default_value_t = 4)]

@@ -38,9 +38,10 @@ pub struct DetectorArgs {
     /// Input channels.
     #[arg(long, value_enum, default_value = "rgb")]
     pub input: Input,
-    /// Epochs.
-    #[arg(long, default_value_t = 10, value_parser = crate::at_least_one)]
-    pub epochs: usize,
+    /// Epochs [default: 10; with --resume, the run's own]. On --resume a
+    /// larger count continues the run further
+    #[arg(long, value_parser = crate::at_least_one)]
+    pub epochs: Option<usize>,
     /// Output model folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -56,7 +57,7 @@ pub struct DetectorArgs {
     #[arg(long, default_value_t = 200)]
     pub warmup: u64,
     /// Images per step.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::at_least_one)]
     pub batch: usize,
     /// Use every N-th frame of each training scene.
     #[arg(long, default_value_t = 1, value_parser = crate::at_least_one)]
@@ -68,7 +69,7 @@ pub struct DetectorArgs {
     #[arg(long, default_value_t = 100)]
     pub val_frames: usize,
     /// Checkpoint every N steps.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
     pub checkpoint_every: u64,
     /// Seed of the weights, data order, augmentation and sampling.
     #[arg(long, default_value_t = 0)]
@@ -89,7 +90,9 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         Input::Rgbd => InputKind::Rgbd,
     };
     let mut tc = TrainConfig {
-        epochs: a.epochs,
+        // On a resume without --epochs, 1: never more than the run's own,
+        // which it keeps.
+        epochs: a.epochs.unwrap_or(if a.resume { 1 } else { 10 }),
         batch_size: a.batch,
         lr: a.lr,
         warmup_steps: a.warmup,
@@ -344,6 +347,17 @@ mod tests {
         let state: serde_json::Value =
             serde_json::from_slice(&std::fs::read(out.path().join("train_state.json"))?)?;
         assert_eq!(state["global_step"], 4);
+        // --resume without --epochs keeps the run's own count: a finished
+        // run trains no further (it used to take the default 10).
+        let weights = std::fs::read(out.path().join(detector::WEIGHTS_FILE))?;
+        crate::run(crate::Cli::try_parse_from(args(&["--resume"]))?)?;
+        let state: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.path().join("train_state.json"))?)?;
+        assert_eq!(state["global_step"], 4);
+        assert_eq!(
+            std::fs::read(out.path().join(detector::WEIGHTS_FILE))?,
+            weights
+        );
         assert!(
             crate::Cli::try_parse_from(["mot", "train", "detector", "--data", "x"]).is_err(),
             "--out is required"

@@ -61,10 +61,10 @@ pub struct RescorerArgs {
     #[arg(long, default_value_t = 64)]
     pub hidden: usize,
     /// Epochs over the collected RoIs.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = crate::at_least_one)]
     pub epochs: usize,
     /// RoIs per step.
-    #[arg(long, default_value_t = 512)]
+    #[arg(long, default_value_t = 512, value_parser = crate::at_least_one)]
     pub batch: usize,
     /// AdamW learning rate.
     #[arg(long, default_value_t = 2e-3, value_parser = crate::positive_finite)]

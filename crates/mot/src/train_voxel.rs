@@ -29,11 +29,12 @@ pub struct VoxelHeadArgs {
     /// is finished, or dropped for the previous one, first).
     #[arg(long)]
     pub resume: bool,
-    /// Epochs over the cached RoIs.
-    #[arg(long, default_value_t = 8, value_parser = crate::at_least_one)]
-    pub epochs: usize,
+    /// Epochs over the cached RoIs [default: 8; with --resume, the run's
+    /// own]. On --resume a larger count continues the run further
+    #[arg(long, value_parser = crate::at_least_one)]
+    pub epochs: Option<usize>,
     /// RoIs per step.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, value_parser = crate::at_least_one)]
     pub batch: usize,
     /// Peak learning rate (AdamW, linear warmup, cosine decay).
     #[arg(long, default_value_t = 1e-3, value_parser = crate::positive_finite)]
@@ -51,7 +52,7 @@ pub struct VoxelHeadArgs {
     #[arg(long)]
     pub max_scenes: Option<usize>,
     /// Jittered copies of each object's box besides the box itself.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = crate::jitter_count)]
     pub jitter_boxes: usize,
     /// Train the `--init` model's own voxel head further (fine-tuning, e.g.
     /// on new scenes) instead of a new one; it keeps that head's widths.
@@ -75,7 +76,7 @@ pub struct VoxelHeadArgs {
     #[arg(long, default_value_t = 100)]
     pub val_frames: usize,
     /// Checkpoint every N steps.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
     pub checkpoint_every: u64,
     /// Seed of the new head, the augmentation, the box jitter and the order.
     #[arg(long, default_value_t = 0)]
@@ -104,7 +105,9 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     let t = &mut cfg.train;
-    t.epochs = a.epochs;
+    // On a resume without --epochs, 1: never more than the run's own,
+    // which it keeps.
+    t.epochs = a.epochs.unwrap_or(if a.resume { 1 } else { 8 });
     t.batch_size = a.batch;
     t.lr = a.lr;
     t.weight_decay = a.weight_decay;
