@@ -123,6 +123,10 @@ pub struct TrainState {
     pub history: Vec<EpochRecord>,
     /// Whether every epoch is done.
     pub finished: bool,
+    /// The dataset root trained on (absent in states written before
+    /// 2026-12-21): a resume must read the same data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<PathBuf>,
 }
 
 /// What a progress callback sees after each step.
@@ -369,6 +373,23 @@ impl Trainer {
                     path: state_path.clone(),
                     source,
                 })?;
+            if let Some(run) = &state.data {
+                // Other data would change the run halfway (and its shape
+                // prior, rebuilt from the train split).
+                let same = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+                if same(run) != same(data) {
+                    return Err(Error::input(
+                        "data",
+                        format!(
+                            "{} was started on {}, not {}: resume it on the same data, or \
+                             start a new run in another folder",
+                            state_path.display(),
+                            run.display(),
+                            data.display()
+                        ),
+                    ));
+                }
+            }
             // More epochs may be asked for on resume.
             if cfg.epochs > state.config.epochs {
                 state.config.epochs = cfg.epochs;
@@ -387,6 +408,7 @@ impl Trainer {
                 elapsed_s: 0.0,
                 history: Vec::new(),
                 finished: false,
+                data: Some(data.canonicalize().unwrap_or_else(|_| data.to_path_buf())),
             };
             let detector = match &cfg.init {
                 Some(init) => {

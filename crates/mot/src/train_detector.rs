@@ -358,6 +358,20 @@ mod tests {
             std::fs::read(out.path().join(detector::WEIGHTS_FILE))?,
             weights
         );
+        // A resume on other data is refused, naming both.
+        let other = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(other.path(), 2, 2)?;
+        let mut a = args(&["--resume", "--epochs", "3"]);
+        a[9] = other.path().to_string_lossy().into_owned();
+        let e = format!(
+            "{:#}",
+            crate::run(crate::Cli::try_parse_from(a)?).expect_err("other data")
+        );
+        assert!(e.contains("was started on"), "{e}");
+        assert_eq!(
+            std::fs::read(out.path().join(detector::WEIGHTS_FILE))?,
+            weights
+        );
         assert!(
             crate::Cli::try_parse_from(["mot", "train", "detector", "--data", "x"]).is_err(),
             "--out is required"
