@@ -342,7 +342,10 @@ pub fn default_model_dir() -> PathBuf {
     if local.join(graph_tracker::CONFIG_FILE).is_file() {
         return local;
     }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/tracker")
+    // The source checkout's, spelled without `crates/mot/../..` when it
+    // exists (messages name it).
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/tracker");
+    src.canonicalize().unwrap_or(src)
 }
 
 /// Subfolder of the default tracker holding the model trained on the
