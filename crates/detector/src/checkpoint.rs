@@ -153,6 +153,30 @@ fn finish(out: &Path, state_name: &str) -> Result<()> {
     std::fs::remove_dir_all(&staging).map_err(io(&staging))
 }
 
+/// Refuses to resume the run whose state file is `state_path` on other
+/// data than it was started on (`run`, as recorded; `None` for states
+/// written before the data was recorded, which resume unchecked): the
+/// data would change halfway through the run.
+pub(crate) fn check_same_data(state_path: &Path, run: Option<&Path>, data: &Path) -> Result<()> {
+    let Some(run) = run else {
+        return Ok(());
+    };
+    let same = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+    if same(run) != same(data) {
+        return Err(Error::input(
+            "data",
+            format!(
+                "{} was started on {}, not {}: resume it on the same data, or start a new run \
+                 in another folder",
+                state_path.display(),
+                run.display(),
+                data.display()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -373,23 +373,9 @@ impl Trainer {
                     path: state_path.clone(),
                     source,
                 })?;
-            if let Some(run) = &state.data {
-                // Other data would change the run halfway (and its shape
-                // prior, rebuilt from the train split).
-                let same = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
-                if same(run) != same(data) {
-                    return Err(Error::input(
-                        "data",
-                        format!(
-                            "{} was started on {}, not {}: resume it on the same data, or \
-                             start a new run in another folder",
-                            state_path.display(),
-                            run.display(),
-                            data.display()
-                        ),
-                    ));
-                }
-            }
+            // Other data would change the run halfway (and its shape
+            // prior, rebuilt from the train split).
+            crate::checkpoint::check_same_data(&state_path, state.data.as_deref(), data)?;
             // More epochs may be asked for on resume.
             if cfg.epochs > state.config.epochs {
                 state.config.epochs = cfg.epochs;

@@ -157,23 +157,9 @@ impl VoxelStage {
                     path: state_path.clone(),
                     source,
                 })?;
-            if let Some(run) = &state.data {
-                // The cache is rebuilt from `data`: other data would change
-                // the run halfway.
-                let same = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
-                if same(run) != same(data) {
-                    return Err(Error::input(
-                        "data",
-                        format!(
-                            "{} was started on {}, not {}: resume it on the same data, or \
-                             start a new run in another folder",
-                            state_path.display(),
-                            run.display(),
-                            data.display()
-                        ),
-                    ));
-                }
-            }
+            // The cache is rebuilt from `data`: other data would change
+            // the run halfway.
+            crate::checkpoint::check_same_data(&state_path, state.data.as_deref(), data)?;
             if cfg.train.epochs > state.config.train.epochs {
                 state.config.train.epochs = cfg.train.epochs;
                 state.finished = false;
