@@ -166,11 +166,9 @@ pub(crate) fn resolved(path: &std::path::Path) -> Option<std::path::PathBuf> {
                     .fold(c, |acc: std::path::PathBuf, n| acc.join(n)),
             );
         }
+        // `walked` is absolute: its parents end at the root.
         rest.push(p.file_name()?.to_os_string());
-        p = p
-            .parent()
-            .filter(|q| !q.as_os_str().is_empty())
-            .unwrap_or(std::path::Path::new("."));
+        p = p.parent()?;
     }
 }
 
