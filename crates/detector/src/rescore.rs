@@ -28,6 +28,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::ops::log_softmax;
+use motfront::hash::{fnv1a, FNV1A_OFFSET};
 use motfront::io::SceneDir;
 use motfront::Intrinsics;
 use rand::seq::SliceRandom;
@@ -471,15 +472,11 @@ pub fn collection_key(
     let hash = |name: &str| -> Result<u64> {
         let p = model_dir.join(name);
         let bytes = std::fs::read(&p).map_err(|source| Error::Io { path: p, source })?;
-        Ok(bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-        }))
+        Ok(fnv1a(FNV1A_OFFSET, &bytes))
     };
-    let mut scenes = 0xcbf2_9ce4_8422_2325u64;
+    let mut scenes = FNV1A_OFFSET;
     for d in dirs {
-        for b in d.to_string_lossy().bytes().chain([0]) {
-            scenes = (scenes ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-        }
+        scenes = fnv1a(fnv1a(scenes, d.to_string_lossy().as_bytes()), &[0]);
     }
     Ok(format!(
         "weights {:016x} config {:016x} scenes {} ({scenes:016x}) stride {frame_stride} \

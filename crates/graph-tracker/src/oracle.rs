@@ -173,9 +173,7 @@ pub fn oracle_detections(
     cfg: &OracleConfig,
     seed: u64,
 ) -> Vec<Vec<Detection>> {
-    let name_hash = seq.name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-    });
+    let name_hash = motfront::hash::fnv1a(motfront::hash::FNV1A_OFFSET, seq.name.as_bytes());
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ seq.seed.rotate_left(17) ^ name_hash);
     let empty = VoxelGrid::default();
     let exact = cfg.is_exact();

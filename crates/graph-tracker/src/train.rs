@@ -531,26 +531,26 @@ fn same_run(path: &Path, file: &ModelFile, tc: &TrainConfig) -> Result<()> {
     ))
 }
 
-/// Whether `out` holds a run to resume (its `checkpoint.safetensors` and
-/// `state.json`), after checking that the run was started with these
-/// settings ([`run_settings`]; its `config.json` for runs before
-/// 2026-12-21): an error lists each difference. [`train`] checks the same;
-/// calling this first refuses a resume before any costly preparation
-/// (computing model detections, say).
-pub fn check_resume(file: &ModelFile, tc: &TrainConfig, out: &Path) -> Result<bool> {
+/// The state of the run `out` holds to resume (its `checkpoint.safetensors`
+/// and `state.json`; `None` when there is none), after checking that the
+/// run was started with these settings ([`run_settings`]; its
+/// `config.json` for runs before 2026-12-21): an error lists each
+/// difference. [`train`] checks the same; calling this first refuses a
+/// resume before any costly preparation (computing model detections, say).
+pub fn check_resume(file: &ModelFile, tc: &TrainConfig, out: &Path) -> Result<Option<TrainState>> {
     let state_path = out.join("state.json");
     if !(out.join("checkpoint.safetensors").is_file() && state_path.is_file()) {
-        return Ok(false);
+        return Ok(None);
     }
     let state: TrainState = motfront::io::read_json(&state_path)?;
     if state.run.is_null() {
         same_run(&out.join(CONFIG_FILE), file, tc)?;
-        return Ok(true);
+        return Ok(Some(state));
     }
     let diffs =
         motfront::io::json_diffs("run", &normalized_run(&state.run), &run_settings(file, tc));
     match diffs.first() {
-        None => Ok(true),
+        None => Ok(Some(state)),
         Some(first) => Err(Error::invalid(
             state_path.display().to_string(),
             first.split(':').next().unwrap_or("run"),
@@ -634,8 +634,8 @@ pub fn train(
     let ckpt = out.join("checkpoint.safetensors");
     let state_path = out.join("state.json");
     let mut state = TrainState::default();
-    let resuming = ckpt.is_file() && state_path.is_file();
-    if !resuming {
+    let resumed = check_resume(&file, tc, out)?;
+    if resumed.is_none() {
         // A finished model (the shipped one, say) or another stage's
         // folder: training would overwrite it.
         for name in [CONFIG_FILE, WEIGHTS_FILE] {
@@ -653,9 +653,8 @@ pub fn train(
         }
     }
     let settings = run_settings(&file, tc);
-    if resuming {
-        check_resume(&file, tc, out)?;
-        state = motfront::io::read_json(&state_path)?;
+    if let Some(s) = resumed {
+        state = s;
         let e = adam.load(&ckpt)?;
         if e != state.epoch {
             return Err(Error::invalid(

@@ -187,12 +187,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
 /// scene names) or another `--max-scenes` shows without listing every
 /// scene, while the same data moved to another folder still matches.
 fn scene_list(scenes: &[SceneData]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-        }
-    };
+    use motfront::hash::{fnv1a, FNV1A_OFFSET};
+    let mut h = FNV1A_OFFSET;
+    let mut eat = |bytes: &[u8]| h = fnv1a(h, bytes);
     for s in scenes {
         let q = &s.seq;
         eat(q.name.as_bytes());
@@ -297,9 +294,9 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     // Before the detections are computed (minutes with the detector).
-    if check_resume(&file, &tc, &a.out).with_context(|| format!("resuming {}", a.out.display()))? {
-        let state: graph_tracker::train::TrainState =
-            motfront::io::read_json(&a.out.join("state.json"))?;
+    let resumed = check_resume(&file, &tc, &a.out)
+        .with_context(|| format!("resuming {}", a.out.display()))?;
+    if let Some(state) = resumed {
         if state.epoch >= a.epochs {
             eprintln!(
                 "note: {} has been trained for {} already; --epochs {} asks for no more, so \

@@ -1185,14 +1185,10 @@ impl<'a> Renderer<'a> {
         let cfg = &self.cfg.depth_noise;
         // Keyed by the seed and the scene's name: scenes of one dataset get
         // independent noise.
-        let name = self
-            .spec
-            .sequence
-            .name
-            .bytes()
-            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-                (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-            });
+        let name = motfront::hash::fnv1a(
+            motfront::hash::FNV1A_OFFSET,
+            self.spec.sequence.name.as_bytes(),
+        );
         let key = mix64(mix64(self.spec.sequence.seed ^ 0x6e6f_6973_655f_6470) ^ name)
             ^ (frame as u64).wrapping_mul(0x9e37_79b9);
         for j in 0..h {
