@@ -5,6 +5,20 @@ use crate::mot;
 use motfront::draw::palette;
 use motfront::io::{read_rgb8, SceneDir};
 
+/// The pixel box (min and max corner) of the pixels drawn in `colour`
+/// over the `w`-wide source image `rgb`.
+fn extent(drawn: &[u8], rgb: &[u8], w: u32, colour: [u8; 3]) -> ([u32; 2], [u32; 2]) {
+    let (mut lo, mut hi) = ([u32::MAX; 2], [0u32; 2]);
+    for (i, (d, r)) in drawn.chunks(3).zip(rgb.chunks(3)).enumerate() {
+        if d == colour && d != r {
+            let (x, y) = ((i % w as usize) as u32, (i / w as usize) as u32);
+            lo = [lo[0].min(x), lo[1].min(y)];
+            hi = [hi[0].max(x), hi[1].max(y)];
+        }
+    }
+    (lo, hi)
+}
+
 #[test]
 fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
@@ -36,15 +50,7 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
             let Some([x0, y0, x1, y1]) = o.bbox_2d else {
                 continue;
             };
-            let col = palette(u64::from(o.instance_id));
-            let (mut lo, mut hi) = ([u32::MAX; 2], [0u32; 2]);
-            for (i, (d, r)) in drawn.chunks(3).zip(rgb.chunks(3)).enumerate() {
-                if d == col && d != r {
-                    let (x, y) = ((i % w as usize) as u32, (i / w as usize) as u32);
-                    lo = [lo[0].min(x), lo[1].min(y)];
-                    hi = [hi[0].max(x), hi[1].max(y)];
-                }
-            }
+            let (lo, hi) = extent(&drawn, &rgb, w, palette(u64::from(o.instance_id)));
             assert!(
                 lo[0] <= x0 + 1 && lo[1] <= y0 + 1 && hi[0] + 2 >= x1 && hi[1] + 2 >= y1,
                 "frame {fi}, object {}: drawn {lo:?}..{hi:?}, mask box {:?}",
@@ -121,16 +127,14 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
             .filter(|o| o.visible)
             .filter_map(|o| o.bbox_2d)
             .collect();
-        let (mut lo, mut hi) = ([u32::MAX; 2], [0u32; 2]);
-        for (i, (d, r)) in drawn.chunks(3).zip(rgb.chunks(3)).enumerate() {
-            if d == grey && d != r {
-                let (x, y) = ((i % w as usize) as u32, (i / w as usize) as u32);
-                lo = [lo[0].min(x), lo[1].min(y)];
-                hi = [hi[0].max(x), hi[1].max(y)];
-            } else {
-                assert_eq!(d, r, "frame {fi}: only grey boxes are drawn");
-            }
-        }
+        let (lo, hi) = extent(&drawn, &rgb, w, grey);
+        assert!(
+            drawn
+                .chunks(3)
+                .zip(rgb.chunks(3))
+                .all(|(d, r)| d == r || d == grey),
+            "frame {fi}: only grey boxes are drawn"
+        );
         if let Some(&[x0, y0, x1, y1]) = boxes.first() {
             let (x0, y0) = boxes
                 .iter()
