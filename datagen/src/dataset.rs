@@ -13,7 +13,8 @@
 //! all shards finished).
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
@@ -30,7 +31,7 @@ use crate::voxelize::voxelize;
 use crate::{Error, Result};
 
 /// Options of a generation run (the command line's flags).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct GenerateOptions {
     /// Dataset root.
     pub out: PathBuf,
@@ -50,6 +51,10 @@ pub struct GenerateOptions {
     pub val_fraction: f64,
     /// Fraction of scenes in the test split. Default 0.1.
     pub test_fraction: f64,
+    /// Once set (Ctrl-C, say), no new scene is started; those in progress
+    /// are finished and the run ends with [`Error::Interrupted`]. `None`:
+    /// never.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 impl GenerateOptions {
@@ -64,6 +69,7 @@ impl GenerateOptions {
             threads: None,
             val_fraction: 0.1,
             test_fraction: 0.1,
+            stop: None,
         }
     }
 
@@ -349,7 +355,12 @@ fn check_complete_scenes_match(
             continue;
         }
         let made: Made = motfront::io::read_json(&dir.join("scene.json"))?;
-        let diffs = motfront::io::json_diffs("generator", &made.generator, generator);
+        let diffs = motfront::io::json_diffs_as(
+            "generator",
+            &made.generator,
+            generator,
+            ("in that scene", "in this run"),
+        );
         let what = if made.seed != opts.seed {
             format!("seed {} (this run: {})", made.seed, opts.seed)
         } else if let Some(d) = diffs.first() {
@@ -407,6 +418,12 @@ where
     let t0 = Instant::now();
     let run = || {
         indices.par_iter().try_for_each(|&i| -> Result<()> {
+            if opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)) {
+                return Err(Error::Interrupted {
+                    complete: 0,
+                    total: 0,
+                });
+            }
             let dir = opts.out.join(scene_name(i));
             if scene_is_complete(&dir) {
                 bar.inc(1);
@@ -431,6 +448,17 @@ where
         })?;
     let res = pool.install(run);
     bar.finish_and_clear();
+    if let Err(Error::Interrupted { .. }) = res {
+        // The scenes in progress were finished; count what is there now.
+        let complete = indices
+            .iter()
+            .filter(|&&i| scene_is_complete(&opts.out.join(scene_name(i))))
+            .count();
+        return Err(Error::Interrupted {
+            complete,
+            total: indices.len(),
+        });
+    }
     res?;
     write_index(
         &opts.out,
@@ -674,7 +702,12 @@ mod tests {
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();
-        assert!(e.contains("another generator config (generator."), "{e}");
+        assert!(
+            e.contains("another generator config (generator.")
+                && e.contains(" in that scene, ")
+                && e.contains(" in this run"),
+            "{e}"
+        );
         let made: serde_json::Value =
             motfront::io::read_json(&out.join(scene_name(0)).join("scene.json"))?;
         check_complete_scenes_match(&GenerateOptions::new(out, 2, 7), &made["generator"])?;

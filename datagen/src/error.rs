@@ -16,6 +16,20 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// The run was stopped ([`crate::dataset::GenerateOptions::stop`])
+    /// before every scene was written. The complete scenes are kept, and
+    /// the same command generates the rest; `dataset.json` is written
+    /// once all are complete.
+    #[error(
+        "interrupted: {complete} of {total} scenes are complete and kept; run the same \
+         command again to generate the rest (dataset.json is written once all are)"
+    )]
+    Interrupted {
+        /// Complete scenes of this run's shard, in the output folder.
+        complete: usize,
+        /// Scenes of this run's shard.
+        total: usize,
+    },
     /// A run option (a command-line flag: `--out`, `--scenes`, ...) that
     /// is out of range, or an output folder the run would damage.
     #[error("{flag}: {message}")]

@@ -66,13 +66,13 @@ pub fn index(a: &IndexArgs) -> anyhow::Result<()> {
     opts.test_fraction = a.test_fraction;
     opts.validate()?;
     let idx = dataset::write_index(&a.out, scenes, seed, a.val_fraction, a.test_fraction)?;
-    eprintln!(
+    motfront::io::eprint_line(&format!(
         "motfront-gen: dataset.json lists {} of {} scenes (train {}, val {}, test {})",
         idx.scenes.len(),
         a.scenes,
         idx.splits.train.len(),
         idx.splits.val.len(),
         idx.splits.test.len()
-    );
+    ));
     Ok(())
 }

@@ -2,6 +2,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
@@ -25,6 +27,7 @@ enum Cmd {
     Generate(GenerateArgs),
     /// Write a PNG contact sheet of a generated scene (RGB, depth,
     /// instances, NOCS, with boxes).
+    #[command(allow_negative_numbers = true)]
     Preview {
         /// The scene folder.
         scene: PathBuf,
@@ -75,6 +78,7 @@ impl ConfigArgs {
 }
 
 #[derive(Args)]
+#[command(allow_negative_numbers = true)]
 struct GenerateArgs {
     /// Dataset root.
     #[arg(long)]
@@ -110,6 +114,28 @@ fn count(n: u64, noun: &str) -> String {
     }
 }
 
+/// A flag that the first Ctrl-C sets (the scenes in progress are then
+/// finished, so that none is left half-written); a second one quits at once
+/// (the next run removes the partial scenes).
+fn stop_on_ctrl_c() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let handler = ctrlc::set_handler(move || {
+        if s.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        motfront::io::eprint_line(
+            "\nmotfront-gen: stopping after the scenes in progress (Ctrl-C again to quit now)",
+        );
+    });
+    if let Err(e) = handler {
+        motfront::io::eprint_line(&format!(
+            "motfront-gen: no Ctrl-C handler ({e}); Ctrl-C will quit at once"
+        ));
+    }
+    stop
+}
+
 fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
     let mut opts = motfront_gen::dataset::GenerateOptions::new(&a.out, a.scenes, a.seed);
     opts.shard = a
@@ -119,6 +145,7 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
         .transpose()?;
     opts.quiet = a.quiet;
     opts.threads = a.threads;
+    opts.stop = Some(stop_on_ctrl_c());
     // The run's options before the config and the assets are loaded.
     opts.validate()?;
     let cfg = a.cfg.load()?;
@@ -126,7 +153,7 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
     let summary = motfront_gen::dataset::generate(&cfg, &assets, &opts)
         .with_context(|| format!("generating into {}", a.out.display()))?;
     if !a.quiet {
-        eprintln!(
+        motfront::io::eprint_line(&format!(
             "motfront-gen: {} ({} generated, {} already complete), {} in {:.1} s ({:.1} frames/s)",
             count(summary.scenes as u64, "scene"),
             summary.generated,
@@ -134,12 +161,13 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
             count(summary.frames as u64, "frame"),
             summary.elapsed.as_secs_f64(),
             summary.frames_per_second()
-        );
+        ));
     }
     Ok(())
 }
 
 #[derive(Args)]
+#[command(allow_negative_numbers = true)]
 struct SampleArgs {
     /// Output folder (one `scene_NNNNN/scene.json` per scene).
     #[arg(long)]
@@ -172,14 +200,14 @@ fn load_assets(dir: &Option<PathBuf>, quiet: bool) -> anyhow::Result<AssetLibrar
     };
     let (lib, warnings) = AssetLibrary::load_dir(dir)?;
     for w in &warnings {
-        eprintln!("motfront-gen: warning: {w}");
+        motfront::io::eprint_line(&format!("motfront-gen: warning: {w}"));
     }
     if !quiet {
-        eprintln!(
+        motfront::io::eprint_line(&format!(
             "motfront-gen: {} user assets from {}",
             lib.user_assets().len(),
             dir.display()
-        );
+        ));
     }
     Ok(lib)
 }
@@ -208,10 +236,10 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
                 let s = motfront_gen::sample::sample_scene_detailed(&cfg, &assets, a.seed, i)?;
                 if !a.quiet {
                     for r in &s.skipped {
-                        eprintln!(
+                        motfront::io::eprint_line(&format!(
                             "motfront-gen: scene_{i:05}: room attempt {} skipped: {}",
                             r.attempt, r.reason
-                        );
+                        ));
                     }
                 }
                 let dir = motfront::io::SceneDir::new(a.out.join(&s.spec.sequence.name));
@@ -233,17 +261,20 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
     let mut failed = 0;
     for r in results {
         if let Err(e) = r {
-            eprintln!("motfront-gen: {}", motfront::error_report(e.as_ref()));
+            motfront::io::eprint_line(&format!(
+                "motfront-gen: {}",
+                motfront::error_report(e.as_ref())
+            ));
             failed += 1;
         }
     }
     if !a.quiet {
         let dt = t0.elapsed().as_secs_f64();
-        eprintln!(
+        motfront::io::eprint_line(&format!(
             "motfront-gen: sampled {} in {dt:.2} s ({:.1} scenes/s)",
             count(a.scenes - failed, "scene"),
             (a.scenes - failed) as f64 / dt.max(1e-9)
-        );
+        ));
     }
     if failed > 0 {
         anyhow::bail!("{} failed", count(failed, "scene"));
@@ -273,12 +304,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Stats { dir } => {
             let st = motfront_gen::stats::dataset_stats(&dir)
                 .with_context(|| format!("reading {}", dir.display()))?;
-            print!("{st}");
+            motfront::io::print(&st.to_string())?;
             Ok(())
         }
         Cmd::Index(a) => index_cli::index(&a),
         Cmd::Config(c) => {
-            print!("{}", c.load()?.to_toml_string()?);
+            motfront::io::print(&c.load()?.to_toml_string()?)?;
             Ok(())
         }
     }
@@ -287,9 +318,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of stdout went away (`motfront-gen stats | head`).
+        Err(e) if motfront::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("motfront-gen: {}", motfront::error_report(e.as_ref()));
-            ExitCode::FAILURE
+            motfront::io::eprint_line(&format!(
+                "motfront-gen: {}",
+                motfront::error_report(e.as_ref())
+            ));
+            let interrupted = e.chain().any(|c| {
+                matches!(
+                    c.downcast_ref::<motfront_gen::Error>(),
+                    Some(motfront_gen::Error::Interrupted { .. })
+                )
+            });
+            // 128 + SIGINT, as a shell reports a process Ctrl-C ended.
+            if interrupted {
+                ExitCode::from(130)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

@@ -350,10 +350,10 @@ pub fn sample_scene(
 ) -> Result<SceneSpec> {
     let s = sample_scene_detailed(cfg, assets, seed, index)?;
     for r in &s.skipped {
-        eprintln!(
+        motfront::io::eprint_line(&format!(
             "motfront-gen: {}: room attempt {} skipped: {}",
             s.spec.sequence.name, r.attempt, r.reason
-        );
+        ));
     }
     Ok(s.spec)
 }

@@ -462,6 +462,39 @@ fn resume_skips_complete_scenes_and_redoes_partial_ones() -> Result<()> {
     same_tree(&full, &resumed)
 }
 
+#[test]
+fn a_stopped_run_finishes_its_scene_in_progress_and_resumes_to_the_same_dataset() -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let (full, stopped) = (tmp.path().join("full"), tmp.path().join("stopped"));
+    let cfg = RenderConfig::default();
+    generate_with(&opts(&full, 1), &cfg, sampler)?;
+    // Ctrl-C while the first scene is being sampled (one thread).
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let o = GenerateOptions {
+        stop: Some(stop.clone()),
+        ..opts(&stopped, 1)
+    };
+    let r = generate_with(&o, &cfg, |i| {
+        stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        sampler(i)
+    });
+    let Err(motfront_gen::Error::Interrupted { complete, total }) = r else {
+        anyhow::bail!("{r:?}");
+    };
+    ensure!((complete, total) == (1, 3), "{complete} of {total}");
+    ensure!(scene_is_complete(&stopped.join(scene_name(0))));
+    ensure!(!stopped.join(scene_name(1)).exists());
+    ensure!(
+        !stopped.join("dataset.json").exists(),
+        "indexed while incomplete"
+    );
+    // The same command again generates the rest: the dataset of an
+    // uninterrupted run.
+    let s = generate_with(&opts(&stopped, 1), &cfg, sampler)?;
+    ensure!(s.generated == 2 && s.skipped == 1, "{s:?}");
+    same_tree(&full, &stopped)
+}
+
 /// The generator refuses, before writing anything, an --out it would
 /// damage: another tool's dataset.json, an unfinished scene folder holding
 /// the user's files, complete scenes a smaller --scenes would drop from

@@ -144,6 +144,14 @@ impl Detector {
             path: w.clone(),
             message: e.to_string(),
         })?;
+        if let Some(name) = first_non_finite_var(&varmap)? {
+            return Err(Error::Model {
+                path: w,
+                message: format!(
+                    "tensor `{name}` holds NaN or infinite values (a diverged or corrupted model)"
+                ),
+            });
+        }
         let prior_path = dir.join(PRIOR_FILE);
         // The largest settings of any class (the shared ones, or the
         // per-class entries that replace them).
@@ -489,6 +497,38 @@ impl Detector {
         &self.varmap
     }
 
+    /// The name of the first (by name) weight or BatchNorm statistic that
+    /// holds a NaN or an infinity; `None` when all are finite.
+    pub fn first_non_finite_weight(&self) -> Result<Option<String>> {
+        first_non_finite_var(&self.varmap)
+    }
+
+    /// A copy of every BatchNorm running statistic, for
+    /// [`Self::restore_running_stats`]: a training forward pass updates
+    /// them whatever the optimiser then does with its gradients.
+    pub(crate) fn running_stats(&self) -> Result<Vec<(candle_core::Var, Tensor)>> {
+        let data = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| Error::config("varmap", "lock poisoned"))?;
+        let mut out = Vec::new();
+        for (name, var) in data.iter() {
+            if name.ends_with("running_mean") || name.ends_with("running_var") {
+                out.push((var.clone(), var.as_tensor().copy()?));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Puts back statistics taken by [`Self::running_stats`].
+    pub(crate) fn restore_running_stats(stats: &[(candle_core::Var, Tensor)]) -> Result<()> {
+        for (var, value) in stats {
+            var.set(value)?;
+        }
+        Ok(())
+    }
+
     /// The device.
     pub fn device(&self) -> &Device {
         &self.device
@@ -761,6 +801,21 @@ pub fn save_varmap_atomic(varmap: &VarMap, path: &Path) -> Result<()> {
         path: path.into(),
         source,
     })
+}
+
+/// The name of the first (by name) variable of `varmap` holding a NaN or
+/// an infinity.
+fn first_non_finite_var(varmap: &VarMap) -> Result<Option<String>> {
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| Error::config("varmap", "lock poisoned"))?;
+    let mut named: Vec<(&str, &Tensor)> = data
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_tensor()))
+        .collect();
+    named.sort_by_key(|&(k, _)| k);
+    Ok(nn_ops::first_non_finite(named)?.map(str::to_string))
 }
 
 /// Re-initialises every variable from a ChaCha stream seeded by `seed`, in

@@ -57,6 +57,22 @@ pub enum Error {
     /// A pose-stage failure (the centre refiner's cues).
     #[error(transparent)]
     Pose(#[from] pose::Error),
+    /// Training diverged: the loss or its gradient was NaN or infinite at
+    /// [`crate::train::MAX_NON_FINITE_STEPS`] steps in a row (each was
+    /// skipped, leaving the weights and BatchNorm statistics as they were),
+    /// or a weight was found non-finite before a checkpoint. The output
+    /// folder keeps its last checkpoint from before the error: none with a
+    /// non-finite value is written.
+    #[error(
+        "training diverged at step {step}: {what}; nothing after the last checkpoint was saved \
+         (a lower learning rate may help)"
+    )]
+    Diverged {
+        /// The global step.
+        step: u64,
+        /// What was not finite.
+        what: String,
+    },
     /// Training was stopped by the caller (e.g. Ctrl-C); a checkpoint was saved.
     #[error("training interrupted at step {step}; checkpoint saved")]
     Interrupted {

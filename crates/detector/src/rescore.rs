@@ -637,7 +637,8 @@ pub struct RescoreReport {
     pub before: RescoreScores,
     /// Each epoch's validation figures.
     pub epochs: Vec<RescoreScores>,
-    /// The epoch kept (lowest validation loss), 1-based.
+    /// The epoch kept (lowest validation loss), 1-based; 0 when none beat
+    /// the box head alone (`before`).
     pub best_epoch: usize,
 }
 
@@ -686,7 +687,9 @@ fn normal(rng: &mut rand_chacha::ChaCha8Rng) -> f32 {
 /// Trains a rescorer on `s`: scenes split by `val_fraction`, AdamW (the
 /// learning rate decaying linearly to zero) on the cross-entropy of
 /// `ln p + MLP(features)`, the epoch with the lowest
-/// validation loss kept. `on_epoch` sees each epoch's figures.
+/// validation loss kept. `on_epoch` sees each epoch's figures. When no
+/// epoch's validation loss is below the box head's own, the rescorer
+/// returned is the untrained identity and the report's `best_epoch` is 0.
 pub fn train(
     s: &Samples,
     cfg: &RescoreTrainConfig,
@@ -779,7 +782,9 @@ pub fn train(
     };
     let initial = snapshot(())?;
     report.before = score(&initial, s, &va, true);
-    let mut best = (f64::INFINITY, initial);
+    // An epoch is kept only if it beats the box head alone (the identity,
+    // `best_epoch` 0 when none does).
+    let mut best = (report.before.loss, initial);
     let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
     let mut step = 0i32;
     let mut order = tr.clone();
@@ -1017,6 +1022,41 @@ mod tests {
         // apply() agrees with the validation scores computed in training.
         let va: Vec<usize> = (0..s.len()).filter(|&i| s.scene[i] % 5 == 4).collect();
         assert_eq!(score(&r, &s, &va, false), best);
+    }
+
+    #[test]
+    fn a_rescorer_no_better_than_the_box_head_is_not_kept() {
+        // Labels that are coin flips between two classes the box head
+        // already calls 50/50: nothing is left to learn, and a learning rate
+        // far too high fits the training RoIs' noise, so every epoch ends
+        // worse on validation and the untrained identity comes back.
+        let mut s = synthetic(600);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let n = s.width();
+        for i in 0..s.len() {
+            s.y[i] = 1 + u32::from(rand::Rng::random::<bool>(&mut rng));
+            for (k, v) in s.x[i * n + 16..i * n + 16 + OUTPUTS].iter_mut().enumerate() {
+                *v = if k == 1 || k == 2 {
+                    0.499f32.ln()
+                } else {
+                    (0.002f32 / 6.0).ln()
+                };
+            }
+        }
+        let cfg = RescoreTrainConfig {
+            hidden: 8,
+            epochs: 3,
+            batch_size: 64,
+            lr: 1e3,
+            ..Default::default()
+        };
+        let (r, rep) = train(&s, &cfg, &mut |_, _| {}).unwrap();
+        assert!(
+            rep.epochs.iter().all(|e| e.loss > rep.before.loss),
+            "{rep:?}"
+        );
+        assert_eq!(rep.best_epoch, 0);
+        assert!(r.w2.iter().chain(&r.b2).all(|&v| v == 0.0));
     }
 
     #[test]

@@ -204,7 +204,8 @@ impl AdamW {
 
     /// One update at step `t` (1-based) with learning rate `lr`; gradients
     /// are scaled by `grad_scale` (clipping). Returns the gradient norm
-    /// before scaling.
+    /// before scaling; a non-finite one leaves every weight and moment as
+    /// it was.
     pub fn step(
         &mut self,
         grads: &candle_core::backprop::GradStore,
@@ -329,6 +330,53 @@ pub(crate) fn mix(seed: u64, a: u64, b: u64) -> u64 {
 /// A training frame: scene index and frame index.
 type Item = (usize, usize);
 
+/// Steps in a row whose loss or gradient is NaN or infinite after which a
+/// run stops as diverged ([`Error::Diverged`]). A lone one (a bad batch) is
+/// skipped: the optimiser leaves the weights as they were.
+pub const MAX_NON_FINITE_STEPS: u32 = 10;
+
+/// Counts the non-finite steps in a row (the detector's and the voxel
+/// stage's trainers).
+#[derive(Debug, Default)]
+pub(crate) struct DivergenceGuard {
+    in_a_row: u32,
+}
+
+impl DivergenceGuard {
+    /// Whether the step at `step`, with this loss and gradient norm, counts
+    /// (both finite). [`Error::Diverged`] at the
+    /// [`MAX_NON_FINITE_STEPS`]-th non-finite step in a row.
+    pub(crate) fn check(&mut self, loss: f64, grad_norm: f64, step: u64) -> Result<bool> {
+        if loss.is_finite() && grad_norm.is_finite() {
+            self.in_a_row = 0;
+            return Ok(true);
+        }
+        self.in_a_row += 1;
+        if self.in_a_row >= MAX_NON_FINITE_STEPS {
+            return Err(Error::Diverged {
+                step,
+                what: format!(
+                    "the loss or its gradient was NaN or infinite at {} steps in a row",
+                    self.in_a_row
+                ),
+            });
+        }
+        Ok(false)
+    }
+}
+
+/// Refuses to checkpoint `detector` at `step` when a weight or a BatchNorm
+/// statistic is not finite: the folder keeps its last good checkpoint.
+pub(crate) fn check_finite(detector: &Detector, step: u64) -> Result<()> {
+    match detector.first_non_finite_weight()? {
+        Some(name) => Err(Error::Diverged {
+            step,
+            what: format!("tensor `{name}` became NaN or infinite"),
+        }),
+        None => Ok(()),
+    }
+}
+
 /// The training session: data, model, optimizer.
 pub struct Trainer {
     /// Hyper-parameters.
@@ -342,6 +390,7 @@ pub struct Trainer {
     items: Vec<Item>,
     val_dirs: Vec<PathBuf>,
     out: PathBuf,
+    guard: DivergenceGuard,
 }
 
 impl Trainer {
@@ -399,13 +448,16 @@ impl Trainer {
             let detector = match &cfg.init {
                 Some(init) => {
                     // The class rescorer corrects the box head it was
-                    // fitted on, and the voxel calibration was chosen for
-                    // the init model's voxel head and shape prior (its
-                    // extent regressor included); training changes the
-                    // heads, and the prior is rebuilt below from this run's
-                    // train split. Both go: calibrate again afterwards.
+                    // fitted on, the centre refiner the boxes, masks and
+                    // NOCS maps it was fitted on, and the voxel
+                    // calibration was chosen for the init model's voxel
+                    // head and shape prior (its extent regressor
+                    // included); training changes the heads, and the prior
+                    // is rebuilt below from this run's train split. All
+                    // go: refit and calibrate again afterwards.
                     let mut d = Detector::load(init, device)?;
                     d.set_rescorer(None);
+                    d.set_centre_refiner(None);
                     d.reset_voxel_calibration();
                     d
                 }
@@ -450,6 +502,7 @@ impl Trainer {
             items,
             val_dirs,
             out: out.to_path_buf(),
+            guard: DivergenceGuard::default(),
         })
     }
 
@@ -476,6 +529,7 @@ impl Trainer {
     /// resume refuses moments from another step than the state's
     /// ([`AdamW::load`]).
     pub fn checkpoint(&self) -> Result<()> {
+        check_finite(&self.detector, self.state.global_step)?;
         let json = serde_json::to_vec_pretty(&self.state).map_err(|source| Error::Json {
             path: self.out.join(STATE_FILE),
             source,
@@ -503,6 +557,9 @@ impl Trainer {
             tgts.push(targets(&a, self.cfg.min_gt_pixels, &dev)?);
         }
         let x = Tensor::stack(&images, 0)?;
+        // The forward pass moves the BatchNorm statistics; a skipped step
+        // must not keep what a non-finite pass put there.
+        let stats = self.detector.running_stats()?;
         let (loss, values) = training_losses(
             self.detector.net(),
             self.detector.config(),
@@ -513,11 +570,19 @@ impl Trainer {
         let total = (self.state.config.epochs * self.steps_per_epoch()) as u64;
         let lr = learning_rate(&self.cfg, self.state.global_step, total);
         let grads = loss.backward()?;
-        self.opt
+        let norm = self
+            .opt
             .step(&grads, self.state.global_step + 1, lr, self.cfg.grad_clip)?;
         self.state.global_step += 1;
         self.state.step_in_epoch += 1;
-        self.state.epoch_loss_sum.add_scaled(&values, 1.0);
+        if self
+            .guard
+            .check(values.total, norm, self.state.global_step)?
+        {
+            self.state.epoch_loss_sum.add_scaled(&values, 1.0);
+        } else {
+            Detector::restore_running_stats(&stats)?;
+        }
         Ok((values, lr))
     }
 

@@ -30,7 +30,9 @@ use crate::detector::VOXEL_HEAD_PREFIX;
 use crate::eval::evaluate;
 use crate::forward::{rois_tensor, LossValues};
 use crate::rpn::{iou, Box4};
-use crate::train::{learning_rate, mix, AdamW, EpochRecord, StepReport, TrainConfig};
+use crate::train::{
+    learning_rate, mix, AdamW, DivergenceGuard, EpochRecord, StepReport, TrainConfig,
+};
 use crate::{losses, Detector, Error, Result};
 
 /// Optimizer state file of a voxel-stage checkpoint.
@@ -127,6 +129,7 @@ pub struct VoxelStage {
     grids: Tensor,
     val_dirs: Vec<PathBuf>,
     out: PathBuf,
+    guard: DivergenceGuard,
 }
 
 impl VoxelStage {
@@ -231,6 +234,7 @@ impl VoxelStage {
             grids,
             val_dirs: split_dirs(data, "val")?,
             out: out.to_path_buf(),
+            guard: DivergenceGuard::default(),
         })
     }
 
@@ -248,6 +252,7 @@ impl VoxelStage {
     /// complete model folder) and the state as one checkpoint, crash-safe
     /// as [`Trainer::checkpoint`](crate::train::Trainer::checkpoint)'s.
     pub fn checkpoint(&self) -> Result<()> {
+        crate::train::check_finite(&self.detector, self.state.global_step)?;
         let json = serde_json::to_vec_pretty(&self.state).map_err(|source| Error::Json {
             path: self.out.join(STAGE_STATE_FILE),
             source,
@@ -282,6 +287,9 @@ impl VoxelStage {
         let t = self
             .grids
             .index_select(&Tensor::from_vec(grid_rows, batch.len(), &dev)?, 0)?;
+        // The forward pass moves the BatchNorm statistics; a skipped step
+        // must not keep what a non-finite pass put there.
+        let stats = self.detector.running_stats()?;
         let logits = self.detector.net().voxel_head.forward(&x, true)?;
         let mut loss = losses::voxel_loss(&logits, &t)?;
         let iou_weight = self.state.config.iou_loss_weight;
@@ -292,12 +300,17 @@ impl VoxelStage {
         let lr = learning_rate(tc, self.state.global_step, total);
         let grads = loss.backward()?;
         let clip = tc.grad_clip;
-        self.opt
+        let norm = self
+            .opt
             .step(&grads, self.state.global_step + 1, lr, clip)?;
         let l = f64::from(loss.to_scalar::<f32>()?);
         self.state.global_step += 1;
         self.state.step_in_epoch += 1;
-        self.state.epoch_loss_sum += l;
+        if self.guard.check(l, norm, self.state.global_step)? {
+            self.state.epoch_loss_sum += l;
+        } else {
+            Detector::restore_running_stats(&stats)?;
+        }
         Ok((l, lr))
     }
 

@@ -175,7 +175,25 @@ fn init_starts_from_the_given_model() -> anyhow::Result<()> {
     base.set_voxel_prior_weight(0.7)?;
     base.set_voxel_prior_neighbours(1)?;
     base.set_voxel_prior_extent_weight(0.04)?;
+    // And a centre refiner, fitted on the init model's detections.
+    let samples: Vec<detector::centre::CentreSample> = (0..4)
+        .map(|k| detector::centre::CentreSample {
+            class: motfront::Class::Chair,
+            features: [k as f32; detector::centre::CENTRE_FEATURES],
+            target: [k as f32, 0.0, 0.0],
+            fitted_error: 0.0,
+        })
+        .collect();
+    let fit = detector::centre::CentreFitConfig {
+        gbdt: detector::GbdtConfig {
+            trees: 2,
+            ..Default::default()
+        },
+        min_samples: 1,
+    };
+    base.set_centre_refiner(Some(detector::CentreRefiner::fit(&samples, &fit)?));
     base.save(init.path())?;
+    assert!(init.path().join(detector::CENTRE_FILE).is_file());
     let tc = TrainConfig {
         epochs: 1,
         checkpoint_every: 0,
@@ -219,6 +237,10 @@ fn init_starts_from_the_given_model() -> anyhow::Result<()> {
     assert!(state.finished);
     let back = Detector::load(out.path(), &dev)?;
     assert_eq!(back.config().roi.voxel_prior_extent_weight, 0.0);
+    // The rescorer and the centre refiner belonged to the init model's
+    // heads: neither is carried over.
+    assert!(back.rescorer().is_none() && back.centre_refiner().is_none());
+    assert!(!out.path().join(detector::CENTRE_FILE).exists());
     assert!(back
         .voxel_prior()
         .is_some_and(|p| !p.has_extent_regressor()));
@@ -232,6 +254,49 @@ fn init_starts_from_the_given_model() -> anyhow::Result<()> {
         .err()
         .expect("missing init model");
     assert!(err.to_string().contains("nope"), "{err}");
+    Ok(())
+}
+
+#[test]
+fn a_diverging_run_stops_without_saving_the_diverged_steps() -> anyhow::Result<()> {
+    let dev = Device::Cpu;
+    let data = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(data.path(), 2, 3)?;
+    // A learning rate that overflows the weights' activations at once.
+    let tc = TrainConfig {
+        epochs: 8,
+        lr: 1e30,
+        warmup_steps: 0,
+        checkpoint_every: 0,
+        min_gt_pixels: 10,
+        ..Default::default()
+    };
+    let out = tempfile::tempdir()?;
+    let mut t = Trainer::new(data.path(), Config::tiny(), tc, out.path(), false, &dev)?;
+    let spe = t.steps_per_epoch() as u64;
+    let mut last = 0;
+    let r = t.run(
+        &AtomicBool::new(false),
+        &mut |s| last = s.global_step,
+        &mut |_| {},
+    );
+    let Err(detector::Error::Diverged { step, what }) = r else {
+        panic!("{:?}", r.map(|s| s.global_step));
+    };
+    let n = detector::train::MAX_NON_FINITE_STEPS;
+    assert!(what.contains(&format!("at {n} steps in a row")), "{what}");
+    assert!(step < 8 * spe, "stopped at step {step} of {}", 8 * spe);
+    assert_eq!(last, step - 1, "the diverging step reports nothing");
+    // The folder keeps the last checkpoint before the error, unfinished.
+    // Skipped steps leave the weights and the BatchNorm statistics as they
+    // were, so it loads: its tensors are finite (a load checks).
+    let saved: serde_json::Value = serde_json::from_slice(&std::fs::read(
+        out.path().join(detector::train::STATE_FILE),
+    )?)?;
+    let at = saved["global_step"].as_u64().expect("global_step");
+    assert!(at < step, "{at} vs {step}");
+    assert!(!saved["finished"].as_bool().expect("finished"));
+    Detector::load(out.path(), &dev)?;
     Ok(())
 }
 

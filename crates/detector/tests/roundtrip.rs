@@ -100,6 +100,30 @@ fn checkpoint_round_trip_gives_identical_outputs() -> anyhow::Result<()> {
 }
 
 #[test]
+fn weights_with_a_nan_are_a_load_error_naming_the_tensor() -> anyhow::Result<()> {
+    let (dir, _) = saved_and_loaded(&tiny_keeping_all(5)?)?;
+    let w = dir.path().join(detector::WEIGHTS_FILE);
+    let mut map = candle_core::safetensors::load(&w, &Device::Cpu)?;
+    let mut names: Vec<String> = map.keys().cloned().collect();
+    names.sort();
+    let name = names[names.len() / 2].clone();
+    let t = &map[&name];
+    let mut v = t.flatten_all()?.to_vec1::<f32>()?;
+    v[0] = f32::NAN;
+    let bad = candle_core::Tensor::from_vec(v, t.shape(), &Device::Cpu)?;
+    map.insert(name.clone(), bad);
+    candle_core::safetensors::save(&map, &w)?;
+    let err = load_error(dir.path());
+    assert!(
+        err.contains(&format!("`{name}`"))
+            && err.contains("NaN")
+            && err.contains("model.safetensors"),
+        "{err}"
+    );
+    Ok(())
+}
+
+#[test]
 fn rpn_proposals_override_the_config() -> anyhow::Result<()> {
     let a = crate::common::synthetic_frame();
     let mut det = tiny_keeping_all(5)?;

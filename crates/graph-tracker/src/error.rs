@@ -36,6 +36,25 @@ pub enum Error {
         /// Epochs completed and saved (0: none).
         completed: usize,
     },
+    /// The training loss, or a weight, became NaN or infinite (a learning
+    /// rate too high for the data, say). Nothing of the diverging epoch was
+    /// saved: the output folder keeps the last completed epoch's
+    /// checkpoint and model, if any.
+    #[error(
+        "training diverged in epoch {epoch} (step {step}): {what}; nothing of this epoch was \
+         saved, the folder keeps {completed} completed epoch(s) (a lower learning rate may \
+         help, in a new folder: a resume would repeat the same steps)"
+    )]
+    Diverged {
+        /// The epoch that diverged (1-based).
+        epoch: usize,
+        /// Optimiser steps taken before the non-finite value.
+        step: usize,
+        /// What became non-finite (`loss NaN`, `weight conv1.weight`).
+        what: String,
+        /// Epochs completed and saved (0: none).
+        completed: usize,
+    },
     /// A detection lacks an input the tracker needs.
     #[error("sequence `{sequence}`, frame {frame}, detection {index}: {message}")]
     Detection {

@@ -173,13 +173,24 @@ impl GraphTracker {
             .validate(&dir.join(CONFIG_FILE).display().to_string())?;
         let weights = dir.join(WEIGHTS_FILE);
         let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
-        let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device).map_err(|e| {
+        let tensors = candle_core::safetensors::load_buffer(&bytes, device).map_err(|e| {
             Error::invalid(
                 weights.display().to_string(),
                 "safetensors",
                 format!("not a readable weights file: {e}"),
             )
         })?;
+        let mut named: Vec<(&str, &candle_core::Tensor)> =
+            tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
+        named.sort_by_key(|&(k, _)| k);
+        if let Some(name) = nn_ops::first_non_finite(named)? {
+            return Err(Error::invalid(
+                weights.display().to_string(),
+                name,
+                "holds NaN or infinite values (a diverged or corrupted model)",
+            ));
+        }
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
         let net = TrackerNet::new(&file.model, vb).map_err(|e| {
             Error::invalid(
                 weights.display().to_string(),
@@ -494,6 +505,66 @@ mod tests {
             .to_string()
             .contains("graph, l2"));
         assert!(Tracker::baseline(TrackerKind::Graph).is_err());
+    }
+
+    #[test]
+    fn weights_with_an_infinity_are_a_load_error_naming_the_tensor() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = file_with_model();
+        let (_, varmap) = GraphTracker::init(file.clone(), 3, DType::F32, &Device::Cpu).unwrap();
+        GraphTracker::save(dir.path(), &file, &varmap).unwrap();
+        assert!(GraphTracker::load(dir.path(), &Device::Cpu).is_ok());
+        let w = dir.path().join(WEIGHTS_FILE);
+        let mut map = candle_core::safetensors::load(&w, &Device::Cpu).unwrap();
+        let name = map.keys().min().unwrap().clone();
+        let t = &map[&name];
+        let mut v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        v[0] = f32::INFINITY;
+        let bad = candle_core::Tensor::from_vec(v, t.shape(), &Device::Cpu).unwrap();
+        map.insert(name.clone(), bad);
+        candle_core::safetensors::save(&map, &w).unwrap();
+        let err = GraphTracker::load(dir.path(), &Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains(&format!("`{name}`")) && err.contains("NaN or infinite"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_diverging_run_stops_with_an_error_and_saves_nothing_of_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let train_sc = scenes(2, 1000);
+        let src = DetectionSource::Oracle(OracleConfig::default());
+        let tc = crate::train::TrainConfig {
+            epochs: 2,
+            lr: 1e30,
+            ..Default::default()
+        };
+        let never = std::sync::atomic::AtomicBool::new(false);
+        let r = crate::train::train(
+            file_with_model(),
+            &tc,
+            &src,
+            &train_sc,
+            &[],
+            dir.path(),
+            false,
+            &mut |_| {},
+            &never,
+        );
+        let Err(crate::Error::Diverged {
+            epoch, completed, ..
+        }) = r
+        else {
+            panic!("{r:?}")
+        };
+        assert_eq!(completed, epoch - 1);
+        // The folder holds what the completed epochs saved, nothing more:
+        // no model at all when the first epoch diverged.
+        assert_eq!(dir.path().join(WEIGHTS_FILE).exists(), completed > 0);
     }
 
     #[test]

@@ -342,6 +342,22 @@ impl Adam {
 
 /// Concatenates the graphs of several scenes into one disjoint graph, with
 /// detection indices offset scene by scene.
+/// The first (by name) variable holding a NaN or an infinity.
+fn non_finite_weight(adam: &Adam) -> Result<Option<&str>> {
+    for (name, var) in &adam.vars {
+        let sum = var
+            .as_tensor()
+            .to_dtype(DType::F64)?
+            .abs()?
+            .sum_all()?
+            .to_scalar::<f64>()?;
+        if !sum.is_finite() {
+            return Ok(Some(name));
+        }
+    }
+    Ok(None)
+}
+
 fn concat(parts: &[&Prepared]) -> (BatchGraph, Vec<Option<u32>>) {
     let mut g = BatchGraph::default();
     let mut ids = Vec::new();
@@ -726,16 +742,37 @@ pub fn train(
             }
             let parts: Vec<&Prepared> = chunk.iter().map(|&k| &prepared[k]).collect();
             if let Some(loss) = loss_of(&tracker, &parts, state.w_act, tc)? {
+                let value = f64::from(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?);
+                if !value.is_finite() {
+                    bar.finish_and_clear();
+                    return Err(Error::Diverged {
+                        epoch,
+                        step: state.step,
+                        what: format!("the loss is {value}"),
+                        completed: state.epoch,
+                    });
+                }
                 let grads = loss.backward()?;
                 adam.apply(&grads)?;
                 state.step += 1;
-                sum += f64::from(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?);
+                sum += value;
                 count += 1;
                 bar.set_message(format!("loss {:.4}", sum / count as f64));
             }
             bar.inc(chunk.len() as u64);
         }
         bar.finish_and_clear();
+        // A non-finite gradient with a finite loss leaves non-finite
+        // weights, which the next step's loss would show; the epoch's
+        // last step has no next one.
+        if let Some(name) = non_finite_weight(&adam)? {
+            return Err(Error::Diverged {
+                epoch,
+                step: state.step,
+                what: format!("weight `{name}` is not finite"),
+                completed: state.epoch,
+            });
+        }
         let (f1, mota) = if val_scenes.is_empty() {
             (f64::NAN, f64::NAN)
         } else {
@@ -754,7 +791,10 @@ pub fn train(
             tc.epochs,
             stats.train_loss,
             show(stats.val_edge_f1),
-            show(stats.val_mota),
+            // In percent, as every MOTA table prints it.
+            stats
+                .val_mota
+                .map_or_else(|| "n/a".to_string(), |m| format!("{:.1} %", 100.0 * m)),
             stats.seconds
         ));
         state.history.push(stats);

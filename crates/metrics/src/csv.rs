@@ -229,6 +229,30 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
             ));
         }
     }
+    // An optional group is all its columns or none: a header with only
+    // some of them could never give a row a rotation or an extent.
+    for (group, what) in [
+        (&["qw", "qx", "qy", "qz"][..], "the rotation"),
+        (&["sx", "sy", "sz"][..], "the extent"),
+    ] {
+        let missing: Vec<&str> = group
+            .iter()
+            .copied()
+            .filter(|g| !names.contains(g))
+            .collect();
+        if !missing.is_empty() && missing.len() < group.len() {
+            return Err(err(
+                hline,
+                "header".into(),
+                format!(
+                    "{what} columns {} are all needed, but `{}` {} missing",
+                    group.join(","),
+                    missing.join("`, `"),
+                    if missing.len() == 1 { "is" } else { "are" }
+                ),
+            ));
+        }
+    }
     let colname = |i: usize| format!("{} ({})", i + 1, names[i]);
 
     // Rows are parsed in parallel chunks of lines; the result, and the error
@@ -657,6 +681,16 @@ mod tests {
                 "f.csv:1: column 8 (x): duplicate column `x`",
             ),
             (String::new(), "f.csv:1: column header: empty file"),
+            (
+                "sequence,frame,id,class,x,y,z,qw,qx\ns,0,1,chair,1,2,3,1,0\n".into(),
+                "f.csv:1: column header: the rotation columns qw,qx,qy,qz are all needed, but \
+                 `qy`, `qz` are missing",
+            ),
+            (
+                "sequence,frame,id,class,x,y,z,sx,sy\ns,0,1,chair,1,2,3,1,1\n".into(),
+                "f.csv:1: column header: the extent columns sx,sy,sz are all needed, but `sz` is \
+                 missing",
+            ),
             (
                 "s,0,1,chair,1,2,3\ns,1,1,chair,1,2,3\n".into(),
                 "f.csv:1: column header: no header row: the first line must name the columns",

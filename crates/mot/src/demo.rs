@@ -28,12 +28,13 @@ pub enum DemoDetections {
 
 /// Arguments of `mot demo`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// Number of scenes to generate.
-    #[arg(long, default_value_t = 5, value_parser = crate::at_least_one)]
+    /// Number of scenes to generate (not with --data, which uses its own).
+    #[arg(long, default_value_t = 5, value_parser = crate::at_least_one, conflicts_with = "data")]
     pub scenes: usize,
-    /// Dataset seed.
-    #[arg(long, default_value_t = 2024)]
+    /// Dataset seed (not with --data).
+    #[arg(long, default_value_t = 2024, conflicts_with = "data")]
     pub seed: u64,
     /// Keep the generated dataset here instead of a temporary folder.
     #[arg(long, conflicts_with = "data")]
@@ -104,7 +105,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             opts.quiet = true;
             let cfg = motfront_gen::config::GenConfig::default();
             let assets = motfront_gen::assets::AssetLibrary::procedural();
-            eprintln!(
+            errln!(
                 "generating {} into {} ...",
                 crate::count(a.scenes, "scene"),
                 root.display()
@@ -134,12 +135,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         };
         table(&root, &dirs, &scenes, &gt, &det, a.min_track_len)?;
     }
-    println!(
+    outln!(
         "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; generation {:.1} s, total {:.1} s)",
         gt.len(),
         t_gen,
         t0.elapsed().as_secs_f64()
-    );
+    )?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -225,7 +226,10 @@ fn table(
     ];
     let what = match det.detections {
         DetectionsArg::Oracle => {
-            format!("oracle detections ({:?} noise)", det.settings.oracle_noise)
+            format!(
+                "oracle detections (--oracle-noise {})",
+                det.settings.oracle_noise.name()
+            )
         }
         DetectionsArg::Model => format!(
             "model detections (detector + {} pose)",
@@ -236,7 +240,7 @@ fn table(
         ),
     };
     let min_len = crate::track::min_track_len(min_track_len, det.detections);
-    println!(
+    outln!(
         "\nmot demo: {} in {}, {what}, graph model {}{}",
         crate::count(scenes.len(), "scene"),
         root.display(),
@@ -246,8 +250,8 @@ fn table(
         } else {
             String::new()
         }
-    );
-    println!("{}  {:>6}", table_header(), "secs");
+    )?;
+    outln!("{}  {:>6}", table_header(), "secs")?;
     for (name, kind, ng, np, fill, smooth) in rows {
         let loaded;
         let tracker = if kind == TrackerKind::Graph && !ng && !np {
@@ -256,10 +260,10 @@ fn table(
             loaded = match load_tracker(kind, None, ng, np, det.detections) {
                 Ok(t) => t,
                 Err(e) if kind == TrackerKind::Graph && (ng || np) => {
-                    println!(
+                    outln!(
                         "{name:<22} (skipped: {})",
                         motfront::error_report(e.as_ref())
-                    );
+                    )?;
                     continue;
                 }
                 Err(e) => return Err(e),
@@ -287,11 +291,11 @@ fn table(
             .map(metrics::TrackRecord::from_track)
             .collect();
         let r = metrics::evaluate(gt, &pred, &metrics::EvalConfig::default())?;
-        println!(
+        outln!(
             "{}  {:>6.1}",
             table_row(name, &r.overall),
             t_row.elapsed().as_secs_f64()
-        );
+        )?;
     }
     Ok(())
 }

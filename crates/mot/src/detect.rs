@@ -186,7 +186,7 @@ pub fn model_source(
 
 /// Prints a detection run's summary to stderr.
 pub fn report(total: &DetectStats, seconds: f64) {
-    eprintln!(
+    errln!(
         "detector: {} frames in {seconds:.1} s ({:.1} frames/s including reading and poses), {} detections ({} posed without RANSAC, {} centres refined), {} dropped (pose failed)",
         total.frames,
         total.frames as f64 / seconds.max(1e-9),
@@ -216,6 +216,6 @@ pub fn load_detector(dir: Option<&Path>, dev: &candle_core::Device) -> anyhow::R
     };
     let det = Detector::load(&d, dev)
         .with_context(|| format!("loading the detector from {} ({what})", d.display()))?;
-    eprintln!("detector: {} ({what})", d.display());
+    errln!("detector: {} ({what})", d.display());
     Ok(det)
 }

@@ -8,6 +8,7 @@ use anyhow::{bail, Context};
 
 /// Arguments of `mot eval`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// Ground truth: a tracks CSV file, or a generated dataset root (or one
     /// scene folder, or a folder of scene folders) whose annotations are
@@ -137,7 +138,7 @@ fn select_predictions(
     if !unpredicted.is_empty() && !pred_seqs.is_empty() {
         // Scored as misses: right for a tracker that found nothing there,
         // wrong for a file of one split scored against a whole dataset.
-        eprintln!(
+        errln!(
             "note: {}: no rows for {} of the {} ground-truth sequences, scored as misses: {}{}",
             pred_path.display(),
             unpredicted.len(),
@@ -159,7 +160,7 @@ fn select_predictions(
         .count();
     match gt {
         GtSequences::Dataset(_) => {
-            eprintln!(
+            errln!(
                 "note: {}: {} of {} not in the ground truth here are not scored: {}",
                 pred_path.display(),
                 crate::count(rows, "row"),
@@ -172,7 +173,7 @@ fn select_predictions(
                 .collect())
         }
         GtSequences::Csv(_) => {
-            eprintln!(
+            errln!(
                 "note: {}: {} of {} without rows in the ground-truth file \
                  count as false positives: {}",
                 pred_path.display(),
@@ -272,7 +273,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             );
         }
         if !left_out.is_empty() {
-            eprintln!(
+            errln!(
                 "note: --only-predicted-sequences leaves out {} without prediction rows: {}",
                 crate::count(left_out.len(), "ground-truth sequence"),
                 name_list(&left_out)
@@ -282,7 +283,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         s.retain(|n| predicted.contains(n.as_str()));
     }
     if gt.is_empty() {
-        eprintln!(
+        errln!(
             "note: {}: the ground truth holds no visible object, so every prediction counts as \
              a false positive (an imported capture has no annotations: score its tracks against \
              the generated scenes it came from, if every frame was imported)",
@@ -291,10 +292,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     let pred = select_predictions(pred, &sequences, &a.pred)?;
     if let Some(note) = rows_past_the_end(&pred, &frame_counts, &a.pred) {
-        eprintln!("{note}");
+        errln!("{note}");
     }
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
-    print!("{report}");
+    motfront::io::print(&report.to_string())?;
     if let Some(p) = &a.json {
         let mut s = report.to_json();
         s.push('\n');

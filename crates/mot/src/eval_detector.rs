@@ -12,6 +12,7 @@ use serde::Serialize;
 
 /// Arguments of `mot eval-detector`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// A dataset root (with `dataset.json`) or one scene folder, with its
     /// annotations.

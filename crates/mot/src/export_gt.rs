@@ -7,6 +7,7 @@ use anyhow::Context;
 
 /// Arguments of `mot export-gt`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// A dataset root (with `dataset.json`), one scene folder, or a folder of scene folders.
     pub dataset: PathBuf,
@@ -37,11 +38,11 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     metrics::write_tracks(&a.out, &rows)?;
     let seqs: std::collections::BTreeSet<&str> = rows.iter().map(|r| r.sequence.as_str()).collect();
-    println!(
+    outln!(
         "wrote {} of {} to {}",
         crate::count(rows.len(), "row"),
         crate::count(seqs.len(), "sequence"),
         a.out.display()
-    );
+    )?;
     Ok(ExitCode::SUCCESS)
 }

@@ -26,6 +26,7 @@ const SCENE_ENTRIES: [&str; 3] = ["scene.json", "rgb", "depth"];
 
 /// Arguments of `mot import`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// A TUM RGB-D sequence folder: `rgb.txt` and `depth.txt` (in time
     /// order, paired by timestamp as TUM's associate.py pairs them, less
@@ -233,7 +234,7 @@ fn tum_pairs(
                 import::looks_like_depth(&b.1)?,
             );
             if da && !db {
-                eprintln!(
+                errln!(
                     "note: {} lists depth first ({}); its pairs are read as depth, colour",
                     p.display(),
                     a.1.display()
@@ -631,10 +632,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         anyhow::bail!("no frame to import ({})", found.note);
     }
     if !found.posed && (a.up.is_some() || a.pose_axes.is_some()) {
-        eprintln!("note: --up and --pose-axes apply to camera poses, and there are none");
+        errln!("note: --up and --pose-axes apply to camera poses, and there are none");
     }
     if a.depth_scale.is_some() && sources.iter().all(|s| is_exr(&s.depth)) {
-        eprintln!("note: --depth-scale applies to 16-bit PNG depth; EXR depth is read as metres");
+        errln!("note: --depth-scale applies to 16-bit PNG depth; EXR depth is read as metres");
     }
     std::fs::create_dir_all(&parent).with_context(|| format!("creating {}", parent.display()))?;
     // A killed import (SIGKILL, SIGTERM, a crash) leaves its staging folder.
@@ -648,7 +649,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         })
         .unwrap_or_default();
     if !stale.is_empty() {
-        eprintln!(
+        errln!(
             "note: {} holds {} of an interrupted import, which can be deleted: {}",
             parent.display(),
             crate::count(stale.len(), "staging folder"),
@@ -673,14 +674,14 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         &stop,
     )?;
     let Some(report) = written else {
-        eprintln!(
+        errln!(
             "mot import: interrupted; nothing was written to {}",
             a.out.display()
         );
         return Ok(ExitCode::from(130));
     };
     put_in_place(staging, &out_path, replacing)?;
-    print!("{report}");
+    motfront::io::print(&report.to_string())?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -840,8 +841,8 @@ fn import_into(
                     .then(|| a.tum.as_deref().map(|d| abs(&d.join("groundtruth.txt"))))
                     .flatten()
             }),
-            "pose_axes": format!("{axes:?}"),
-            "up": format!("{up:?}"),
+            "pose_axes": axes.name(),
+            "up": up.name(),
             "world_rotation_wxyz": world_q,
             "stride": a.stride,
             "max_frames": a.max_frames,
@@ -879,10 +880,13 @@ fn check_camera(f: &ImportedFrame, k: &[f64; 4], rgb: &Path) -> anyhow::Result<(
         );
     }
     if (k[2] - (w - 1.0) / 2.0).abs() > 0.2 * w || (k[3] - (h - 1.0) / 2.0).abs() > 0.2 * h {
-        eprintln!(
+        errln!(
             "warning: the principal point ({}, {}) is far from the centre of the {}x{} colour \
              image; are these the colour camera's intrinsics, in its own pixels?",
-            k[2], k[3], f.rgb_size.0, f.rgb_size.1
+            k[2],
+            k[3],
+            f.rgb_size.0,
+            f.rgb_size.1
         );
     }
     Ok(())

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 /// Arguments of `mot inspect`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// A dataset root (with `dataset.json`), one scene folder, or a folder of scene folders.
     pub path: PathBuf,
@@ -13,7 +14,7 @@ pub struct Args {
 /// Validates and prints the report; fails (exit 1) on any problem.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let report = motfront::validate::inspect(&a.path);
-    print!("{report}");
+    motfront::io::print(&report.to_string())?;
     Ok(if report.ok() {
         ExitCode::SUCCESS
     } else {

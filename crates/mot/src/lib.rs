@@ -5,6 +5,23 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+/// `println!` for the commands' results, returning an `io::Result` instead
+/// of panicking when standard output is a closed pipe (`mot eval | head`);
+/// `main` then exits quietly (`motfront::is_broken_pipe`).
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        motfront::io::print(&format!("{}\n", format_args!($($arg)*)))
+    };
+}
+
+/// `eprintln!` that never panics: a closed stderr loses the message only
+/// (`motfront::io::eprint_line`).
+macro_rules! errln {
+    ($($arg:tt)*) => {
+        motfront::io::eprint_line(&format!($($arg)*))
+    };
+}
+
 mod demo;
 mod detect;
 mod device;
@@ -183,6 +200,38 @@ pub(crate) fn check_output_file(
     out: &std::path::Path,
     inputs: &[&std::path::Path],
 ) -> anyhow::Result<()> {
+    check_not_dataset_file(flag, out)?;
+    let Some(real) = resolved(out) else {
+        return Ok(());
+    };
+    if let Some(model) = real
+        .ancestors()
+        .skip(1)
+        .find(|p| p.join(detector::WEIGHTS_FILE).is_file())
+    {
+        anyhow::bail!(
+            "{flag} {} lies in the model folder {}, whose files it would replace or mix with; \
+             write it elsewhere",
+            out.display(),
+            model.display()
+        );
+    }
+    for input in inputs {
+        if resolved(input).is_some_and(|i| i == real) {
+            anyhow::bail!(
+                "{flag} {} is also an input of this command, which it would replace; write it \
+                 elsewhere",
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The dataset part of [`check_output_file`]: refuses an output file inside
+/// a scene folder, or that is a dataset's `dataset.json` or a scene's
+/// `scene.json`.
+pub(crate) fn check_not_dataset_file(flag: &str, out: &std::path::Path) -> anyhow::Result<()> {
     let Some(real) = resolved(out) else {
         return Ok(());
     };
@@ -198,18 +247,6 @@ pub(crate) fn check_output_file(
             scene.display()
         );
     }
-    if let Some(model) = real
-        .ancestors()
-        .skip(1)
-        .find(|p| p.join(detector::WEIGHTS_FILE).is_file())
-    {
-        anyhow::bail!(
-            "{flag} {} lies in the model folder {}, whose files it would replace or mix with; \
-             write it elsewhere",
-            out.display(),
-            model.display()
-        );
-    }
     let parent = real.parent().unwrap_or(&real);
     let name = real.file_name().and_then(|n| n.to_str()).unwrap_or("");
     if (name == "dataset.json" && motfront::io::is_dataset_root(parent))
@@ -219,15 +256,6 @@ pub(crate) fn check_output_file(
             "{flag} {} would replace the dataset's own {name}; write it elsewhere",
             out.display()
         );
-    }
-    for input in inputs {
-        if resolved(input).is_some_and(|i| i == real) {
-            anyhow::bail!(
-                "{flag} {} is also an input of this command, which it would replace; write it \
-                 elsewhere",
-                out.display()
-            );
-        }
     }
     Ok(())
 }
@@ -263,6 +291,69 @@ pub(crate) fn check_output_folder(flag: &str, out: &std::path::Path) -> anyhow::
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn demo_on_a_dataset_refuses_the_generation_flags() {
+        use clap::Parser;
+        for flag in ["--seed", "--scenes"] {
+            let err = crate::Cli::try_parse_from(["mot", "demo", "--data", "ds", flag, "3"])
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(flag) && err.contains("--data"), "{err}");
+        }
+        assert!(crate::Cli::try_parse_from(["mot", "demo", "--data", "ds"]).is_ok());
+        assert!(crate::Cli::try_parse_from(["mot", "demo", "--seed", "3"]).is_ok());
+    }
+
+    #[test]
+    fn list_defaults_are_split_like_the_values_and_shown_as_typed() {
+        use clap::{CommandFactory, Parser};
+        let crate::Cmd::Train(t) =
+            crate::Cli::try_parse_from(["mot", "train", "rescorer", "--data", "d", "--out", "o"])
+                .unwrap()
+                .cmd
+        else {
+            panic!("not train")
+        };
+        let crate::train::What::Rescorer(r) = t.what else {
+            panic!("not rescorer")
+        };
+        assert_eq!(r.splits, ["train", "val", "test"]);
+        let mut cmd = crate::Cli::command();
+        let help = cmd
+            .find_subcommand_mut("train")
+            .and_then(|t| t.find_subcommand_mut("voxel-head"))
+            .map(|v| v.render_long_help().to_string())
+            .unwrap_or_default();
+        assert!(help.contains("[default: 32,16]"), "{help}");
+    }
+
+    #[test]
+    fn every_command_reads_negative_numbers_as_values() {
+        // Without the setting, `--smooth -3` is "unexpected argument '-3'",
+        // with a tip to write `-- -3`; with it the value reaches its
+        // parser, which names the flag and the accepted range.
+        fn check(c: &clap::Command, path: &str) {
+            let path = format!("{path} {}", c.get_name());
+            if c.has_subcommands() {
+                for s in c.get_subcommands() {
+                    check(s, &path);
+                }
+            } else {
+                assert!(c.is_allow_negative_numbers_set(), "{path}");
+            }
+        }
+        check(&<crate::Cli as clap::CommandFactory>::command(), "");
+        let err = <crate::Cli as clap::Parser>::try_parse_from([
+            "mot", "train", "tracker", "--data", "d", "--out", "o", "--lr", "-1",
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("'--lr <LR>'") && err.contains("-1 is not a positive finite number"),
+            "{err}"
+        );
+    }
+
     #[test]
     fn outputs_that_would_replace_dataset_files_or_inputs_are_refused() -> anyhow::Result<()> {
         let dir = tempfile::tempdir()?;

@@ -15,8 +15,11 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn main() -> ExitCode {
     match mot::run(mot::Cli::parse()) {
         Ok(code) => code,
+        // The reader of stdout went away (`mot eval | head`): what it read
+        // was complete up to where it stopped.
+        Err(e) if motfront::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("mot: {}", motfront::error_report(e.as_ref()));
+            motfront::io::eprint_line(&format!("mot: {}", motfront::error_report(e.as_ref())));
             ExitCode::FAILURE
         }
     }

@@ -18,6 +18,7 @@ const NEAR: f64 = 0.05;
 
 /// Arguments of `mot overlay`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// A scene folder (generated, or imported with `mot import`)
     pub scene: PathBuf,
@@ -25,8 +26,9 @@ pub struct Args {
     /// ground truth. Only the rows of this scene's sequence are drawn
     #[arg(long)]
     pub tracks: PathBuf,
-    /// The folder for the drawn frames, `NNNN.png` by frame index (not in
-    /// or above a scene or dataset folder)
+    /// The folder for the drawn frames, `NNNN.png` by frame index: not a
+    /// scene folder, a dataset or a folder of scene folders, nor inside one
+    /// (a folder that holds a dataset further down is fine)
     #[arg(long)]
     pub out: PathBuf,
     /// Frames of centre trail drawn behind each track (0 for none)
@@ -287,7 +289,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         })
         .unwrap_or(0);
     if stale > 0 {
-        eprintln!(
+        errln!(
             "note: {} holds {} this run does not draw (an earlier run with another --stride or \
              scene?)",
             a.out.display(),
@@ -359,13 +361,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     } else {
         String::new()
     };
-    println!(
+    outln!(
         "drew {} of {} ({}){gt_note} on {} -> {}",
         crate::count(boxes, "row"),
         crate::count(centres.len(), "track"),
         seq.name,
         crate::count(frames.len(), "frame"),
         a.out.display()
-    );
+    )?;
     Ok(ExitCode::SUCCESS)
 }

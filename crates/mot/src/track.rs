@@ -44,6 +44,14 @@ pub enum NoiseArg {
 }
 
 impl NoiseArg {
+    /// The flag's spelling (`moderate`, `none`).
+    pub fn name(self) -> &'static str {
+        match self {
+            NoiseArg::Moderate => "moderate",
+            NoiseArg::None => "none",
+        }
+    }
+
     /// The oracle settings of the preset.
     pub fn config(self) -> OracleConfig {
         match self {
@@ -242,6 +250,7 @@ impl DetectionArgs {
 
 /// Arguments of `mot track`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// A dataset root (with `dataset.json`), one scene folder, or a folder
     /// of scene folders (imported captures, `mot import`).
@@ -436,7 +445,7 @@ pub fn scene_dirs(path: &Path, split: Option<&str>) -> anyhow::Result<Vec<PathBu
         if !others.is_empty() {
             let mut names = others.clone();
             names.sort_by(|a, b| motfront::import::natural_cmp(a, b));
-            eprintln!(
+            errln!(
                 "note: {}: {} without scene.json left out (unfinished?): {}{}",
                 path.display(),
                 crate::count(others.len(), "folder"),
@@ -583,7 +592,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let frames: usize = scenes.iter().map(|s| s.seq.frames.len()).sum();
     metrics::write_track_outputs(&a.out, &tracks)
         .with_context(|| format!("writing {}", a.out.display()))?;
-    eprintln!(
+    errln!(
         "{kind}: {}, {}, {} track rows in {:.2} s -> {}",
         crate::count(scenes.len(), "scene"),
         crate::count(frames, "frame"),

@@ -38,6 +38,7 @@ pub enum What {
 
 /// Arguments of `mot train tracker`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct TrackerArgs {
     /// Dataset root (with `dataset.json`).
     #[arg(long)]
@@ -70,14 +71,15 @@ pub struct TrackerArgs {
     #[arg(long)]
     pub no_pose: bool,
     /// Use at most this many training scenes.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::at_least_one)]
     pub max_scenes: Option<usize>,
     /// Whether the trained tracker fills bridged gaps by default (saved in
     /// its config; `mot track --fill-gaps/--no-fill-gaps` override it).
     /// Default: true with oracle detections, false with model detections,
-    /// whose gaps it would fill between badly placed detections (on the
-    /// val split MOTA −59.2 % with filling against −37.6 % without,
-    /// docs/results.md). Training itself never fills gaps.
+    /// where filling gains nothing on the val split (MOTA 42.3 % with it
+    /// against 42.4 % without for the shipped on-model tracker; −59.2 %
+    /// against −37.6 % before tracks shorter than 5 detections were
+    /// dropped; docs/tracker.md). Training itself never fills gaps.
     #[arg(long, value_name = "BOOL")]
     pub fill_gaps: Option<bool>,
     /// The trained tracker's default smoothing of its tracks' centres:
@@ -298,16 +300,19 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("resuming {}", a.out.display()))?;
     if let Some(state) = resumed {
         if state.epoch >= a.epochs {
-            eprintln!(
+            errln!(
                 "note: {} has been trained for {} already; --epochs {} asks for no more, so \
                  nothing is trained (pass more --epochs to continue)",
                 a.out.display(),
                 crate::count(state.epoch, "epoch"),
                 a.epochs
             );
+            // Before the detections are computed: there is nothing to use
+            // them for.
+            return Ok(ExitCode::SUCCESS);
         }
     }
-    eprintln!(
+    errln!(
         "training on {}, validating on {}",
         crate::count(train_sc.len(), "scene"),
         val_sc.len()
@@ -326,16 +331,16 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         &val_sc,
         &a.out,
         !a.quiet,
-        &mut |l| eprintln!("{l}"),
+        &mut |l| errln!("{l}"),
         &stop,
     );
     let state = match res {
         Err(graph_tracker::Error::Interrupted { completed: 0 }) => {
-            eprintln!("interrupted during the first epoch; nothing was saved");
+            errln!("interrupted during the first epoch; nothing was saved");
             return Ok(ExitCode::from(130));
         }
         Err(graph_tracker::Error::Interrupted { completed }) => {
-            eprintln!(
+            errln!(
                 "interrupted; the checkpoint after epoch {completed} is kept in {} \
                  (run the same command again to resume from it)",
                 a.out.display()
@@ -344,10 +349,10 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         }
         r => r.with_context(|| format!("training into {}", a.out.display()))?,
     };
-    eprintln!(
-        "done: {} epochs, {} steps, {:.1} s -> {}",
-        state.epoch,
-        state.step,
+    errln!(
+        "done: {}, {}, {:.1} s -> {}",
+        crate::count(state.epoch, "epoch"),
+        crate::count(state.step, "step"),
         t0.elapsed().as_secs_f64(),
         a.out.display()
     );

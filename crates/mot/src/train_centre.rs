@@ -19,6 +19,7 @@ pub const REPORT_FILE: &str = "centre_refiner_report.json";
 
 /// Arguments of `mot train centre-refiner`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct CentreArgs {
     /// Dataset roots (with `dataset.json`) of scenes the detector never
     /// trained on. Repeat or separate by commas.
@@ -37,7 +38,7 @@ pub struct CentreArgs {
     #[arg(long)]
     pub overwrite: bool,
     /// Splits of `--data` to fit on.
-    #[arg(long, value_delimiter = ',', default_values_t = ["train".to_string()])]
+    #[arg(long, value_delimiter = ',', default_value = "train")]
     pub splits: Vec<String>,
     /// Split of `--data` to report on (nothing is chosen on it).
     #[arg(long, default_value = "val")]
@@ -46,7 +47,7 @@ pub struct CentreArgs {
     #[arg(long, default_value_t = 5, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Fit on at most this many frames.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::at_least_one)]
     pub max_frames: Option<usize>,
     /// Report on at most this many frames of the validation split.
     #[arg(long, default_value_t = 200, value_parser = crate::at_least_one)]
@@ -241,17 +242,17 @@ pub fn run(a: &CentreArgs) -> anyhow::Result<ExitCode> {
     });
     motfront::io::write_atomic(&a.out.join(REPORT_FILE), &serde_json::to_vec_pretty(&json)?)?;
     match &val_report {
-        Some(v) => eprintln!("validation ({}): {}", a.val_split, summary(v)),
-        None => eprintln!("no {:?} split to validate on", a.val_split),
+        Some(v) => errln!("validation ({}): {}", a.val_split, summary(v)),
+        None => errln!("no {:?} split to validate on", a.val_split),
     }
     if !uncovered.is_empty() {
-        eprintln!(
+        errln!(
             "classes with fewer than {} true positives keep their fitted centres: {}",
             a.min_samples,
             uncovered.join(", ")
         );
     }
-    eprintln!("-> {}", a.out.display());
+    errln!("-> {}", a.out.display());
     Ok(ExitCode::SUCCESS)
 }
 

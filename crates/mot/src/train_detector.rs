@@ -23,21 +23,24 @@ pub enum Input {
 
 /// Arguments of `mot train detector`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct DetectorArgs {
     /// Dataset root (with `dataset.json`).
     #[arg(long)]
     pub data: PathBuf,
     /// Start from this trained model folder (fine-tuning: its config and
     /// weights, a fresh optimizer and schedule) instead of random weights.
-    /// Its class rescorer is dropped and its voxel calibration reset.
+    /// Its class rescorer and centre refiner are dropped and its voxel
+    /// calibration reset.
     #[arg(long, conflicts_with_all = ["preset", "input", "resume"])]
     pub init: Option<PathBuf>,
-    /// Model preset: `small` (CPU) or `paper` (R50-FPN, GPU).
-    #[arg(long, default_value = "small")]
-    pub preset: String,
-    /// Input channels.
-    #[arg(long, value_enum, default_value = "rgb")]
-    pub input: Input,
+    /// Model preset: `small` (CPU), `paper` (R50-FPN, GPU) or `tiny` (for
+    /// tests) [default: small; with --resume, the run's own].
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Input channels [default: rgb; with --resume, the run's own].
+    #[arg(long, value_enum)]
+    pub input: Option<Input>,
     /// Epochs [default: 10; with --resume, the run's own]. On --resume a
     /// larger count continues the run further
     #[arg(long, value_parser = crate::at_least_one)]
@@ -63,7 +66,7 @@ pub struct DetectorArgs {
     #[arg(long, default_value_t = 1, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Use at most this many training scenes.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::at_least_one)]
     pub max_scenes: Option<usize>,
     /// Validation frames per epoch (0: none).
     #[arg(long, default_value_t = 100)]
@@ -84,11 +87,12 @@ pub struct DetectorArgs {
 
 /// Runs `mot train detector`.
 pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
-    let mut model = Config::preset(&a.preset)?;
-    model.input = match a.input {
+    let mut model = Config::preset(a.preset.as_deref().unwrap_or("small"))?;
+    model.input = match a.input.unwrap_or(Input::Rgb) {
         Input::Rgb => InputKind::Rgb,
         Input::Rgbd => InputKind::Rgbd,
     };
+    let asked_input = model.input;
     let mut tc = TrainConfig {
         // On a resume without --epochs, 1: never more than the run's own,
         // which it keeps.
@@ -117,7 +121,11 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
         })?;
     if a.resume {
         if let Some(n) = resume_note(&trainer.state.config, &asked, &["epochs", "init"]) {
-            eprintln!("{n}");
+            errln!("{n}");
+        }
+        let input = a.input.map(|_| asked_input);
+        if let Some(n) = network_note(a.preset.as_deref(), input, trainer.detector.config()) {
+            errln!("{n}");
         }
     }
     let stop = stop_on_ctrl_c();
@@ -134,7 +142,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
             .context("progress template")?,
     );
     bar.set_position(trainer.state.global_step);
-    eprintln!(
+    errln!(
         "training {} ({} steps per epoch, {} epochs) into {}",
         trainer.detector.config().preset,
         spe,
@@ -152,7 +160,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
             );
             // Without a terminal the bar is invisible: log every 25 steps instead.
             if bar.is_hidden() && r.global_step % 25 == 0 {
-                eprintln!("step {} {msg}", r.global_step);
+                errln!("step {} {msg}", r.global_step);
             }
             bar.set_message(msg);
         },
@@ -178,9 +186,35 @@ pub(crate) fn stop_on_ctrl_c() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)) {
-        eprintln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
+        errln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
     }
     stop
+}
+
+/// On `--resume` the network is the run's own: a `--preset` or `--input`
+/// given otherwise, as one note; `None` when none is.
+fn network_note(preset: Option<&str>, input: Option<InputKind>, run: &Config) -> Option<String> {
+    let name = |i: InputKind| match i {
+        InputKind::Rgb => "rgb",
+        InputKind::Rgbd => "rgbd",
+    };
+    let mut ignored = Vec::new();
+    if let Some(p) = preset.filter(|&p| p != run.preset) {
+        ignored.push(format!("--preset {p} (the run's: {})", run.preset));
+    }
+    if let Some(i) = input.filter(|&i| i != run.input) {
+        ignored.push(format!(
+            "--input {} (the run's: {})",
+            name(i),
+            name(run.input)
+        ));
+    }
+    (!ignored.is_empty()).then(|| {
+        format!(
+            "note: resuming the run's own network; ignored: {}",
+            ignored.join(", ")
+        )
+    })
 }
 
 /// On `--resume` the run's own settings are used (more `--epochs`
@@ -235,7 +269,7 @@ pub(crate) fn epoch_line(
 /// (`--quiet`), where indicatif drops it.
 pub(crate) fn log_line(bar: &ProgressBar, line: String) {
     if bar.is_hidden() {
-        eprintln!("{line}");
+        errln!("{line}");
     } else {
         bar.println(line);
     }
@@ -251,14 +285,14 @@ pub(crate) fn report_outcome(
 ) -> anyhow::Result<ExitCode> {
     match res {
         Ok((steps, secs, val)) => {
-            eprintln!("done: {steps} steps in {secs:.0} s -> {}", out.display());
+            errln!("done: {steps} steps in {secs:.0} s -> {}", out.display());
             if let Some(v) = val {
-                println!("{}", serde_json::to_string_pretty(&v)?);
+                outln!("{}", serde_json::to_string_pretty(&v)?)?;
             }
             Ok(ExitCode::SUCCESS)
         }
         Err(detector::Error::Interrupted { step }) => {
-            eprintln!(
+            errln!(
                 "interrupted at step {step}; checkpoint saved in {} (continue with --resume)",
                 out.display()
             );
@@ -293,6 +327,24 @@ mod tests {
             ..run.clone()
         };
         assert_eq!(super::resume_note(&run, &same, &["epochs"]), None);
+    }
+
+    #[test]
+    fn a_resume_notes_a_preset_or_input_other_than_the_runs() {
+        use detector::InputKind;
+        let mut run = detector::Config::tiny();
+        run.input = InputKind::Rgbd;
+        assert_eq!(super::network_note(None, None, &run), None);
+        assert_eq!(
+            super::network_note(Some("tiny"), Some(InputKind::Rgbd), &run),
+            None
+        );
+        let n = super::network_note(Some("small"), Some(InputKind::Rgb), &run).expect("a note");
+        assert!(
+            n.contains("--preset small (the run's: tiny)")
+                && n.contains("--input rgb (the run's: rgbd)"),
+            "{n}"
+        );
     }
 
     #[test]

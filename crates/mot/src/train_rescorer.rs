@@ -21,6 +21,7 @@ pub const REPORT_FILE: &str = "class_rescorer_report.json";
 
 /// Arguments of `mot train rescorer`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct RescorerArgs {
     /// Dataset roots (with `dataset.json`) of scenes the detector never
     /// trained on: freshly generated seeds. Repeat or separate by commas.
@@ -39,13 +40,13 @@ pub struct RescorerArgs {
     #[arg(long)]
     pub overwrite: bool,
     /// Dataset splits to collect RoIs from.
-    #[arg(long, value_delimiter = ',', default_values_t = ["train".to_string(), "val".to_string(), "test".to_string()])]
+    #[arg(long, value_delimiter = ',', default_value = "train,val,test")]
     pub splits: Vec<String>,
     /// Use every N-th frame of each scene.
     #[arg(long, default_value_t = 2, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Use at most this many scenes.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::at_least_one)]
     pub max_scenes: Option<usize>,
     /// Also feed the box head's RoI embedding to the rescorer (a second
     /// classifier on the detector's features, fitted on fresh scenes).
@@ -86,6 +87,10 @@ pub struct RescorerArgs {
 /// Runs `mot train rescorer`.
 pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
     crate::train::refuse_model_in(&a.out, a.overwrite)?;
+    if let Some(p) = &a.cache {
+        // In --out (a model folder) is fine: it is this command's.
+        crate::check_not_dataset_file("--cache", p)?;
+    }
     let init = crate::train::init_model_dir(a.init.as_deref())?;
     let dev = candle_core::Device::Cpu;
     let mut det = detector::Detector::load(&init, &dev)
@@ -190,6 +195,28 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
     .context("training the rescorer")?;
     bar.finish_and_clear();
     let train_s = t1.elapsed().as_secs_f64();
+    if report.best_epoch == 0 {
+        let low = report
+            .epochs
+            .iter()
+            .map(|e| e.loss)
+            .fold(f64::INFINITY, f64::min);
+        anyhow::bail!(
+            "no epoch of {} lowered the validation loss below the box head's own ({:.4}; the \
+             epochs' lowest: {low:.4}): the rescorer would make the detector worse, so nothing \
+             was written to {}{}. Try a lower --lr, more --epochs or more scenes",
+            report.epochs.len(),
+            report.before.loss,
+            a.out.display(),
+            match &a.cache {
+                Some(p) => format!(
+                    " (the collected RoIs are in {}, for the next run)",
+                    p.display()
+                ),
+                None => String::new(),
+            }
+        );
+    }
     det.set_rescorer(Some(r));
     det.save(&a.out)
         .with_context(|| format!("saving the model into {}", a.out.display()))?;
@@ -204,7 +231,7 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
     });
     motfront::io::write_atomic(&a.out.join(REPORT_FILE), &serde_json::to_vec_pretty(&json)?)?;
     let best = report.epochs[report.best_epoch - 1];
-    eprintln!(
+    errln!(
         "box head alone: val loss {:.4}, foreground accuracy {:.4}; rescored (epoch {}): {:.4}, {:.4} -> {}",
         report.before.loss,
         report.before.fg_accuracy,
@@ -219,6 +246,34 @@ pub fn run(a: &RescorerArgs) -> anyhow::Result<ExitCode> {
 #[cfg(test)]
 mod tests {
     use clap::Parser;
+
+    #[test]
+    fn a_cache_inside_a_scene_folder_is_refused_before_any_work() -> anyhow::Result<()> {
+        let data = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(data.path(), 1, 2)?;
+        let out = tempfile::tempdir()?;
+        let path = |p: &std::path::Path| p.to_string_lossy().into_owned();
+        let cache = data.path().join("scene_00000").join("rois.safetensors");
+        let args = [
+            "mot".to_string(),
+            "train".into(),
+            "rescorer".into(),
+            "--data".into(),
+            path(data.path()),
+            "--out".into(),
+            path(out.path()),
+            "--cache".into(),
+            path(&cache),
+        ];
+        let err = crate::run(crate::Cli::try_parse_from(args)?).expect_err("refused");
+        let msg = format!("{err:#}");
+        assert!(
+            msg.contains("--cache") && msg.contains("scene folder"),
+            "{msg}"
+        );
+        assert!(!cache.exists());
+        Ok(())
+    }
 
     #[test]
     fn fits_a_rescorer_for_a_tiny_detector() -> anyhow::Result<()> {

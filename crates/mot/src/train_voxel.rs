@@ -13,6 +13,7 @@ use crate::train_detector::{log_line, report_outcome, stop_on_ctrl_c};
 
 /// Arguments of `mot train voxel-head`.
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct VoxelHeadArgs {
     /// Dataset root (with `dataset.json`).
     #[arg(long)]
@@ -49,7 +50,7 @@ pub struct VoxelHeadArgs {
     #[arg(long, default_value_t = 2, value_parser = crate::at_least_one)]
     pub frame_stride: usize,
     /// Use at most this many training scenes.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::at_least_one)]
     pub max_scenes: Option<usize>,
     /// Jittered copies of each object's box besides the box itself.
     #[arg(long, default_value_t = 2, value_parser = crate::jitter_count)]
@@ -70,7 +71,7 @@ pub struct VoxelHeadArgs {
     #[arg(long, default_value_t = 32)]
     pub reduce: usize,
     /// Channels of the two hidden transposed 3D convs (`roi.voxel_channels`).
-    #[arg(long, value_delimiter = ',', default_values_t = [32, 16])]
+    #[arg(long, value_delimiter = ',', default_value = "32,16")]
     pub channels: Vec<usize>,
     /// Validation frames per epoch (0: none).
     #[arg(long, default_value_t = 100)]
@@ -164,7 +165,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
             &["epochs", "init"]
         };
         if let Some(n) = crate::train_detector::resume_note(&stage.state.config, &asked, skip) {
-            eprintln!("{n}");
+            errln!("{n}");
         }
     }
     let stop = stop_on_ctrl_c();
@@ -172,7 +173,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
     let epochs = stage.state.config.train.epochs;
     bar.set_length(spe * epochs as u64);
     bar.set_position(stage.state.global_step);
-    eprintln!(
+    errln!(
         "training the voxel head on {} cached RoIs ({spe} steps per epoch, {epochs} epochs) into {}",
         stage.rois(),
         a.out.display()
@@ -186,7 +187,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
                 r.epoch, r.losses.voxel, r.lr, r.images_per_s
             );
             if bar.is_hidden() && r.global_step % 100 == 0 {
-                eprintln!("step {} {msg}", r.global_step);
+                errln!("step {} {msg}", r.global_step);
             }
             bar.set_message(msg);
         },

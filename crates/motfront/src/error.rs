@@ -110,9 +110,39 @@ pub fn error_report(e: &(dyn std::error::Error + 'static)) -> String {
     out
 }
 
+/// Whether `e` or one of its causes is a closed pipe: the reader of
+/// standard output went away (`mot eval | head`). The binaries then stop
+/// quietly with success, as `head`'s writers expect, instead of panicking
+/// (`println!`) or reporting an error.
+pub fn is_broken_pipe(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cause = Some(e);
+    while let Some(c) = cause {
+        if let Some(io) = c.downcast_ref::<std::io::Error>() {
+            if io.kind() == std::io::ErrorKind::BrokenPipe {
+                return true;
+            }
+        }
+        cause = c.source();
+    }
+    false
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_closed_pipe_is_found_through_the_causes() {
+        let pipe = || std::io::Error::new(std::io::ErrorKind::BrokenPipe, "Broken pipe");
+        assert!(is_broken_pipe(&pipe()));
+        assert!(is_broken_pipe(&Error::io("stdout", pipe())));
+        let other = Error::io(
+            "x",
+            std::io::Error::new(std::io::ErrorKind::NotFound, "gone"),
+        );
+        assert!(!is_broken_pipe(&other));
+        assert!(!is_broken_pipe(&Error::invalid("a", "b", "c")));
+    }
 
     #[test]
     fn report_prints_each_cause_once() {

@@ -43,6 +43,16 @@ pub enum CameraAxes {
     OpenGl,
 }
 
+impl CameraAxes {
+    /// The name [`FromStr`] reads (`opencv`, `opengl`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::OpenCv => "opencv",
+            Self::OpenGl => "opengl",
+        }
+    }
+}
+
 impl FromStr for CameraAxes {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
@@ -91,6 +101,18 @@ impl FromStr for UpAxis {
 }
 
 impl UpAxis {
+    /// The name [`FromStr`] reads (`+x`, `-z`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::PosX => "+x",
+            Self::NegX => "-x",
+            Self::PosY => "+y",
+            Self::NegY => "-y",
+            Self::PosZ => "+z",
+            Self::NegZ => "-z",
+        }
+    }
+
     /// The rotation of the world that takes this axis to +Z.
     pub fn to_z_up(self) -> UnitQuaternion<f64> {
         let h = std::f64::consts::FRAC_PI_2;
@@ -922,6 +944,17 @@ mod tests {
     use approx::assert_relative_eq;
     use nalgebra::Point3;
     use proptest::prelude::*;
+
+    #[test]
+    fn axis_names_read_back() {
+        for a in [CameraAxes::OpenCv, CameraAxes::OpenGl] {
+            assert_eq!(a.name().parse::<CameraAxes>(), Ok(a));
+        }
+        use UpAxis::*;
+        for u in [PosX, NegX, PosY, NegY, PosZ, NegZ] {
+            assert_eq!(u.name().parse::<UpAxis>(), Ok(u));
+        }
+    }
 
     #[test]
     fn trajectories_parse_in_every_form_and_errors_name_the_line() {

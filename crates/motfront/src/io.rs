@@ -40,7 +40,24 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// `null`). For comparing the settings a run was started with to a
 /// resume's, naming each difference.
 pub fn json_diffs(root: &str, run: &serde_json::Value, now: &serde_json::Value) -> Vec<String> {
-    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+    json_diffs_as(root, run, now, ("in the run", "now"))
+}
+
+/// [`json_diffs`] with other words for the two sides: `path: a A, b B` for
+/// `labels = (A, B)` (`("in that scene", "in this run")`, say).
+pub fn json_diffs_as(
+    root: &str,
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    labels: (&str, &str),
+) -> Vec<String> {
+    fn walk(
+        path: &str,
+        a: &serde_json::Value,
+        b: &serde_json::Value,
+        labels: (&str, &str),
+        out: &mut Vec<String>,
+    ) {
         match (a, b) {
             (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
                 let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
@@ -50,16 +67,17 @@ pub fn json_diffs(root: &str, run: &serde_json::Value, now: &serde_json::Value) 
                         &format!("{path}.{k}"),
                         x.get(k).unwrap_or(&null),
                         y.get(k).unwrap_or(&null),
+                        labels,
                         out,
                     );
                 }
             }
-            (a, b) if a != b => out.push(format!("{path}: {a} in the run, {b} now")),
+            (a, b) if a != b => out.push(format!("{path}: {a} {}, {b} {}", labels.0, labels.1)),
             _ => {}
         }
     }
     let mut out = Vec::new();
-    walk(root, run, now, &mut out);
+    walk(root, a, b, labels, &mut out);
     out
 }
 
@@ -110,6 +128,22 @@ pub fn give_default_mode(path: &Path) -> Result<()> {
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>> {
     fs::read(path).map_err(|e| Error::io(path, e))
+}
+
+/// Writes `text` and a newline to standard error, ignoring failure. Unlike
+/// `eprintln!`, a closed stderr (`mot track … 2>&1 | head -1`) does not
+/// panic: the diagnostics are lost, the work and its outputs are not.
+pub fn eprint_line(text: &str) {
+    let _ = writeln!(std::io::stderr().lock(), "{text}");
+}
+
+/// Writes `text` to standard output and flushes it. Unlike `print!`, a
+/// closed pipe (`mot eval | head`) is an error the caller returns, of kind
+/// `BrokenPipe` (see [`crate::is_broken_pipe`]), not a panic.
+pub fn print(text: &str) -> std::io::Result<()> {
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())?;
+    out.flush()
 }
 
 /// Serializes `value` as pretty JSON and writes it atomically.

@@ -136,6 +136,40 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
                     format!("disagrees with location/rotation/scale by {err:.3e}"),
                 );
             }
+            // `extent` and `bbox_3d` are derived from the pose and the
+            // object's NOCS box. `mot` scores and draws from location,
+            // rotation and extent, other readers may take `bbox_3d`: a
+            // field edited by hand without the others would give them
+            // different boxes.
+            let tol = 1e-6 * (1.0 + o.scale);
+            let want = info.nocs_extent.map(|e| e * o.scale);
+            let err = worst((0..3).map(|k| (o.extent[k] - want[k]).abs()));
+            if err.is_nan() || err > tol {
+                return bad(
+                    field("extent"),
+                    format!(
+                        "{:?} is not scale × objects[].nocs_extent ({want:?})",
+                        o.extent
+                    ),
+                );
+            }
+            let half = nalgebra::Vector3::from(info.nocs_extent) * 0.5;
+            let corners = crate::geometry::box_corners(&o.pose(), &half);
+            let err = worst(
+                corners
+                    .iter()
+                    .zip(&o.bbox_3d)
+                    .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs())),
+            );
+            if err.is_nan() || err > tol {
+                return bad(
+                    field("bbox_3d"),
+                    format!(
+                        "disagrees by {err:.3e} m with the box that location/rotation/scale and \
+                         objects[].nocs_extent give"
+                    ),
+                );
+            }
             if let Some([x0, y0, x1, y1]) = o.bbox_2d {
                 if x0 >= x1 || y0 >= y1 || x1 > k.width || y1 > k.height {
                     return bad(
@@ -162,6 +196,11 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The largest of `errors`, NaN when any is (`f64::max` would skip it).
+fn worst(errors: impl Iterator<Item = f64>) -> f64 {
+    errors.fold(0.0, |m, e| if e.is_nan() || e > m { e } else { m })
 }
 
 /// One problem found while inspecting a dataset.
@@ -419,6 +458,12 @@ pub fn inspect(path: &Path) -> Report {
             scene: path.into(),
             message: "is a file; give a dataset root, a scene folder or a folder of scene folders"
                 .into(),
+        });
+        Vec::new()
+    } else if !path.exists() {
+        rep.problems.push(Problem {
+            scene: path.into(),
+            message: "no such file or folder".into(),
         });
         Vec::new()
     } else if path.join("scene.json").exists() || !path.is_dir() {

@@ -286,6 +286,41 @@ fn inconsistent_nocs_to_world_is_named() -> R {
 }
 
 #[test]
+fn a_location_edited_without_its_box_and_extent_is_named() -> R {
+    // The pose moved consistently (location and matrix), the box left behind.
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| {
+        let o = &mut v["frames"][1]["objects"][0];
+        let x = o["location"][0].as_f64().unwrap_or_default() + 0.5;
+        o["location"][0] = serde_json::json!(x);
+        o["nocs_to_world"][0][3] = serde_json::json!(x);
+    })?;
+    let e = err_of(&dir);
+    assert!(
+        e.contains("frames[1].objects[0].bbox_3d") && e.contains("5.000e-1"),
+        "{e}"
+    );
+    // A box with a NaN corner, and an extent off its NOCS box.
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| {
+        v["frames"][0]["objects"][0]["bbox_3d"][3][1] = serde_json::json!(null);
+    })?;
+    let e = err_of(&dir);
+    assert!(e.contains("frames[0].objects[0].bbox_3d"), "{e}");
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| {
+        let e = &mut v["frames"][0]["objects"][1]["extent"][2];
+        *e = serde_json::json!(e.as_f64().unwrap_or_default() * 1.1);
+    })?;
+    let e = err_of(&dir);
+    assert!(
+        e.contains("frames[0].objects[1].extent") && e.contains("nocs_extent"),
+        "{e}"
+    );
+    Ok(())
+}
+
+#[test]
 fn corrupt_voxels_are_named() -> R {
     let (_t, dir) = setup()?;
     let p = dir.join("voxels/2.npy");
@@ -432,6 +467,14 @@ fn inspect_of_nothing_valid_prints_no_statistics() {
     assert!(!rep.ok() && rep.valid_scenes == 0, "{text}");
     assert!(
         !text.contains("num chairs") && text.contains("problems: 1"),
+        "{text}"
+    );
+    // A path that does not exist is named as such, not as a scene whose
+    // scene.json is missing.
+    assert!(
+        text.contains("/nonexistent/dataset: no such file or folder")
+            && text.contains("scenes: 0")
+            && !text.contains("scene.json"),
         "{text}"
     );
     // A file (a tracks CSV given by mistake) is named as a file.

@@ -43,3 +43,44 @@ pub use roi::{
     bilinear_axis, multi_level_roi_align, multi_level_roi_align_eval, roi_align, FpnLevels,
     RoiAlignConfig,
 };
+
+/// The name of the first of `tensors` (in the order given) that holds a NaN
+/// or an infinity, for model loaders: a diverged or corrupted weights file
+/// parses, and then every output would be NaN.
+///
+/// Each tensor costs one multiplication and one sum: `0·t` is 0 for every
+/// finite value and NaN for a NaN or an infinity, and a sum of zeros stays
+/// exactly 0 whatever the magnitudes (no overflow).
+pub fn first_non_finite<'a>(
+    tensors: impl IntoIterator<Item = (&'a str, &'a candle_core::Tensor)>,
+) -> candle_core::Result<Option<&'a str>> {
+    for (name, t) in tensors {
+        let t = t.to_dtype(candle_core::DType::F64)?;
+        let s = t.affine(0.0, 0.0)?.sum_all()?.to_scalar::<f64>()?;
+        if s != 0.0 {
+            return Ok(Some(name));
+        }
+    }
+    Ok(None)
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor};
+
+    #[test]
+    fn first_non_finite_names_the_first_tensor_with_a_nan_or_an_infinity() {
+        let dev = Device::Cpu;
+        let big = Tensor::new(&[3e38f32, 3e38, -3e38], &dev).unwrap();
+        let nan = Tensor::new(&[0f32, f32::NAN], &dev).unwrap();
+        let inf = Tensor::new(&[[1f64], [f64::NEG_INFINITY]], &dev).unwrap();
+        let ok = [("big", &big)];
+        assert_eq!(super::first_non_finite(ok).unwrap(), None);
+        let all = [("big", &big), ("inf", &inf), ("nan", &nan)];
+        assert_eq!(super::first_non_finite(all).unwrap(), Some("inf"));
+        assert_eq!(
+            super::first_non_finite([("nan", &nan)]).unwrap(),
+            Some("nan")
+        );
+    }
+}
