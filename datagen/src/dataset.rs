@@ -415,18 +415,19 @@ where
     let timings = StageTimers::default();
     let frames = AtomicU64::new(0);
     let generated = AtomicU64::new(0);
+    let stopped = AtomicBool::new(false);
     let t0 = Instant::now();
     let run = || {
         indices.par_iter().try_for_each(|&i| -> Result<()> {
-            if opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)) {
-                return Err(Error::Interrupted {
-                    complete: 0,
-                    total: 0,
-                });
-            }
             let dir = opts.out.join(scene_name(i));
             if scene_is_complete(&dir) {
                 bar.inc(1);
+                return Ok(());
+            }
+            // Stopped: start no new scene (not an error here, so that a
+            // real one elsewhere is the one reported).
+            if opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)) {
+                stopped.store(true, Ordering::SeqCst);
                 return Ok(());
             }
             let n = generate_scene(&dir, i, render, &sample, &timings)?;
@@ -448,18 +449,21 @@ where
         })?;
     let res = pool.install(run);
     bar.finish_and_clear();
-    if let Err(Error::Interrupted { .. }) = res {
-        // The scenes in progress were finished; count what is there now.
+    res?;
+    if stopped.load(Ordering::SeqCst) {
+        // The scenes in progress were finished; count what is there now
+        // (all of them, when the stop came after the last one started).
         let complete = indices
             .iter()
             .filter(|&&i| scene_is_complete(&opts.out.join(scene_name(i))))
             .count();
-        return Err(Error::Interrupted {
-            complete,
-            total: indices.len(),
-        });
+        if complete < indices.len() {
+            return Err(Error::Interrupted {
+                complete,
+                total: indices.len(),
+            });
+        }
     }
-    res?;
     write_index(
         &opts.out,
         opts.scenes,

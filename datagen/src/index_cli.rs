@@ -7,6 +7,7 @@ use motfront_gen::dataset;
 
 /// Arguments of `motfront-gen index`.
 #[derive(Args)]
+#[command(allow_negative_numbers = true)]
 pub struct IndexArgs {
     /// Dataset root.
     #[arg(long)]

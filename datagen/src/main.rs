@@ -319,7 +319,7 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         // The reader of stdout went away (`motfront-gen stats | head`).
-        Err(e) if motfront::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+        Err(e) if motfront::is_closed_stdout(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
             motfront::io::eprint_line(&format!(
                 "motfront-gen: {}",
@@ -336,6 +336,21 @@ fn main() -> ExitCode {
                 ExitCode::from(130)
             } else {
                 ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    #[test]
+    fn every_subcommand_reads_negative_numbers_as_values() {
+        for c in super::Cli::command().get_subcommands() {
+            // `stats` and `config` take no number.
+            if !matches!(c.get_name(), "stats" | "config") {
+                assert!(c.is_allow_negative_numbers_set(), "{}", c.get_name());
             }
         }
     }

@@ -492,7 +492,23 @@ fn a_stopped_run_finishes_its_scene_in_progress_and_resumes_to_the_same_dataset(
     // uninterrupted run.
     let s = generate_with(&opts(&stopped, 1), &cfg, sampler)?;
     ensure!(s.generated == 2 && s.skipped == 1, "{s:?}");
-    same_tree(&full, &stopped)
+    same_tree(&full, &stopped)?;
+    // A stop that comes once the last scene has started ends the run as
+    // usual: every scene is complete, so the index is written.
+    let late = tmp.path().join("late");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let o = GenerateOptions {
+        stop: Some(stop.clone()),
+        ..opts(&late, 1)
+    };
+    let s = generate_with(&o, &cfg, |i| {
+        if i == 2 {
+            stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+        sampler(i)
+    })?;
+    ensure!(s.generated == 3, "{s:?}");
+    same_tree(&full, &late)
 }
 
 /// The generator refuses, before writing anything, an --out it would

@@ -117,6 +117,10 @@ pub struct TrainState {
     pub global_step: u64,
     /// Running loss sums of the current epoch (for its mean).
     pub epoch_loss_sum: LossValues,
+    /// Steps of the current epoch skipped for a non-finite loss or
+    /// gradient (left out of its mean).
+    #[serde(default)]
+    pub epoch_skipped: usize,
     /// Training wall time so far, seconds.
     pub elapsed_s: f64,
     /// Finished epochs.
@@ -440,6 +444,7 @@ impl Trainer {
                 step_in_epoch: 0,
                 global_step: 0,
                 epoch_loss_sum: LossValues::default(),
+                epoch_skipped: 0,
                 elapsed_s: 0.0,
                 history: Vec::new(),
                 finished: false,
@@ -569,10 +574,15 @@ impl Trainer {
         )?;
         let total = (self.state.config.epochs * self.steps_per_epoch()) as u64;
         let lr = learning_rate(&self.cfg, self.state.global_step, total);
-        let grads = loss.backward()?;
-        let norm = self
-            .opt
-            .step(&grads, self.state.global_step + 1, lr, self.cfg.grad_clip)?;
+        // A non-finite loss is skipped before the optimiser, whose own
+        // check sees only the gradient.
+        let norm = if values.total.is_finite() {
+            let grads = loss.backward()?;
+            self.opt
+                .step(&grads, self.state.global_step + 1, lr, self.cfg.grad_clip)?
+        } else {
+            f64::NAN
+        };
         self.state.global_step += 1;
         self.state.step_in_epoch += 1;
         if self
@@ -581,6 +591,7 @@ impl Trainer {
         {
             self.state.epoch_loss_sum.add_scaled(&values, 1.0);
         } else {
+            self.state.epoch_skipped += 1;
             Detector::restore_running_stats(&stats)?;
         }
         Ok((values, lr))
@@ -628,7 +639,8 @@ impl Trainer {
                 }
             }
             let mut mean = LossValues::default();
-            mean.add_scaled(&self.state.epoch_loss_sum, 1.0 / spe.max(1) as f64);
+            let kept = spe.saturating_sub(self.state.epoch_skipped).max(1);
+            mean.add_scaled(&self.state.epoch_loss_sum, 1.0 / kept as f64);
             let val = if self.val_dirs.is_empty() || self.cfg.eval.max_frames == 0 {
                 None
             } else {
@@ -644,6 +656,7 @@ impl Trainer {
             self.state.epoch += 1;
             self.state.step_in_epoch = 0;
             self.state.epoch_loss_sum = LossValues::default();
+            self.state.epoch_skipped = 0;
             self.state.elapsed_s = base_elapsed + t0.elapsed().as_secs_f64();
             self.checkpoint()?;
         }

@@ -102,6 +102,10 @@ pub struct VoxelStageState {
     pub global_step: u64,
     /// Sum of the current epoch's step losses.
     pub epoch_loss_sum: f64,
+    /// Steps of the current epoch skipped for a non-finite loss or
+    /// gradient (left out of its mean).
+    #[serde(default)]
+    pub epoch_skipped: usize,
     /// Training wall time so far (feature caching excluded), seconds.
     pub elapsed_s: f64,
     /// Finished epochs (only `losses.voxel` and `losses.total` are set).
@@ -192,6 +196,7 @@ impl VoxelStage {
                 step_in_epoch: 0,
                 global_step: 0,
                 epoch_loss_sum: 0.0,
+                epoch_skipped: 0,
                 elapsed_s: 0.0,
                 history: Vec::new(),
                 finished: false,
@@ -298,17 +303,22 @@ impl VoxelStage {
         }
         let total = (tc.epochs * self.steps_per_epoch()) as u64;
         let lr = learning_rate(tc, self.state.global_step, total);
-        let grads = loss.backward()?;
-        let clip = tc.grad_clip;
-        let norm = self
-            .opt
-            .step(&grads, self.state.global_step + 1, lr, clip)?;
         let l = f64::from(loss.to_scalar::<f32>()?);
+        // A non-finite loss is skipped before the optimiser, whose own
+        // check sees only the gradient.
+        let norm = if l.is_finite() {
+            let grads = loss.backward()?;
+            self.opt
+                .step(&grads, self.state.global_step + 1, lr, tc.grad_clip)?
+        } else {
+            f64::NAN
+        };
         self.state.global_step += 1;
         self.state.step_in_epoch += 1;
         if self.guard.check(l, norm, self.state.global_step)? {
             self.state.epoch_loss_sum += l;
         } else {
+            self.state.epoch_skipped += 1;
             Detector::restore_running_stats(&stats)?;
         }
         Ok((l, lr))
@@ -361,7 +371,8 @@ impl VoxelStage {
                     self.checkpoint()?;
                 }
             }
-            let mean = self.state.epoch_loss_sum / spe.max(1) as f64;
+            let kept = spe.saturating_sub(self.state.epoch_skipped).max(1);
+            let mean = self.state.epoch_loss_sum / kept as f64;
             let eval = &self.state.config.train.eval;
             let val = if self.val_dirs.is_empty() || eval.max_frames == 0 {
                 None
@@ -382,6 +393,7 @@ impl VoxelStage {
             self.state.epoch += 1;
             self.state.step_in_epoch = 0;
             self.state.epoch_loss_sum = 0.0;
+            self.state.epoch_skipped = 0;
             self.state.elapsed_s = base_elapsed + t0.elapsed().as_secs_f64();
             self.checkpoint()?;
         }

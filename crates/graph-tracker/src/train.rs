@@ -340,8 +340,6 @@ impl Adam {
     }
 }
 
-/// Concatenates the graphs of several scenes into one disjoint graph, with
-/// detection indices offset scene by scene.
 /// The first (by name) variable holding a NaN or an infinity.
 fn non_finite_weight(adam: &Adam) -> Result<Option<&str>> {
     for (name, var) in &adam.vars {
@@ -358,6 +356,8 @@ fn non_finite_weight(adam: &Adam) -> Result<Option<&str>> {
     Ok(None)
 }
 
+/// Concatenates the graphs of several scenes into one disjoint graph, with
+/// detection indices offset scene by scene.
 fn concat(parts: &[&Prepared]) -> (BatchGraph, Vec<Option<u32>>) {
     let mut g = BatchGraph::default();
     let mut ids = Vec::new();

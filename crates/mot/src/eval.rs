@@ -295,13 +295,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         errln!("{note}");
     }
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
-    motfront::io::print(&report.to_string())?;
+    // The file first: a closed stdout must not lose it.
     if let Some(p) = &a.json {
         let mut s = report.to_json();
         s.push('\n');
         motfront::io::write_atomic(p, s.as_bytes())?;
     }
-    Ok(ExitCode::SUCCESS)
+    crate::finish(&report.to_string(), ExitCode::SUCCESS)
 }
 
 #[cfg(test)]

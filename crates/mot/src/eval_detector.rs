@@ -194,7 +194,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             .map_or_else(|| "the default model".into(), |p| p.display().to_string()),
     };
     let rescorer = det.rescorer().is_some();
-    println!(
+    progressln!(
         "mot eval-detector: {} scene(s) of {}, model {model} (class rescorer {}), ν {}, {} proposals, every {} frame(s){}",
         dirs.len(),
         a.data.display(),
@@ -210,8 +210,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let t0 = std::time::Instant::now();
     let m = evaluate(&det, &dirs, &cfg)
         .with_context(|| format!("evaluating on {}", a.data.display()))?;
-    print!("{}", render(&m, &cfg));
-    println!("({:.1} s)", t0.elapsed().as_secs_f64());
+    let secs = t0.elapsed().as_secs_f64();
+    // The file first: a closed stdout must not lose it.
     if let Some(p) = &a.json {
         let report = Report {
             data: &a.data,
@@ -230,7 +230,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         };
         motfront::io::write_json(p, &report).with_context(|| format!("writing {}", p.display()))?;
     }
-    Ok(ExitCode::SUCCESS)
+    crate::finish(
+        &format!("{}({secs:.1} s)\n", render(&m, &cfg)),
+        ExitCode::SUCCESS,
+    )
 }
 
 #[cfg(test)]

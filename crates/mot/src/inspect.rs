@@ -14,10 +14,10 @@ pub struct Args {
 /// Validates and prints the report; fails (exit 1) on any problem.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let report = motfront::validate::inspect(&a.path);
-    motfront::io::print(&report.to_string())?;
-    Ok(if report.ok() {
+    let code = if report.ok() {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
-    })
+    };
+    crate::finish(&report.to_string(), code)
 }

@@ -7,7 +7,8 @@ use clap::{Parser, Subcommand};
 
 /// `println!` for the commands' results, returning an `io::Result` instead
 /// of panicking when standard output is a closed pipe (`mot eval | head`);
-/// `main` then exits quietly (`motfront::is_broken_pipe`).
+/// `main` then exits quietly (`motfront::is_closed_stdout`). A command
+/// writes its files before its last such line ([`finish`]).
 macro_rules! outln {
     ($($arg:tt)*) => {
         motfront::io::print(&format!("{}\n", format_args!($($arg)*)))
@@ -19,6 +20,29 @@ macro_rules! outln {
 macro_rules! errln {
     ($($arg:tt)*) => {
         motfront::io::eprint_line(&format!($($arg)*))
+    };
+}
+
+/// Prints a command's closing report and returns `code`, also when
+/// standard output is closed: the reader went away, the work (files
+/// written before this) is done, and the exit code keeps its meaning
+/// (`mot inspect bad | head` still fails).
+pub(crate) fn finish(report: &str, code: ExitCode) -> anyhow::Result<ExitCode> {
+    match motfront::io::print(report) {
+        Err(e) if motfront::is_closed_stdout(&e) => Ok(code),
+        r => r.map(|()| code).map_err(Into::into),
+    }
+}
+
+/// [`outln!`] for a progress line before the work: a closed stdout must
+/// not stop the work from writing its files, so that error is dropped.
+macro_rules! progressln {
+    ($($arg:tt)*) => {
+        if let Err(e) = motfront::io::print(&format!("{}\n", format_args!($($arg)*))) {
+            if !motfront::is_closed_stdout(&e) {
+                errln!("mot: writing to stdout: {e}");
+            }
+        }
     };
 }
 

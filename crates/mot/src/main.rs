@@ -17,7 +17,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         // The reader of stdout went away (`mot eval | head`): what it read
         // was complete up to where it stopped.
-        Err(e) if motfront::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+        Err(e) if motfront::is_closed_stdout(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
             motfront::io::eprint_line(&format!("mot: {}", motfront::error_report(e.as_ref())));
             ExitCode::FAILURE

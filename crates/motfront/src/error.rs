@@ -110,15 +110,20 @@ pub fn error_report(e: &(dyn std::error::Error + 'static)) -> String {
     out
 }
 
-/// Whether `e` or one of its causes is a closed pipe: the reader of
-/// standard output went away (`mot eval | head`). The binaries then stop
-/// quietly with success, as `head`'s writers expect, instead of panicking
-/// (`println!`) or reporting an error.
-pub fn is_broken_pipe(e: &(dyn std::error::Error + 'static)) -> bool {
+/// Whether `e` or one of its causes is [`crate::io::print`]'s closed
+/// standard output: its reader went away (`mot eval | head`). The binaries
+/// then end quietly with the exit code the command had come to, as `head`'s
+/// writers expect, instead of panicking (`println!`) or reporting an
+/// error. Any other broken pipe is an ordinary error.
+pub fn is_closed_stdout(e: &(dyn std::error::Error + 'static)) -> bool {
     let mut cause = Some(e);
     while let Some(c) = cause {
         if let Some(io) = c.downcast_ref::<std::io::Error>() {
-            if io.kind() == std::io::ErrorKind::BrokenPipe {
+            if io.kind() == std::io::ErrorKind::BrokenPipe
+                && io
+                    .get_ref()
+                    .is_some_and(|i| i.downcast_ref::<crate::io::StdoutClosed>().is_some())
+            {
                 return true;
             }
         }
@@ -132,16 +137,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_closed_pipe_is_found_through_the_causes() {
-        let pipe = || std::io::Error::new(std::io::ErrorKind::BrokenPipe, "Broken pipe");
-        assert!(is_broken_pipe(&pipe()));
-        assert!(is_broken_pipe(&Error::io("stdout", pipe())));
+    fn a_closed_stdout_is_found_through_the_causes_and_no_other_pipe_is() {
+        use std::io::ErrorKind::BrokenPipe;
+        let closed = || std::io::Error::new(BrokenPipe, crate::io::StdoutClosed);
+        assert!(is_closed_stdout(&closed()));
+        assert!(is_closed_stdout(&Error::io("stdout", closed())));
+        let other_pipe = Error::io("fifo", std::io::Error::new(BrokenPipe, "Broken pipe"));
+        assert!(!is_closed_stdout(&other_pipe));
         let other = Error::io(
             "x",
             std::io::Error::new(std::io::ErrorKind::NotFound, "gone"),
         );
-        assert!(!is_broken_pipe(&other));
-        assert!(!is_broken_pipe(&Error::invalid("a", "b", "c")));
+        assert!(!is_closed_stdout(&other));
+        assert!(!is_closed_stdout(&Error::invalid("a", "b", "c")));
     }
 
     #[test]

@@ -138,13 +138,33 @@ pub fn eprint_line(text: &str) {
 }
 
 /// Writes `text` to standard output and flushes it. Unlike `print!`, a
-/// closed pipe (`mot eval | head`) is an error the caller returns, of kind
-/// `BrokenPipe` (see [`crate::is_broken_pipe`]), not a panic.
+/// closed pipe (`mot eval | head`) is an error the caller returns, not a
+/// panic: of kind `BrokenPipe`, carrying [`StdoutClosed`], so that
+/// [`crate::is_closed_stdout`] tells it from any other broken pipe.
 pub fn print(text: &str) -> std::io::Result<()> {
     let mut out = std::io::stdout().lock();
-    out.write_all(text.as_bytes())?;
-    out.flush()
+    out.write_all(text.as_bytes())
+        .and_then(|()| out.flush())
+        .map_err(|e| {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::io::Error::new(std::io::ErrorKind::BrokenPipe, StdoutClosed)
+            } else {
+                e
+            }
+        })
 }
+
+/// The reader of standard output went away ([`print`]'s error).
+#[derive(Debug)]
+pub struct StdoutClosed;
+
+impl std::fmt::Display for StdoutClosed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("standard output is closed")
+    }
+}
+
+impl std::error::Error for StdoutClosed {}
 
 /// Serializes `value` as pretty JSON and writes it atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {

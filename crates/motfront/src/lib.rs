@@ -27,7 +27,7 @@ mod scene;
 pub mod validate;
 
 pub use class::Class;
-pub use error::{error_report, is_broken_pipe, Error, Result};
+pub use error::{error_report, is_closed_stdout, Error, Result};
 pub use geometry::{Camera, Intrinsics, Pose};
 pub use scene::{
     mat4_to_rows, rows_to_mat4, voxel_extent, Detection, Frame, Mask, Mat4, ObjectInfo,

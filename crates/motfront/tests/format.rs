@@ -300,13 +300,29 @@ fn a_location_edited_without_its_box_and_extent_is_named() -> R {
         e.contains("frames[1].objects[0].bbox_3d") && e.contains("5.000e-1"),
         "{e}"
     );
-    // A box with a NaN corner, and an extent off its NOCS box.
+    // A corner that is not a number: JSON has no NaN, so in the file it
+    // is a parse error naming the field; in memory the check names it.
     let (_t, dir) = setup()?;
     edit_json(&dir, |v| {
         v["frames"][0]["objects"][0]["bbox_3d"][3][1] = serde_json::json!(null);
     })?;
     let e = err_of(&dir);
-    assert!(e.contains("frames[0].objects[0].bbox_3d"), "{e}");
+    assert!(
+        e.contains("frames[0].objects[0].bbox_3d") && e.contains("null"),
+        "{e}"
+    );
+    let (_t, dir) = setup()?;
+    let mut seq = motfront::io::SceneDir::new(&dir).read_sequence()?;
+    seq.frames[0].objects[0].bbox_3d[3][1] = f64::NAN;
+    let e = motfront::validate::check_sequence(&dir.join("scene.json"), &seq)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        e.contains("frames[0].objects[0].bbox_3d") && e.contains("NaN"),
+        "{e}"
+    );
+    // An extent off its NOCS box.
     let (_t, dir) = setup()?;
     edit_json(&dir, |v| {
         let e = &mut v["frames"][0]["objects"][1]["extent"][2];
