@@ -143,9 +143,12 @@ pub fn scene_files(dir: &Path) -> Result<Vec<PathBuf>> {
 pub fn dataset_stats(dir: &Path) -> Result<Stats> {
     let files = scene_files(dir)?;
     if files.is_empty() {
-        return Err(Error::Config {
-            field: dir.display().to_string(),
-            message: "no scene.json found".into(),
+        return Err(Error::Io {
+            path: dir.to_path_buf(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                "no scene.json in it or in its subfolders (not a dataset or scene folder)",
+            ),
         });
     }
     let mut st = Stats::default();

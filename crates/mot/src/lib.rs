@@ -135,7 +135,9 @@ pub(crate) fn at_least_one(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(0) => Err("must be at least 1".into()),
         Ok(n) => Ok(n),
-        Err(e) => Err(e.to_string()),
+        // `-1` reads as "invalid digit found in string" otherwise.
+        Err(_) if s.parse::<i64>().is_ok() => Err("must be at least 1".into()),
+        Err(_) => Err("expected a whole number of at least 1".into()),
     }
 }
 
@@ -376,6 +378,25 @@ mod tests {
             err.contains("'--lr <LR>'") && err.contains("-1 is not a positive finite number"),
             "{err}"
         );
+        for (args, want) in [
+            (
+                &["mot", "track", "d", "--min-track-len", "-1"][..],
+                "must be at least 1",
+            ),
+            (
+                &["mot", "track", "d", "--min-track-len", "x"],
+                "a whole number",
+            ),
+            (
+                &["mot", "track", "d", "--smooth", "-3"],
+                "-3 is not a finite number of at least 0",
+            ),
+        ] {
+            let err = <crate::Cli as clap::Parser>::try_parse_from(args)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(args[3]) && err.contains(want), "{err}");
+        }
     }
 
     #[test]

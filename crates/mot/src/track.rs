@@ -300,7 +300,7 @@ pub struct PostArgs {
     /// fit of this standard deviation, in frames (the default of the graph
     /// tracker trained on model detections: 8; docs/tracker.md); 0 for
     /// none, as in `mot train tracker --smooth`.
-    #[arg(long, value_name = "SIGMA", conflicts_with = "no_smooth")]
+    #[arg(long, value_name = "SIGMA", conflicts_with = "no_smooth", value_parser = crate::non_negative_finite)]
     pub smooth: Option<f64>,
     /// Do not smooth.
     #[arg(long)]
@@ -741,8 +741,12 @@ mod tests {
         let s = apply(&["x", "--smooth", "5"])?.smooth;
         assert!(s.enabled && s.sigma == 5.0);
         assert!(!apply(&["x", "--smooth", "0"])?.smooth.enabled);
-        let e = apply(&["x", "--smooth=-1"]).unwrap_err();
-        assert!(format!("{e:#}").contains("--smooth -1"), "{e:#}");
+        let e = format!("{:#}", apply(&["x", "--smooth=-1"]).unwrap_err());
+        assert!(
+            e.contains("'--smooth <SIGMA>'")
+                && e.contains("-1 is not a finite number of at least 0"),
+            "{e}"
+        );
         assert!(apply(&["x", "--smooth", "5", "--no-smooth"]).is_err());
         Ok(())
     }

@@ -87,7 +87,7 @@ pub struct TrackerArgs {
     /// --no-smooth` override it). Default: none with oracle detections, 8
     /// with model detections, whose centres carry independent errors of
     /// tens of centimetres (docs/tracker.md).
-    #[arg(long, value_name = "SIGMA")]
+    #[arg(long, value_name = "SIGMA", value_parser = crate::non_negative_finite)]
     pub smooth: Option<f64>,
     /// No progress bar.
     #[arg(long)]

@@ -14,7 +14,21 @@ use crate::{Error, Result};
 
 /// Writes `bytes` to `path` atomically: a temporary sibling file, fsync'd,
 /// then renamed over `path`. Creates the parent directory.
+///
+/// A symbolic link is followed, so that the file it names is replaced and
+/// the link stays; an existing file that is not a regular file (a named
+/// pipe, `/dev/stdout`, a terminal) is written in place, where a rename
+/// would put a regular file instead of it.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let (path, stream) = output_target(path).map_err(|e| Error::io(path, e))?;
+    let path = path.as_path();
+    if stream {
+        return fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .and_then(|mut f| f.write_all(bytes))
+            .map_err(|e| Error::io(path, e));
+    }
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -33,6 +47,31 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         return Err(Error::io(path, e));
     }
     Ok(())
+}
+
+/// Where a write to `path` goes, and whether it is a stream to write in
+/// place (an existing named pipe, character device or socket, links
+/// followed) rather than a file to replace atomically (`path` with its
+/// symbolic links followed, to a target that may not exist yet).
+pub fn output_target(path: &Path) -> std::io::Result<(PathBuf, bool)> {
+    if fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir()) {
+        return Ok((path.to_path_buf(), true));
+    }
+    let mut p = path.to_path_buf();
+    for _ in 0..40 {
+        match fs::symlink_metadata(&p) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let to = fs::read_link(&p)?;
+                p = if to.is_absolute() {
+                    to
+                } else {
+                    p.parent().unwrap_or(Path::new(".")).join(to)
+                };
+            }
+            _ => return Ok((p, false)),
+        }
+    }
+    Err(std::io::Error::other("too many levels of symbolic links"))
 }
 
 /// The leaves where two JSON values differ, each as `path: a in the run,
@@ -85,6 +124,12 @@ pub fn json_diffs_as(
 /// `path` at its end: its folder is created (as `write_atomic` would) and
 /// a probe file is created in it and removed. An error names the path.
 pub fn check_writable(path: &Path) -> Result<()> {
+    let (path, stream) = output_target(path).map_err(|e| Error::io(path, e))?;
+    if stream {
+        // Opening a named pipe for writing would wait for its reader.
+        return Ok(());
+    }
+    let path = path.as_path();
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())

@@ -521,3 +521,44 @@ fn a_scene_json_without_frames_is_not_complete() -> R {
     assert!(!io::scene_is_complete(&dir));
     Ok(())
 }
+
+/// A rename over a symbolic link replaces the link, and over a named pipe
+/// or `/dev/stdout` puts a regular file where it was: `mot track --out
+/// /dev/stdout` turned the system's link into a CSV file. Links are
+/// followed and streams written in place.
+#[cfg(unix)]
+#[test]
+fn atomic_writes_follow_links_and_write_streams_in_place() -> R {
+    use std::os::unix::fs::FileTypeExt;
+    let tmp = tempfile::tempdir()?;
+    let target = tmp.path().join("target.csv");
+    fs::write(&target, "old")?;
+    let link = tmp.path().join("link.csv");
+    std::os::unix::fs::symlink("target.csv", &link)?;
+    io::write_atomic(&link, b"new")?;
+    assert!(fs::symlink_metadata(&link)?.file_type().is_symlink());
+    assert_eq!(fs::read_to_string(&target)?, "new");
+    // A dangling link creates the file it names.
+    let dangling = tmp.path().join("dangling.csv");
+    std::os::unix::fs::symlink(tmp.path().join("made.csv"), &dangling)?;
+    io::check_writable(&dangling)?;
+    io::write_atomic(&dangling, b"made")?;
+    assert!(fs::symlink_metadata(&dangling)?.file_type().is_symlink());
+    assert_eq!(fs::read_to_string(tmp.path().join("made.csv"))?, "made");
+    // A named pipe gets the bytes and stays a pipe.
+    let fifo = tmp.path().join("fifo");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status()?;
+    assert!(made.success());
+    io::check_writable(&fifo)?;
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || fs::read_to_string(fifo))
+    };
+    io::write_atomic(&fifo, b"streamed")?;
+    assert_eq!(
+        reader.join().map_err(|_| anyhow::anyhow!("reader"))??,
+        "streamed"
+    );
+    assert!(fs::symlink_metadata(&fifo)?.file_type().is_fifo());
+    Ok(())
+}
