@@ -17,7 +17,7 @@ pub struct IndexArgs {
     scenes: u64,
     /// Dataset seed (it offsets the split sequence) [default: the seed the
     /// scenes were generated with, from their scene.json].
-    #[arg(long)]
+    #[arg(long, value_parser = crate::whole::<u64>)]
     seed: Option<u64>,
     /// Fraction of scenes in the validation split.
     #[arg(long, default_value_t = 0.1)]

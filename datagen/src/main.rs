@@ -84,10 +84,10 @@ struct GenerateArgs {
     #[arg(long)]
     out: PathBuf,
     /// Number of scenes of the dataset (all shards together).
-    #[arg(long)]
+    #[arg(long, value_parser = whole::<usize>)]
     scenes: usize,
     /// Dataset seed: scene k's content depends only on (seed, k).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = whole::<u64>, default_value_t = 0)]
     seed: u64,
     /// Folder with user assets and an `assets.toml` mapping.
     #[arg(long)]
@@ -99,7 +99,7 @@ struct GenerateArgs {
     #[arg(long)]
     quiet: bool,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = whole::<usize>)]
     threads: Option<usize>,
     #[command(flatten)]
     cfg: ConfigArgs,
@@ -122,6 +122,9 @@ fn stop_on_ctrl_c() -> Arc<AtomicBool> {
     let s = stop.clone();
     let handler = ctrlc::set_handler(move || {
         if s.swap(true, Ordering::SeqCst) {
+            motfront::io::eprint_line(
+                "\nmotfront-gen: quitting now; the next run redoes the unfinished scenes",
+            );
             std::process::exit(130);
         }
         motfront::io::eprint_line(
@@ -173,19 +176,19 @@ struct SampleArgs {
     #[arg(long)]
     out: PathBuf,
     /// Number of scenes.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, value_parser = whole::<u64>, default_value_t = 10)]
     scenes: u64,
     /// Index of the first scene.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = whole::<u64>, default_value_t = 0)]
     first: u64,
     /// Dataset seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = whole::<u64>, default_value_t = 0)]
     seed: u64,
     /// Folder with user assets and an `assets.toml` mapping.
     #[arg(long)]
     assets: Option<PathBuf>,
     /// Worker threads (0 = all cores).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = whole::<usize>, default_value_t = 0)]
     threads: usize,
     /// Print nothing but errors.
     #[arg(long)]
@@ -315,6 +318,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// Parses a whole number flag with a message that says what is wrong
+/// (clap's own says "invalid digit found in string" for `-2`).
+fn whole<T: std::str::FromStr>(s: &str) -> Result<T, String> {
+    s.parse::<T>().map_err(|_| {
+        if s.strip_prefix('-')
+            .is_some_and(|d| d.parse::<u64>().is_ok())
+        {
+            format!("{s} is negative; expected a whole number of at least 0")
+        } else {
+            format!("`{s}` is not a whole number")
+        }
+    })
+}
+
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
@@ -344,6 +361,32 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use clap::CommandFactory;
+
+    #[test]
+    fn whole_number_flags_say_what_is_wrong() {
+        use clap::Parser;
+        for (args, want) in [
+            (
+                &["g", "generate", "--out", "d", "--scenes", "-2"][..],
+                "-2 is negative",
+            ),
+            (
+                &["g", "generate", "--out", "d", "--scenes", "x"],
+                "`x` is not a whole",
+            ),
+            (
+                &[
+                    "g", "sample", "--out", "d", "--scenes", "2", "--first", "-1",
+                ],
+                "-1 is negative",
+            ),
+        ] {
+            let err = super::Cli::try_parse_from(args)
+                .err()
+                .map(|e| e.to_string());
+            assert!(err.as_deref().is_some_and(|e| e.contains(want)), "{err:?}");
+        }
+    }
 
     #[test]
     fn every_subcommand_reads_negative_numbers_as_values() {

@@ -565,6 +565,21 @@ mod tests {
         // The folder holds what the completed epochs saved, nothing more:
         // no model at all when the first epoch diverged.
         assert_eq!(dir.path().join(WEIGHTS_FILE).exists(), completed > 0);
+        // A folder the run created is not left behind empty.
+        let fresh = dir.path().join("new");
+        let r = crate::train::train(
+            file_with_model(),
+            &tc,
+            &src,
+            &train_sc,
+            &[],
+            &fresh,
+            false,
+            &mut |_| {},
+            &never,
+        );
+        assert!(matches!(r, Err(crate::Error::Diverged { .. })), "{r:?}");
+        assert_eq!(fresh.exists(), completed > 0);
     }
 
     #[test]

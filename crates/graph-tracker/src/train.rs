@@ -688,6 +688,14 @@ pub fn train(
             state.epoch, state.step
         ));
     }
+    // A folder this run creates and leaves empty (stopped or diverged in
+    // its first epoch) is removed again.
+    let created = !out.exists();
+    let drop_if_empty = |completed: usize| {
+        if created && completed == 0 {
+            let _ = std::fs::remove_dir(out);
+        }
+    };
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let val_seed = tc.seed ^ 0x005e_ed0f_7a11;
     for epoch in state.epoch + 1..=tc.epochs {
@@ -736,6 +744,7 @@ pub fn train(
         for chunk in order.chunks(tc.batch_scenes.max(1)) {
             if stop.load(Ordering::SeqCst) {
                 bar.finish_and_clear();
+                drop_if_empty(state.epoch);
                 return Err(Error::Interrupted {
                     completed: state.epoch,
                 });
@@ -745,6 +754,7 @@ pub fn train(
                 let value = f64::from(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?);
                 if !value.is_finite() {
                     bar.finish_and_clear();
+                    drop_if_empty(state.epoch);
                     return Err(Error::Diverged {
                         epoch,
                         step: state.step,
@@ -766,6 +776,7 @@ pub fn train(
         // weights, which the next step's loss would show; the epoch's
         // last step has no next one.
         if let Some(name) = non_finite_weight(&adam)? {
+            drop_if_empty(state.epoch);
             return Err(Error::Diverged {
                 epoch,
                 step: state.step,
