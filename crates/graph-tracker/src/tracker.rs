@@ -544,17 +544,20 @@ mod tests {
             ..Default::default()
         };
         let never = std::sync::atomic::AtomicBool::new(false);
-        let r = crate::train::train(
-            file_with_model(),
-            &tc,
-            &src,
-            &train_sc,
-            &[],
-            dir.path(),
-            false,
-            &mut |_| {},
-            &never,
-        );
+        let train_into = |out: &std::path::Path| {
+            crate::train::train(
+                file_with_model(),
+                &tc,
+                &src,
+                &train_sc,
+                &[],
+                out,
+                false,
+                &mut |_| {},
+                &never,
+            )
+        };
+        let r = train_into(dir.path());
         let Err(crate::Error::Diverged {
             epoch, completed, ..
         }) = r
@@ -567,17 +570,7 @@ mod tests {
         assert_eq!(dir.path().join(WEIGHTS_FILE).exists(), completed > 0);
         // A folder the run created is not left behind empty.
         let fresh = dir.path().join("new");
-        let r = crate::train::train(
-            file_with_model(),
-            &tc,
-            &src,
-            &train_sc,
-            &[],
-            &fresh,
-            false,
-            &mut |_| {},
-            &never,
-        );
+        let r = train_into(&fresh);
         assert!(matches!(r, Err(crate::Error::Diverged { .. })), "{r:?}");
         assert_eq!(fresh.exists(), completed > 0);
     }

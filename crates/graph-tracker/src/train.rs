@@ -342,18 +342,8 @@ impl Adam {
 
 /// The first (by name) variable holding a NaN or an infinity.
 fn non_finite_weight(adam: &Adam) -> Result<Option<&str>> {
-    for (name, var) in &adam.vars {
-        let sum = var
-            .as_tensor()
-            .to_dtype(DType::F64)?
-            .abs()?
-            .sum_all()?
-            .to_scalar::<f64>()?;
-        if !sum.is_finite() {
-            return Ok(Some(name));
-        }
-    }
-    Ok(None)
+    let named = adam.vars.iter().map(|(n, v)| (n.as_str(), v.as_tensor()));
+    Ok(nn_ops::first_non_finite(named)?)
 }
 
 /// Concatenates the graphs of several scenes into one disjoint graph, with
