@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use anyhow::Context;
@@ -114,29 +114,20 @@ fn count(n: u64, noun: &str) -> String {
     }
 }
 
-/// A flag that the first Ctrl-C sets (the scenes in progress are then
-/// finished, so that none is left half-written); a second one quits at once
-/// (the next run removes the partial scenes).
-fn stop_on_ctrl_c() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    let handler = ctrlc::set_handler(move || {
-        if s.swap(true, Ordering::SeqCst) {
-            motfront::io::eprint_line(
-                "\nmotfront-gen: quitting now; the next run redoes the unfinished scenes",
-            );
-            std::process::exit(130);
-        }
-        motfront::io::eprint_line(
-            "\nmotfront-gen: stopping after the scenes in progress (Ctrl-C again to quit now)",
-        );
-    });
-    if let Err(e) = handler {
+/// A flag that the first Ctrl-C or SIGTERM sets (the scenes in progress
+/// are then finished, so that none is left half-written); a second one
+/// quits at once (the next run removes the partial scenes).
+fn stop_on_interrupt() -> Arc<AtomicBool> {
+    motfront::interrupt::stop_flag(
+        "motfront-gen: stopping after the scenes in progress (Ctrl-C again to quit now)",
+        "motfront-gen: quitting now; the next run redoes the unfinished scenes",
+    )
+    .unwrap_or_else(|e| {
         motfront::io::eprint_line(&format!(
-            "motfront-gen: no Ctrl-C handler ({e}); Ctrl-C will quit at once"
+            "motfront-gen: {e}; interrupting will quit at once"
         ));
-    }
-    stop
+        Arc::new(AtomicBool::new(false))
+    })
 }
 
 fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
@@ -148,7 +139,7 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
         .transpose()?;
     opts.quiet = a.quiet;
     opts.threads = a.threads;
-    opts.stop = Some(stop_on_ctrl_c());
+    opts.stop = Some(stop_on_interrupt());
     // The run's options before the config and the assets are loaded.
     opts.validate()?;
     let cfg = a.cfg.load()?;

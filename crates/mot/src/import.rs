@@ -715,7 +715,19 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .prefix(&format!(".{name}.import-"))
         .tempdir_in(&parent)
         .with_context(|| format!("creating a staging folder in {}", parent.display()))?;
-    let stop = crate::train_detector::stop_on_ctrl_c();
+    let notes = [
+        format!(
+            "mot import: stopping after the frame in progress; nothing will be written to {} \
+             (Ctrl-C again to quit now)",
+            a.out.display()
+        ),
+        format!(
+            "mot import: quitting now; nothing was written to {}, and {} can be deleted",
+            a.out.display(),
+            staging.path().display()
+        ),
+    ];
+    let stop = crate::stop_on_interrupt([&notes[0], &notes[1]]);
     let written = import_into(
         a,
         &name,

@@ -2,6 +2,8 @@
 //! it without spawning processes. Each subcommand lives in its own module.
 
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
 
@@ -21,6 +23,17 @@ macro_rules! errln {
     ($($arg:tt)*) => {
         motfront::io::eprint_line(&format!($($arg)*))
     };
+}
+
+/// The stop flag of a long job (training, import), with what it prints on
+/// a first interrupt (Ctrl-C, or SIGTERM on Unix: the job stops at its next
+/// safe point and exits with code 130) and on a second (it quits at once);
+/// see [`motfront::interrupt`].
+pub(crate) fn stop_on_interrupt(notes: [&str; 2]) -> Arc<AtomicBool> {
+    motfront::interrupt::stop_flag(notes[0], notes[1]).unwrap_or_else(|e| {
+        errln!("mot: {e}; interrupting will quit at once, without saving");
+        Arc::new(AtomicBool::new(false))
+    })
 }
 
 /// Prints a command's closing report and returns `code`, also when

@@ -322,7 +322,12 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     let all_dirs: Vec<_> = train_dirs.iter().chain(&val_dirs).cloned().collect();
     let all_sc: Vec<_> = train_sc.iter().chain(&val_sc).collect();
     let source = a.det.source(&all_dirs, &all_sc)?;
-    let stop = crate::train_detector::stop_on_ctrl_c();
+    let stop = crate::stop_on_interrupt([
+        "mot: stopping before the next step; the epoch in progress is dropped \
+         and the last completed epoch's checkpoint kept (Ctrl-C again to quit now)",
+        "mot: quitting now; the last completed epoch's checkpoint is kept \
+         (run the same command again to resume from it)",
+    ]);
     let res = train(
         file,
         &tc,

@@ -3,8 +3,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 use anyhow::Context;
 use detector::eval::ValMetrics;
@@ -128,7 +126,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
             errln!("{n}");
         }
     }
-    let stop = stop_on_ctrl_c();
+    let stop = crate::stop_on_interrupt(CHECKPOINT_NOTES);
     let spe = trainer.steps_per_epoch() as u64;
     let epochs = trainer.state.config.epochs;
     let total = spe * epochs as u64;
@@ -179,17 +177,11 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
     report_outcome(res, &a.out, "training the detector")
 }
 
-/// A flag that Ctrl-C sets: the trainers save a checkpoint at the next step
-/// boundary and stop (the `ctrlc` crate: a portable SIGINT / console handler
-/// without unsafe code of ours).
-pub(crate) fn stop_on_ctrl_c() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)) {
-        errln!("mot: no Ctrl-C handler ({e}); interrupting will not save a checkpoint");
-    }
-    stop
-}
+/// What the detector trainers print on a first and a second interrupt.
+pub(crate) const CHECKPOINT_NOTES: [&str; 2] = [
+    "mot: stopping at the next step to save a checkpoint (Ctrl-C again to quit now)",
+    "mot: quitting now; the last checkpoint saved is kept (continue with --resume)",
+];
 
 /// On `--resume` the network is the run's own: a `--preset` or `--input`
 /// given otherwise, as one note; `None` when none is.

@@ -9,7 +9,7 @@ use anyhow::Context;
 use detector::voxel_stage::{VoxelStage, VoxelStageConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::train_detector::{log_line, report_outcome, stop_on_ctrl_c};
+use crate::train_detector::{log_line, report_outcome, CHECKPOINT_NOTES};
 
 /// Arguments of `mot train voxel-head`.
 #[derive(Debug, clap::Args)]
@@ -168,7 +168,7 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
             errln!("{n}");
         }
     }
-    let stop = stop_on_ctrl_c();
+    let stop = crate::stop_on_interrupt(CHECKPOINT_NOTES);
     let spe = stage.steps_per_epoch() as u64;
     let epochs = stage.state.config.train.epochs;
     bar.set_length(spe * epochs as u64);

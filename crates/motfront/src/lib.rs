@@ -22,6 +22,7 @@ pub mod fixture;
 pub mod geometry;
 pub mod hash;
 pub mod import;
+pub mod interrupt;
 pub mod io;
 mod scene;
 pub mod validate;
