@@ -24,6 +24,10 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Generate a rendered dataset: sample, render and write every scene.
+    ///
+    /// Running the same command again resumes an interrupted run, with the
+    /// bytes of an uninterrupted one. Ctrl-C or SIGTERM finishes the scenes
+    /// in progress and exits with code 130; a second one quits at once.
     Generate(GenerateArgs),
     /// Write a PNG contact sheet of a generated scene (RGB, depth,
     /// instances, NOCS, with boxes).

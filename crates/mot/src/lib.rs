@@ -192,6 +192,10 @@ pub enum Cmd {
     /// Export a dataset's ground truth as a tracks CSV.
     ExportGt(export_gt::Args),
     /// Import a captured RGB-D sequence (TUM RGB-D, or RGB and depth folders) as a scene to track.
+    ///
+    /// The scene is written to a staging folder and moved to --out when it
+    /// is complete: an error, Ctrl-C or SIGTERM (exit code 130) leaves --out
+    /// as it was.
     Import(import::Args),
     /// Train a learned stage (`mot train tracker ...`).
     Train(train::Args),

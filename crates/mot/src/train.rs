@@ -25,10 +25,22 @@ pub struct Args {
 #[derive(Debug, clap::Subcommand)]
 pub enum What {
     /// Train the graph tracker on a dataset's train split (validation on its val split).
+    ///
+    /// Ctrl-C or SIGTERM stops before the next step, keeping the last
+    /// completed epoch, and exits with code 130 (run the same command again
+    /// to resume); a second one quits at once.
     Tracker(TrackerArgs),
     /// Train the detector (Mask R-CNN with NOCS and voxel heads) on a dataset's train split.
+    ///
+    /// Ctrl-C or SIGTERM saves a checkpoint at the next step and exits with
+    /// code 130 (continue with --resume); a second one quits at once,
+    /// keeping the last checkpoint saved.
     Detector(crate::train_detector::DetectorArgs),
     /// Retrain a trained detector's voxel head alone, on frozen RoI features of a dataset's train split.
+    ///
+    /// Ctrl-C or SIGTERM saves a checkpoint at the next step and exits with
+    /// code 130 (continue with --resume); a second one quits at once,
+    /// keeping the last checkpoint saved.
     VoxelHead(crate::train_voxel::VoxelHeadArgs),
     /// Fit a trained detector's class rescorer (depth geometry) on scenes it never trained on.
     Rescorer(crate::train_rescorer::RescorerArgs),
