@@ -13,6 +13,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
+/// The smallest and largest image side `validate` accepts, in pixels.
+pub const MIN_IMAGE_SIDE: u32 = 16;
+/// See [`MIN_IMAGE_SIDE`].
+pub const MAX_IMAGE_SIDE: u32 = 4096;
+/// The most rooms `validate` lets a scene try (`max_room_tries`).
+pub const MAX_ROOM_TRIES: u32 = 1000;
+
 /// Generator configuration.
 ///
 /// Parameter names follow the paper (Algorithm 1 and eq. (1)) where it has
@@ -318,11 +325,26 @@ impl GenConfig {
                 format!("{} is fewer than 2", self.num_frames),
             ));
         }
-        if self.intrinsics.width == 0 || self.intrinsics.height == 0 {
-            return Err(cfg_err("intrinsics", "empty image size"));
+        // `mot import --size`'s range: a larger image would need gigabytes
+        // per frame (an allocation failure aborts the process).
+        for (name, v) in [
+            ("intrinsics.width", self.intrinsics.width),
+            ("intrinsics.height", self.intrinsics.height),
+        ] {
+            if !(MIN_IMAGE_SIDE..=MAX_IMAGE_SIDE).contains(&v) {
+                return Err(cfg_err(
+                    name,
+                    format!("{v} is outside {MIN_IMAGE_SIDE}..={MAX_IMAGE_SIDE} pixels"),
+                ));
+            }
         }
-        if self.max_room_tries == 0 {
-            return Err(cfg_err("max_room_tries", "must be at least 1"));
+        // Each try can sample a whole room of furniture: unbounded, an
+        // impossible config would never end.
+        if !(1..=MAX_ROOM_TRIES).contains(&self.max_room_tries) {
+            return Err(cfg_err(
+                "max_room_tries",
+                format!("{} is outside 1..={MAX_ROOM_TRIES}", self.max_room_tries),
+            ));
         }
         // What `generate` checks of the renderer, checked with the rest
         // (so `config` prints no config that `generate` then refuses).
@@ -435,6 +457,19 @@ mod tests {
         assert!(e.contains("render.supersample"), "{e}");
         let e = c.set("max_room_tries=0").unwrap_err().to_string();
         assert!(e.contains("max_room_tries"), "{e}");
+        // Bounded: an impossible config must end (the default is 20).
+        let e = c.set("max_room_tries=1000000000").unwrap_err().to_string();
+        assert!(
+            e.contains("max_room_tries") && e.contains("1..=1000"),
+            "{e}"
+        );
+        // An image too large to allocate is refused, not an abort.
+        for key in ["intrinsics.width", "intrinsics.height"] {
+            for v in ["100000", "8"] {
+                let e = c.set(&format!("{key}={v}")).unwrap_err().to_string();
+                assert!(e.contains(key) && e.contains("16..=4096"), "{e}");
+            }
+        }
         let e = c.set("intrinsics.cx=1e6").unwrap_err().to_string();
         assert!(
             e.contains("intrinsics.cx") && e.contains("outside the image"),

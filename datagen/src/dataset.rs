@@ -138,33 +138,16 @@ const SCENE_ENTRIES: [&str; 7] = [
 ];
 
 /// Refuses an `--out` the generator would damage, before anything is
-/// written: a file; a `dataset.json` that is not a dataset index (another
-/// tool's file, which the index would replace); an unfinished scene folder
-/// (which is regenerated from scratch) holding entries the generator does
-/// not write; and complete scenes beyond `opts.scenes`, which the new
-/// index would leave out.
+/// written: what [`check_index_target`] refuses, and an unfinished scene
+/// folder (which is regenerated from scratch) holding entries the
+/// generator does not write.
 fn check_out(opts: &GenerateOptions) -> Result<()> {
+    check_index_target(&opts.out, opts.scenes)?;
     let out = &opts.out;
     let refuse = |message: String| Error::Option {
         flag: "--out".into(),
         message: format!("{message} (nothing was written)"),
     };
-    if out.exists() && !out.is_dir() {
-        return Err(refuse(format!(
-            "{} is a file; give a folder for the dataset",
-            out.display()
-        )));
-    }
-    let index = out.join("dataset.json");
-    if index.exists() {
-        if let Err(e) = motfront::io::read_dataset_index(out) {
-            return Err(refuse(format!(
-                "{} is not a dataset index the generator can extend ({e}); generate into \
-                 another folder",
-                index.display()
-            )));
-        }
-    }
     for i in opts.indices() {
         let dir = out.join(scene_name(i));
         if !dir.is_dir() || scene_is_complete(&dir) {
@@ -191,6 +174,45 @@ fn check_out(opts: &GenerateOptions) -> Result<()> {
             )));
         }
     }
+    Ok(())
+}
+
+/// Refuses a dataset root whose `dataset.json` an index of `scenes` scenes
+/// would damage: a file; a scene folder, or a folder inside one (its
+/// files would mix with the scene's, and tracking it would find the
+/// nested scenes instead); a `dataset.json` that is not a dataset index
+/// (another tool's file, which the index would replace); and complete
+/// scenes beyond `scenes`, which the new index would leave out. Used by
+/// `generate` and `motfront-gen index`.
+pub fn check_index_target(out: &Path, scenes: usize) -> Result<()> {
+    let refuse = |message: String| Error::Option {
+        flag: "--out".into(),
+        message: format!("{message} (nothing was written)"),
+    };
+    if out.exists() && !out.is_dir() {
+        return Err(refuse(format!(
+            "{} is a file; give a folder for the dataset",
+            out.display()
+        )));
+    }
+    if let Some(scene) = motfront::io::enclosing_scene(out, true) {
+        return Err(refuse(format!(
+            "{} is or lies in the scene folder {}, whose files a dataset there would mix \
+             with; give a folder outside it",
+            out.display(),
+            scene.display()
+        )));
+    }
+    let index = out.join("dataset.json");
+    if index.exists() {
+        if let Err(e) = motfront::io::read_dataset_index(out) {
+            return Err(refuse(format!(
+                "{} is not a dataset index the generator can extend ({e}); generate into \
+                 another folder",
+                index.display()
+            )));
+        }
+    }
     let beyond: Vec<String> = std::fs::read_dir(out)
         .map(|d| {
             let mut v: Vec<String> = d
@@ -198,8 +220,7 @@ fn check_out(opts: &GenerateOptions) -> Result<()> {
                 .filter_map(|e| {
                     let n = e.file_name().to_string_lossy().into_owned();
                     let i: usize = n.strip_prefix("scene_")?.parse().ok()?;
-                    (i >= opts.scenes && scene_name(i) == n && scene_is_complete(&e.path()))
-                        .then_some(n)
+                    (i >= scenes && scene_name(i) == n && scene_is_complete(&e.path())).then_some(n)
                 })
                 .collect();
             v.sort();
@@ -217,7 +238,7 @@ fn check_out(opts: &GenerateOptions) -> Result<()> {
             out.display(),
             beyond.len(),
             if beyond.len() == 1 { "" } else { "s" },
-            opts.scenes,
+            scenes,
             if beyond.len() > 1 {
                 format!(" to {last}")
             } else {
@@ -343,12 +364,6 @@ fn check_complete_scenes_match(
     opts: &GenerateOptions,
     generator: &serde_json::Value,
 ) -> Result<()> {
-    #[derive(serde::Deserialize)]
-    struct Made {
-        seed: u64,
-        #[serde(default)]
-        generator: serde_json::Value,
-    }
     for i in opts.indices() {
         let dir = opts.out.join(scene_name(i));
         if !scene_is_complete(&dir) {
@@ -385,6 +400,67 @@ fn check_complete_scenes_match(
         });
     }
     Ok(())
+}
+
+/// What a complete scene's `scene.json` records of how it was made.
+#[derive(serde::Deserialize)]
+struct Made {
+    seed: u64,
+    #[serde(default)]
+    generator: serde_json::Value,
+}
+
+/// The complete scenes among the first `scenes` of `out`, with the seed
+/// they were all generated with, for `motfront-gen index`: an error when
+/// two were made with another seed or generator config (an index would
+/// present a mixed dataset as one), naming the first that differs from the
+/// first scene; `Ok(None)` when none is complete. Also lists the folders
+/// left out: each scene folder with a `scene.json` that does not parse, or
+/// without its last frame, and why.
+pub fn complete_scenes_agree(out: &Path, scenes: usize) -> Result<(Option<u64>, Vec<String>)> {
+    let mut first: Option<(PathBuf, Made)> = None;
+    let mut left_out = Vec::new();
+    for i in 0..scenes {
+        let dir = out.join(scene_name(i));
+        let json = dir.join("scene.json");
+        if !scene_is_complete(&dir) {
+            if json.is_file() {
+                left_out.push(match motfront::io::read_json::<Made>(&json) {
+                    Err(e) => format!("{}: {e}", json.display()),
+                    Ok(_) => format!("{}: its last frame is missing", dir.display()),
+                });
+            }
+            continue;
+        }
+        let made: Made = motfront::io::read_json(&json)?;
+        let Some((first_dir, f)) = &first else {
+            first = Some((dir, made));
+            continue;
+        };
+        let diffs = motfront::io::json_diffs_as(
+            "generator",
+            &made.generator,
+            &f.generator,
+            ("in this scene", "in the first"),
+        );
+        let what = if made.seed != f.seed {
+            format!("seed {} (the first: {})", made.seed, f.seed)
+        } else if let Some(d) = diffs.first() {
+            format!("another generator config ({d})")
+        } else {
+            continue;
+        };
+        return Err(Error::Option {
+            flag: "--out".into(),
+            message: format!(
+                "{} differs from {}: it was generated with {what}; an index would mix two \
+                 datasets (nothing was written)",
+                dir.display(),
+                first_dir.display()
+            ),
+        });
+    }
+    Ok((first.map(|(_, m)| m.seed), left_out))
 }
 
 /// [`generate`] with any scene source: `sample(index)` must depend only on

@@ -29,7 +29,7 @@ pub struct IndexArgs {
 
 /// Rebuilds `dataset.json` from the complete scenes (after sharded runs).
 pub fn index(a: &IndexArgs) -> anyhow::Result<()> {
-    if !a.out.is_dir() {
+    if !a.out.exists() {
         anyhow::bail!("--out {}: no such dataset folder", a.out.display());
     }
     let scenes = usize::try_from(a.scenes)?;
@@ -38,34 +38,34 @@ pub fn index(a: &IndexArgs) -> anyhow::Result<()> {
     probe.val_fraction = a.val_fraction;
     probe.test_fraction = a.test_fraction;
     probe.validate()?;
-    let made = (0..scenes)
-        .map(|i| a.out.join(dataset::scene_name(i)))
-        .find(|d| motfront::io::scene_is_complete(d));
-    let Some(first) = made else {
+    // What `generate` refuses to index: a file, a scene folder, another
+    // tool's dataset.json, complete scenes past --scenes, mixed scenes.
+    dataset::check_index_target(&a.out, scenes)?;
+    let (made, left_out) = dataset::complete_scenes_agree(&a.out, scenes)?;
+    let Some(made_seed) = made else {
         anyhow::bail!(
             "{}: none of its first {scenes} scenes is complete",
             a.out.display()
         );
     };
-    #[derive(serde::Deserialize)]
-    struct Made {
-        seed: u64,
-    }
-    let made: Made = motfront::io::read_json(&first.join("scene.json"))?;
     let seed = match a.seed {
         // Another seed than the scenes' would give other splits than
         // `generate` wrote.
-        Some(s) if s != made.seed => anyhow::bail!(
-            "--seed {s}: {} was generated with seed {}",
-            first.display(),
-            made.seed
+        Some(s) if s != made_seed => anyhow::bail!(
+            "--seed {s}: the scenes in {} were generated with seed {made_seed}",
+            a.out.display()
         ),
-        _ => made.seed,
+        _ => made_seed,
     };
     let mut opts = dataset::GenerateOptions::new(&a.out, scenes, seed);
     opts.val_fraction = a.val_fraction;
     opts.test_fraction = a.test_fraction;
     opts.validate()?;
+    for l in &left_out {
+        motfront::io::eprint_line(&format!(
+            "motfront-gen: left out, incomplete (generate again to redo it): {l}"
+        ));
+    }
     let idx = dataset::write_index(&a.out, scenes, seed, a.val_fraction, a.test_fraction)?;
     motfront::io::eprint_line(&format!(
         "motfront-gen: dataset.json lists {} of {} scenes (train {}, val {}, test {})",

@@ -221,6 +221,14 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
             max - 1
         );
     }
+    if let Some(d) = motfront::io::enclosing_scene(&a.out, true) {
+        anyhow::bail!(
+            "--out {} is or lies in the scene folder {}, whose files the sampled scenes would \
+             mix with; give a folder outside it",
+            a.out.display(),
+            d.display()
+        );
+    }
     let cfg = a.cfg.load()?;
     let assets = load_assets(&a.assets, a.quiet)?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -292,6 +300,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 anyhow::bail!(
                     "--out {}: the contact sheet is a PNG image; give a .png file name",
                     out.display()
+                );
+            }
+            if let Some(d) = motfront::io::enclosing_scene(&out, false) {
+                anyhow::bail!(
+                    "--out {} lies in the scene folder {}, whose files it would replace or mix \
+                     with; write it elsewhere",
+                    out.display(),
+                    d.display()
                 );
             }
             motfront_gen::preview::write_preview(&scene, &out, frames)

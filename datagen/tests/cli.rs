@@ -191,3 +191,139 @@ fn a_second_ctrl_c_quits_at_once() {
     assert!(stderr.contains("quitting now"), "{stderr}");
     assert!(!stderr.contains("interrupted: "), "{stderr}");
 }
+
+/// Generates `scenes` two-frame scenes of `seed` into `root`.
+fn small_dataset(root: &std::path::Path, scenes: usize, seed: u64) {
+    let mut opts = motfront_gen::dataset::GenerateOptions::new(root, scenes, seed);
+    opts.quiet = true;
+    let cfg = motfront_gen::config::GenConfig {
+        num_frames: 2,
+        ..Default::default()
+    };
+    motfront_gen::dataset::generate(
+        &cfg,
+        &motfront_gen::assets::AssetLibrary::procedural(),
+        &opts,
+    )
+    .expect("the dataset generates");
+}
+
+fn gen(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_motfront-gen"))
+        .args(args)
+        .output()
+        .expect("motfront-gen runs")
+}
+
+/// No subcommand writes into a scene folder: `preview --out` there would
+/// replace a frame, and `generate`/`sample --out` a scene folder would nest
+/// a dataset that tracking then finds instead of the scene.
+#[test]
+fn outputs_inside_a_scene_folder_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    small_dataset(&root, 1, 3);
+    let scene = root.join("scene_00000");
+    let frame = scene.join("rgb").join("0000.png");
+    let before = std::fs::read(&frame).unwrap();
+    let o = gen(&[
+        "preview".as_ref(),
+        scene.as_os_str(),
+        "--out".as_ref(),
+        frame.as_os_str(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("lies in the scene folder"), "{err}");
+    assert_eq!(std::fs::read(&frame).unwrap(), before);
+    // Beside the scenes of a dataset root is fine.
+    let sheet = root.join("sheet.png");
+    let o = gen(&[
+        "preview".as_ref(),
+        scene.as_os_str(),
+        "--out".as_ref(),
+        sheet.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    for (cmd, out) in [
+        ("generate", scene.clone()),
+        ("generate", scene.join("nested")),
+        ("sample", scene.clone()),
+    ] {
+        let o = gen(&[
+            cmd.as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+            "--scenes".as_ref(),
+            "1".as_ref(),
+            "--quiet".as_ref(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{cmd} {}: {err}", out.display());
+        assert!(err.contains("is or lies in the scene folder"), "{err}");
+        assert!(!scene.join("dataset.json").exists());
+        assert!(!scene.join("scene_00000").exists());
+        assert!(!scene.join("nested").exists());
+    }
+}
+
+/// `index` refuses what `generate` refuses (another tool's dataset.json,
+/// complete scenes past --scenes, scenes of two seeds), and names the
+/// scenes it leaves out.
+#[test]
+fn index_refuses_what_generate_refuses_and_names_what_it_leaves_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    small_dataset(&root, 3, 4);
+    let index = |scenes: &str| {
+        let o = gen(&[
+            "index".as_ref(),
+            "--out".as_ref(),
+            root.as_os_str(),
+            "--scenes".as_ref(),
+            scenes.as_ref(),
+        ]);
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let json = root.join("dataset.json");
+    let good = std::fs::read(&json).unwrap();
+
+    // Another tool's file named dataset.json is not replaced.
+    std::fs::write(&json, "{\"hello\": 1}").unwrap();
+    let (ok, err) = index("3");
+    assert!(!ok && err.contains("is not a dataset index"), "{err}");
+    assert_eq!(std::fs::read(&json).unwrap(), b"{\"hello\": 1}");
+    std::fs::write(&json, &good).unwrap();
+
+    // A smaller --scenes would drop complete scenes from the index.
+    let (ok, err) = index("2");
+    assert!(!ok && err.contains("beyond --scenes 2"), "{err}");
+    assert_eq!(std::fs::read(&json).unwrap(), good);
+
+    // A scene of another seed is not merged in.
+    let other = dir.path().join("other");
+    small_dataset(&other, 2, 5);
+    let third = root.join("scene_00001");
+    std::fs::remove_dir_all(&third).unwrap();
+    std::fs::rename(other.join("scene_00001"), &third).unwrap();
+    let (ok, err) = index("3");
+    assert!(
+        !ok && err.contains("seed 5") && err.contains("scene_00001"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&json).unwrap(), good);
+
+    // A scene.json cut short is named, and the scene left out.
+    std::fs::write(third.join("scene.json"), "{\"name\": ").unwrap();
+    let (ok, err) = index("3");
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("left out") && err.contains("scene_00001"),
+        "{err}"
+    );
+    assert!(err.contains("lists 2 of 3 scenes"), "{err}");
+}

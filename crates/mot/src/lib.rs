@@ -336,40 +336,9 @@ pub(crate) fn non_negative_finite(s: &str) -> Result<f64, String> {
     }
 }
 
-/// `path` made absolute with its symbolic links resolved, for a path that
-/// may not exist yet: its nearest existing ancestor canonicalized, then the
-/// rest. A `..` steps up from where the path has got to, resolved when that
-/// exists (so `new/../ds` is `ds`, and `link/..` the link target's
-/// parent). `None` when no ancestor resolves.
+/// [`motfront::io::resolve_path`], for the output checks below.
 pub(crate) fn resolved(path: &std::path::Path) -> Option<std::path::PathBuf> {
-    use std::path::Component;
-    let mut walked = std::env::current_dir().ok()?;
-    for c in path.components() {
-        match c {
-            Component::ParentDir => {
-                if let Ok(real) = walked.canonicalize() {
-                    walked = real;
-                }
-                walked.pop();
-            }
-            Component::CurDir => {}
-            other => walked.push(other),
-        }
-    }
-    let mut rest = Vec::new();
-    let mut p = walked.as_path();
-    loop {
-        if let Ok(c) = p.canonicalize() {
-            return Some(
-                rest.iter()
-                    .rev()
-                    .fold(c, |acc: std::path::PathBuf, n| acc.join(n)),
-            );
-        }
-        // `walked` is absolute: its parents end at the root.
-        rest.push(p.file_name()?.to_os_string());
-        p = p.parent()?;
-    }
+    motfront::io::resolve_path(path)
 }
 
 /// Refuses an output file (`flag`'s path `out`) that would replace part of

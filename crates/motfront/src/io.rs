@@ -965,6 +965,50 @@ pub fn dataset_json(root: &Path) -> PathBuf {
     root.join("dataset.json")
 }
 
+/// `path` made absolute with its symbolic links resolved, for a path that
+/// may not exist yet: its nearest existing ancestor canonicalized, then the
+/// rest. A `..` steps up from where the path has got to, resolved when that
+/// exists (so `new/../ds` is `ds`, and `link/..` the link target's
+/// parent). `None` when no ancestor resolves.
+pub fn resolve_path(path: &Path) -> Option<PathBuf> {
+    use std::path::Component;
+    let mut walked = std::env::current_dir().ok()?;
+    for c in path.components() {
+        match c {
+            Component::ParentDir => {
+                if let Ok(real) = walked.canonicalize() {
+                    walked = real;
+                }
+                walked.pop();
+            }
+            Component::CurDir => {}
+            other => walked.push(other),
+        }
+    }
+    let mut rest = Vec::new();
+    let mut p = walked.as_path();
+    loop {
+        if let Ok(c) = p.canonicalize() {
+            return Some(rest.iter().rev().fold(c, |acc: PathBuf, n| acc.join(n)));
+        }
+        // `walked` is absolute: its parents end at the root.
+        rest.push(p.file_name()?.to_os_string());
+        p = p.parent()?;
+    }
+}
+
+/// The scene folder (a folder holding `scene.json`) that `path` lies in,
+/// or with `or_is`, also `path` itself when it is one; resolved as
+/// [`resolve_path`] does, for a path that may not exist yet. An output
+/// there would replace or mix with the scene's files.
+pub fn enclosing_scene(path: &Path, or_is: bool) -> Option<PathBuf> {
+    let real = resolve_path(path)?;
+    real.ancestors()
+        .skip(usize::from(!or_is))
+        .find(|p| p.join("scene.json").is_file())
+        .map(Path::to_path_buf)
+}
+
 /// Whether `dir` is a dataset root (has `dataset.json`).
 pub fn is_dataset_root(dir: &Path) -> bool {
     dataset_json(dir).is_file()
