@@ -94,6 +94,76 @@ pub struct ModelFile {
     pub info: serde_json::Value,
 }
 
+impl ModelFile {
+    /// Errors on a setting that would make tracking meaningless rather than
+    /// fail (a window of one frame has no edge, a negative speed gate
+    /// connects nothing), naming `context` (the file) and the field.
+    pub fn validate(&self, context: &str) -> Result<()> {
+        let bad = |field: &str, message: String| Err(Error::invalid(context, field, message));
+        let g = &self.graph;
+        if g.window < 2 {
+            return bad(
+                "graph.window",
+                format!("{} frames: a window needs at least 2", g.window),
+            );
+        }
+        if g.stride == 0 || g.stride > g.window {
+            return bad(
+                "graph.stride",
+                format!(
+                    "{}: 1 to the window's {} frames (a longer stride skips frames)",
+                    g.stride, g.window
+                ),
+            );
+        }
+        if let Some(v) = g.max_speed.filter(|v| !(v.is_finite() && *v > 0.0)) {
+            return bad(
+                "graph.max_speed",
+                format!("{v} is not a positive number of metres per frame (null: no gate)"),
+            );
+        }
+        if let Some(v) = g.feature_scale.iter().find(|v| !v.is_finite()) {
+            return bad("graph.feature_scale", format!("{v} is not finite"));
+        }
+        let m = &self.model;
+        if m.mp_steps == 0 || !(1..=m.mp_steps).contains(&m.classify_from) {
+            return bad(
+                "model.classify_from",
+                format!(
+                    "{}: the first classified step is one of the {} message passing steps",
+                    m.classify_from, m.mp_steps
+                ),
+            );
+        }
+        if !m.leaky_slope.is_finite() {
+            return bad(
+                "model.leaky_slope",
+                format!("{} is not finite", m.leaky_slope),
+            );
+        }
+        let a = &self.assembly;
+        if !(0.0..=1.0).contains(&a.threshold) {
+            return bad(
+                "assembly.threshold",
+                format!("{} is not a probability (0 to 1)", a.threshold),
+            );
+        }
+        if a.max_gap == 0 {
+            return bad(
+                "assembly.max_gap",
+                "0 frames bridges nothing: at least 1".into(),
+            );
+        }
+        if !(a.tie_weight.is_finite() && a.tie_weight >= 0.0) {
+            return bad(
+                "assembly.tie_weight",
+                format!("{} is not a finite weight of at least 0", a.tie_weight),
+            );
+        }
+        self.post.smooth.validate(context)
+    }
+}
+
 /// Combined edge probabilities keyed by `(earlier, later)` flat detection indices.
 pub type EdgeProbs = HashMap<(usize, usize), f64>;
 
@@ -168,9 +238,7 @@ impl GraphTracker {
     /// Loads `config.json` and `model.safetensors` from a model folder.
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let file: ModelFile = motfront::io::read_json(&dir.join(CONFIG_FILE))?;
-        file.post
-            .smooth
-            .validate(&dir.join(CONFIG_FILE).display().to_string())?;
+        file.validate(&dir.join(CONFIG_FILE).display().to_string())?;
         let weights = dir.join(WEIGHTS_FILE);
         let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, device).map_err(|e| {
@@ -451,6 +519,33 @@ impl Tracker {
 mod tests {
     use super::*;
     use crate::oracle::OracleConfig;
+
+    /// A config.json edited into nonsense is refused, naming the field.
+    #[test]
+    fn nonsense_settings_are_refused_naming_the_field() {
+        ModelFile::default().validate("c.json").unwrap();
+        let cases: [(&str, fn(&mut ModelFile)); 7] = [
+            ("graph.window", |f| f.graph.window = 0),
+            ("graph.stride", |f| f.graph.stride = 0),
+            ("graph.max_speed", |f| f.graph.max_speed = Some(-1.0)),
+            ("model.classify_from", |f| f.model.classify_from = 9),
+            ("assembly.threshold", |f| f.assembly.threshold = 1.5),
+            ("assembly.max_gap", |f| f.assembly.max_gap = 0),
+            ("post.smooth.sigma", |f| {
+                f.post.smooth = crate::post::SmoothConfig::with_sigma(0.0)
+            }),
+        ];
+        for (field, edit) in cases {
+            let mut f = ModelFile::default();
+            edit(&mut f);
+            let e = f.validate("c.json").unwrap_err().to_string();
+            assert!(e.contains("c.json") && e.contains(field), "{field}: {e}");
+        }
+        // No speed gate is a setting, not an error.
+        let mut f = ModelFile::default();
+        f.graph.max_speed = None;
+        f.validate("c.json").unwrap();
+    }
     use crate::source::{DetectionSource, SceneData};
     use crate::synth::random_sequence;
 

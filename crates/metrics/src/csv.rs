@@ -543,10 +543,7 @@ pub fn format_tracks(records: &[TrackRecord]) -> Result<String> {
         message: format!("record {i}: {message}"),
     };
     for (i, r) in records.iter().enumerate() {
-        if r.sequence.is_empty()
-            || r.sequence.contains([',', '"', '\n', '\r'])
-            || r.sequence.trim() != r.sequence
-        {
+        if !motfront::validate::is_csv_safe_name(&r.sequence) {
             return Err(bad(
                 i,
                 format!("sequence name {:?} cannot be written to CSV", r.sequence),

@@ -635,7 +635,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .to_string();
     // The name is the sequence's in the tracks CSV, and a hidden folder is
     // not a scene to the dataset tools.
-    if name.starts_with('.') || name.contains([',', '"', '\n', '\r']) || name.trim() != name {
+    if name.starts_with('.') || !motfront::validate::is_csv_safe_name(&name) {
         anyhow::bail!(
             "--out {}: `{name}` cannot name a scene (the tracks CSV's sequence column): \
              no leading dot, comma, quote, line break or surrounding space",

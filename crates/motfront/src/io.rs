@@ -917,9 +917,20 @@ impl SceneDir {
         write_atomic(&self.voxels(instance_id), &encode_voxels_npy(grid))
     }
 
-    /// Reads the voxel grid of an object.
+    /// Reads the voxel grid of an object. A grid with no occupied voxel is
+    /// an error: it is a shape of nothing (a failed voxelisation), which
+    /// would score a 3D IoU of 0 against any prediction.
     pub fn read_voxels(&self, instance_id: u32) -> Result<VoxelGrid> {
-        read_voxels_npy(&self.voxels(instance_id))
+        let path = self.voxels(instance_id);
+        let grid = read_voxels_npy(&path)?;
+        if grid.data.iter().all(|&v| v == 0) {
+            return Err(Error::invalid(
+                path,
+                "(grid)",
+                format!("object {instance_id}'s voxel grid has no occupied voxel"),
+            ));
+        }
+        Ok(grid)
     }
 }
 
@@ -1009,9 +1020,12 @@ pub fn enclosing_scene(path: &Path, or_is: bool) -> Option<PathBuf> {
         .map(Path::to_path_buf)
 }
 
-/// Whether `dir` is a dataset root (has `dataset.json`).
+/// Whether `dir` is a dataset root (has a `dataset.json`).
 pub fn is_dataset_root(dir: &Path) -> bool {
-    dataset_json(dir).is_file()
+    // `exists`, not `is_file`: a folder named dataset.json is then an
+    // error naming it when the index is read, rather than making the root
+    // a folder of scene folders.
+    dataset_json(dir).exists()
 }
 
 /// The complete scene folders (with `scene.json`) directly inside `dir`,

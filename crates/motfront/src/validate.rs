@@ -8,6 +8,14 @@ use crate::io::{is_dataset_root, read_dataset_index, SceneDir};
 use crate::scene::{rows_to_mat4, Sequence, FORMAT_VERSION};
 use crate::{Class, Error, Result};
 
+/// Whether `name` can be a tracks CSV's `sequence` value, which has no
+/// quoting: not empty, no comma, quote or line break, no surrounding blank.
+/// One rule for scene.json's `name`, `mot import`'s folder name and the
+/// CSV writer.
+pub fn is_csv_safe_name(name: &str) -> bool {
+    !name.is_empty() && !name.contains([',', '"', '\n', '\r']) && name.trim() == name
+}
+
 /// Whether a principal point coordinate `v` (pixels, pixel centres at
 /// integers) lies in an image `size` pixels wide or high, its border
 /// included: `−0.5 ≤ v ≤ size`. One rule for the reader, the generator's
@@ -57,6 +65,19 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
             );
         }
     }
+    // The name is the tracks CSV's `sequence` column, which has no
+    // quoting: a comma, a quote or a line break would split the row, and
+    // surrounding blanks would not survive it.
+    if !is_csv_safe_name(&seq.name) {
+        return bad(
+            "name".into(),
+            format!(
+                "{:?} cannot be a tracks CSV's sequence name (no comma, quote, line break or \
+                 surrounding blank, and not empty); rename the scene and its folder",
+                seq.name
+            ),
+        );
+    }
     if seq.frames.is_empty() {
         return bad(
             "frames".into(),
@@ -98,6 +119,7 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
         if let Err(e) = f.cam_to_world() {
             return bad(format!("frames[{fi}].camera_to_world"), e.to_string());
         }
+        let mut in_frame = HashSet::new();
         for (oi, o) in f.objects.iter().enumerate() {
             let field = |s: &str| format!("frames[{fi}].objects[{oi}].{s}");
             let Some(info) = seq.object_info(o.instance_id) else {
@@ -193,6 +215,32 @@ pub fn check_sequence(path: &Path, seq: &Sequence) -> Result<()> {
                     format!("{} is outside [0, 1]", o.visible_fraction),
                 );
             }
+            if !in_frame.insert(o.instance_id) {
+                return bad(
+                    field("instance_id"),
+                    format!("{} has a second state in this frame", o.instance_id),
+                );
+            }
+        }
+        // Every annotated object has a state in every frame, visible or
+        // not: without one, the frame's ground truth would lack it, and
+        // tracks of it there would count as false positives.
+        if in_frame.len() != seq.objects.len() {
+            let missing: Vec<String> = seq
+                .objects
+                .iter()
+                .filter(|o| !in_frame.contains(&o.instance_id))
+                .map(|o| o.instance_id.to_string())
+                .collect();
+            return bad(
+                format!("frames[{fi}].objects"),
+                format!(
+                    "has no state of object{} {} (every object listed in `objects` has one in \
+                     every frame, visible or not)",
+                    if missing.len() == 1 { "" } else { "s" },
+                    missing.join(", ")
+                ),
+            );
         }
     }
     Ok(())
@@ -382,18 +430,8 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
         }
     }
     for o in &seq.objects {
-        // An empty grid is a shape of nothing: a failed voxelisation, and a
-        // 3D IoU of 0 against any prediction.
-        if sd.read_voxels(o.instance_id)?.data.iter().all(|&v| v == 0) {
-            return Err(Error::invalid(
-                sd.voxels(o.instance_id),
-                "(grid)",
-                format!(
-                    "object {}'s voxel grid has no occupied voxel",
-                    o.instance_id
-                ),
-            ));
-        }
+        // The reader refuses an empty grid.
+        sd.read_voxels(o.instance_id)?;
     }
     Ok(seq)
 }

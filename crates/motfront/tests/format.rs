@@ -736,3 +736,76 @@ fn missing_and_blocked_paths_are_named() -> R {
     assert!(e.contains("nope") && e.contains("No such file"), "{e}");
     Ok(())
 }
+
+/// Every annotated object has exactly one state in every frame: a frame
+/// without one would drop the object from that frame's ground truth.
+#[test]
+fn a_frame_missing_or_repeating_an_objects_state_is_named() -> R {
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| {
+        if let Some(a) = v["frames"][1]["objects"].as_array_mut() {
+            a.remove(0);
+        }
+    })?;
+    let e = err_of(&dir);
+    assert!(
+        e.contains("scene.json") && e.contains("frames[1].objects") && e.contains("no state"),
+        "{e}"
+    );
+    let (_t, dir) = setup()?;
+    edit_json(&dir, |v| {
+        let first = v["frames"][0]["objects"][0].clone();
+        if let Some(a) = v["frames"][0]["objects"].as_array_mut() {
+            a.push(first);
+        }
+    })?;
+    let e = err_of(&dir);
+    assert!(e.contains("instance_id") && e.contains("second state"), "{e}");
+    Ok(())
+}
+
+/// A name the tracks CSV cannot hold is named when the scene is read, not
+/// when tracking has finished.
+#[test]
+fn a_scene_name_the_tracks_csv_cannot_hold_is_named() -> R {
+    for name in ["a,b", "q\"x", " pad", ""] {
+        let (_t, dir) = setup()?;
+        edit_json(&dir, |v| v["name"] = serde_json::json!(name))?;
+        let e = err_of(&dir);
+        assert!(
+            e.contains("scene.json") && e.contains("field `name`") && e.contains("tracks CSV"),
+            "{name:?}: {e}"
+        );
+    }
+    Ok(())
+}
+
+/// An all-empty voxel grid is refused by the reader itself, so every
+/// command that reads ground-truth shapes refuses it, not `inspect` alone.
+#[test]
+fn an_empty_voxel_grid_is_refused_when_read() -> R {
+    let (_t, dir) = setup()?;
+    let sd = SceneDir::new(&dir);
+    sd.write_voxels(2, &motfront::VoxelGrid::default())?;
+    let e = sd.read_voxels(2).map(drop).unwrap_err().to_string();
+    assert!(
+        e.contains("voxels/2.npy") && e.contains("no occupied voxel"),
+        "{e}"
+    );
+    Ok(())
+}
+
+/// A folder named dataset.json is an error naming it, not a dataset root
+/// read as a folder of scene folders.
+#[test]
+fn a_folder_named_dataset_json_is_named() -> R {
+    let tmp = tempfile::tempdir()?;
+    let root = tmp.path().join("ds");
+    write_tiny_dataset(&root, 2, 2)?;
+    fs::remove_file(root.join("dataset.json"))?;
+    fs::create_dir(root.join("dataset.json"))?;
+    assert!(io::is_dataset_root(&root));
+    let e = io::read_dataset_index(&root).map(drop).unwrap_err().to_string();
+    assert!(e.contains("dataset.json"), "{e}");
+    Ok(())
+}
