@@ -390,6 +390,17 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
         .unwrap_err()
         .to_string();
     assert!(e.contains("principal point") && e.contains("32x24"), "{e}");
+    // A later RGB image of another size is named as such, whether or not
+    // its aspect ratio still matches its depth map's.
+    for size in [(30, 22), (16, 12)] {
+        write_frame(&rgb, &depth, 1, size, (32, 24))?;
+        let e = err(&["--overwrite"]);
+        assert!(
+            e.contains("rgb/1.png") && e.contains("first frame's RGB image is 32x24"),
+            "{size:?}: {e}"
+        );
+    }
+    write_frame(&rgb, &depth, 1, (32, 24), (32, 24))?;
     // A depth map of another aspect ratio names the file.
     let p = depth.join("1.png");
     write_atomic(&p, &encode_gray16(&p, 24, 24, &vec![1500; 24 * 24])?)?;

@@ -252,10 +252,20 @@ pub struct OpenScene {
 }
 
 impl OpenScene {
-    /// Reads `scene.json` and every object's voxel grid.
+    /// Reads `scene.json` and every object's voxel grid. A scene that
+    /// annotates no object (an imported capture) is an error: there is
+    /// nothing to train on or to score.
     pub fn open(path: &Path) -> Result<Self> {
         let dir = SceneDir::new(path);
         let seq = dir.read_sequence()?;
+        if seq.objects.is_empty() {
+            return Err(Error::Input {
+                field: dir.scene_json().display().to_string(),
+                message: "annotates no object (an imported capture?): there is no ground truth \
+                          to train on or to score against"
+                    .into(),
+            });
+        }
         let mut voxels = HashMap::new();
         for o in &seq.objects {
             voxels.insert(o.instance_id, Arc::new(dir.read_voxels(o.instance_id)?));
@@ -282,10 +292,12 @@ impl OpenScene {
                 })
             })
             .collect();
-        Ok(Annotated {
-            images: self.dir.read_frame(&self.seq, index)?,
-            objects,
-        })
+        let images = self.dir.read_frame(&self.seq, index)?;
+        // The masks are the ground truth of the mask AP and of training:
+        // one that contradicts the annotations is an error, as in `mot
+        // inspect`, not a silently lower score.
+        motfront::validate::check_instance_mask(&self.dir, &self.seq, index, &images.instance)?;
+        Ok(Annotated { images, objects })
     }
 }
 

@@ -524,7 +524,8 @@ mod tests {
     #[test]
     fn nonsense_settings_are_refused_naming_the_field() {
         ModelFile::default().validate("c.json").unwrap();
-        let cases: [(&str, fn(&mut ModelFile)); 7] = [
+        type Edit = fn(&mut ModelFile);
+        let cases: [(&str, Edit); 7] = [
             ("graph.window", |f| f.graph.window = 0),
             ("graph.stride", |f| f.graph.stride = 0),
             ("graph.max_speed", |f| f.graph.max_speed = Some(-1.0)),

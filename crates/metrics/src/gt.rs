@@ -65,14 +65,25 @@ pub fn dataset_ground_truth(
     for dir in motfront::io::scene_folders(path, split)? {
         let seq = SceneDir::new(&dir).read_sequence()?;
         if let Some(first) = seen.insert(seq.name.clone(), dir.clone()) {
+            // Blame the scene whose name is not its folder's (a renamed
+            // one), else the later one.
+            let named_elsewhere = |d: &Path| {
+                d.file_name()
+                    .is_some_and(|f| f.to_string_lossy() != seq.name)
+            };
+            let (culprit, other) = if named_elsewhere(&first) && !named_elsewhere(&dir) {
+                (first, dir)
+            } else {
+                (dir, first)
+            };
             return Err(motfront::Error::Invalid {
-                path: dir.join("scene.json"),
+                path: culprit.join("scene.json"),
                 field: "name".into(),
                 message: format!(
                     "`{}` is also the name of the scene in {}: each scene's name must be its \
                      own (the name is the tracks' sequence); was a folder copied or renamed?",
                     seq.name,
-                    first.display()
+                    other.display()
                 ),
             }
             .into());

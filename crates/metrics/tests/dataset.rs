@@ -70,6 +70,26 @@ fn ground_truth_from_dataset_root_and_scene() -> anyhow::Result<()> {
         e.contains("is also the name of the scene in") && e.contains("scene.json"),
         "{e}"
     );
+    // A renamed one is blamed, wherever it comes in the order: here
+    // `a` (holding the scene named after the other folder) comes first.
+    let renamed = dir.path().join("renamed");
+    for sub in ["a", seqs[0].name.as_str()] {
+        std::fs::create_dir_all(renamed.join(sub))?;
+        std::fs::copy(
+            dir.path().join(&seqs[0].name).join("scene.json"),
+            renamed.join(sub).join("scene.json"),
+        )?;
+    }
+    let e = metrics::dataset_ground_truth(&renamed, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&format!(
+            "{}: field",
+            renamed.join("a").join("scene.json").display()
+        )),
+        "{e}"
+    );
     let (records, names) = metrics::dataset_ground_truth(dir.path(), None)?;
     assert_eq!(records, gt);
     assert_eq!(

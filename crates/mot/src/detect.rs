@@ -51,6 +51,18 @@ pub struct DetectStats {
     pub pose_failures: usize,
     /// Detections whose centre the detector's centre refiner moved.
     pub refined: usize,
+    /// Depth pixels read, and those without a measurement (0).
+    pub depth_pixels: usize,
+    /// See `depth_pixels`.
+    pub depth_missing: usize,
+}
+
+impl DetectStats {
+    /// The share of the depth pixels without a measurement (0 when none
+    /// was read).
+    pub fn missing_depth(&self) -> f64 {
+        self.depth_missing as f64 / self.depth_pixels.max(1) as f64
+    }
 }
 
 impl std::ops::AddAssign for DetectStats {
@@ -60,6 +72,8 @@ impl std::ops::AddAssign for DetectStats {
         self.fallback += o.fallback;
         self.pose_failures += o.pose_failures;
         self.refined += o.refined;
+        self.depth_pixels += o.depth_pixels;
+        self.depth_missing += o.depth_missing;
     }
 }
 
@@ -138,6 +152,8 @@ pub fn detect_scene(
             let n = posed.len();
             let kept: Vec<(Detection, bool, bool)> = posed.into_iter().flatten().collect();
             stats.frames += 1;
+            stats.depth_pixels += depth.len();
+            stats.depth_missing += depth.iter().filter(|&&v| v == 0.0).count();
             stats.kept += kept.len();
             stats.fallback += kept.iter().filter(|k| k.1).count();
             stats.refined += kept.iter().filter(|k| k.2).count();
@@ -165,6 +181,7 @@ pub fn model_source(
     let t0 = std::time::Instant::now();
     for (dir, scene) in dirs.iter().zip(scenes) {
         let (frames, _, st) = detect_scene(det, dir, scene, pose_cfg)?;
+        note_missing_depth(dir, &st);
         total += st;
         map.insert(scene.seq.name.clone(), frames);
     }
@@ -172,6 +189,21 @@ pub fn model_source(
         report(&total, t0.elapsed().as_secs_f64());
     }
     Ok((DetectionSource::Precomputed(Arc::new(map)), total))
+}
+
+/// Notes a scene whose depth maps are mostly without measurements: the
+/// detector reads depth and every pose is fitted to it, so such a scene
+/// gives few detections, which would otherwise pass for one without
+/// objects.
+pub fn note_missing_depth(dir: &Path, st: &DetectStats) {
+    if st.missing_depth() > 0.5 {
+        errln!(
+            "note: {}: {:.0}% of the depth pixels have no measurement; the detector and the \
+             pose fits need depth (check the depth maps, or --depth-scale at import)",
+            dir.display(),
+            100.0 * st.missing_depth()
+        );
+    }
 }
 
 /// Prints a detection run's summary to stderr.

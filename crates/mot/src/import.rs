@@ -808,11 +808,16 @@ fn import_into(
         invalid_depth_as_missing: a.invalid_depth_as_missing,
         distortion: a.distortion,
         depth_pinhole: a.depth_pinhole,
+        first_sizes: None,
     };
     let t0 = std::time::Instant::now();
     // Frame 0 first: its sizes and camera are checked before the rest.
     let first = import::import_frame(&sources[0].rgb, &sources[0].depth, &settings, &out, 0)?;
     check_camera(&first, &a.intrinsics.0, &sources[0].rgb)?;
+    let settings = ImportSettings {
+        first_sizes: Some((first.rgb_size, first.depth_size)),
+        ..settings
+    };
     if let Some(d) = &a.distortion {
         d.check_one_to_one(a.intrinsics.0, first.rgb_size.0, first.rgb_size.1)
             .map_err(|m| anyhow::anyhow!("--distortion: {m}"))?;
@@ -835,26 +840,10 @@ fn import_into(
             if failed.load(Ordering::Relaxed) || stop.load(Ordering::Relaxed) {
                 return Ok(None);
             }
+            // import_frame checks the sizes against the first frame's.
             let r = import::import_frame(&s.rgb, &s.depth, &settings, &out, i)
-                .map_err(anyhow::Error::from)
-                .and_then(|f| {
-                    if (f.rgb_size, f.depth_size) != (first.rgb_size, first.depth_size) {
-                        let file = if f.rgb_size != first.rgb_size { &s.rgb } else { &s.depth };
-                        anyhow::bail!(
-                            "{}: {}x{} (depth {}x{}), but the first frame is {}x{} (depth {}x{}); a sequence has one camera",
-                            file.display(),
-                            f.rgb_size.0,
-                            f.rgb_size.1,
-                            f.depth_size.0,
-                            f.depth_size.1,
-                            first.rgb_size.0,
-                            first.rgb_size.1,
-                            first.depth_size.0,
-                            first.depth_size.1
-                        );
-                    }
-                    Ok(Some(f))
-                });
+                .map(Some)
+                .map_err(anyhow::Error::from);
             if r.is_err() {
                 failed.store(true, Ordering::Relaxed);
             }

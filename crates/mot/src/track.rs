@@ -567,6 +567,7 @@ pub fn track_scenes(
                     format!("{}: model detections need the scene folder", s.seq.name)
                 })?;
                 let (frames, views, st) = crate::detect::detect_scene(det, dir, s, pose_cfg)?;
+                crate::detect::note_missing_depth(dir, &st);
                 stats += st;
                 (frames, Some(views))
             }
@@ -618,6 +619,23 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         a.no_pose,
         a.det.detections,
     )?;
+    if kind == TrackerKind::Graph {
+        // Which weights: --model is the folder itself, the default (or
+        // $MOT_TRACKER_MODEL) a folder whose subfolders serve model
+        // detections and the ablations.
+        let dir = model_dir(
+            a.model.as_deref(),
+            a.no_geometry,
+            a.no_pose,
+            a.det.detections,
+        )?;
+        let what = match (&a.model, std::env::var_os("MOT_TRACKER_MODEL")) {
+            (Some(_), _) => "--model",
+            (None, Some(v)) if !v.is_empty() => "from $MOT_TRACKER_MODEL",
+            _ => "the default",
+        };
+        errln!("graph tracker: {} ({what})", dir.display());
+    }
     let dirs = some_scene_dirs(&a.path, a.split.as_deref())?;
     let scenes = read_scenes(&dirs, a.det.detections)?;
     if a.det.detections == DetectionsArg::Oracle {

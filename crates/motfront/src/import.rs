@@ -989,6 +989,10 @@ pub struct ImportSettings {
     /// RGB intrinsics (a driver's registration that ignores the colour
     /// lens): `distortion` is removed from the colour images alone.
     pub depth_pinhole: bool,
+    /// The first frame's RGB and depth sizes, once it is imported: a later
+    /// frame of other sizes is an error naming its file (a sequence has one
+    /// camera), checked before anything else of the frame.
+    pub first_sizes: Option<((u32, u32), (u32, u32))>,
 }
 
 /// What [`import_frame`] found in one frame.
@@ -1118,6 +1122,20 @@ pub fn import_frame(
             return Err(Error::invalid(p, "size", format!("{w}x{h} is empty")));
         }
     }
+    // The RGB camera first (the intrinsics are its), then the depth map
+    // against it, then against the first frame's.
+    let first_size = |p: &Path, got: (u32, u32), want: Option<(u32, u32)>, what: &str| match want {
+        Some(want) if got != want => Err(Error::invalid(
+            p,
+            "size",
+            format!(
+                "{}x{}, but the first frame's {what} image is {}x{}: a sequence has one camera",
+                got.0, got.1, want.0, want.1
+            ),
+        )),
+        _ => Ok(()),
+    };
+    first_size(rgb, (rw, rh), s.first_sizes.map(|f| f.0), "RGB")?;
     let (ra, da) = (f64::from(rw) / f64::from(rh), f64::from(dw) / f64::from(dh));
     if (ra / da - 1.0).abs() > 0.01 {
         return Err(Error::invalid(
@@ -1130,6 +1148,7 @@ pub fn import_frame(
             ),
         ));
     }
+    first_size(depth, (dw, dh), s.first_sizes.map(|f| f.1), "depth")?;
     // The depth map takes the colour crop's view, so that both stay
     // aligned with the intrinsics computed from the colour image.
     let (rgb_px, depth_m) = match &s.distortion {

@@ -375,65 +375,87 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
             continue;
         }
         let im = sd.read_frame(&seq, fi)?;
-        let frame = &seq.frames[fi];
-        let w = im.width as usize;
-        let mut counts: BTreeMap<u16, (u64, [u32; 4])> = BTreeMap::new();
-        for (i, &id) in im.instance.iter().enumerate() {
-            if id == 0 {
-                continue;
-            }
-            let (x, y) = ((i % w) as u32, (i / w) as u32);
-            let e = counts.entry(id).or_insert((0, [x, y, x + 1, y + 1]));
-            e.0 += 1;
-            e.1 = [
-                e.1[0].min(x),
-                e.1[1].min(y),
-                e.1[2].max(x + 1),
-                e.1[3].max(y + 1),
-            ];
-        }
-        let ipath = sd.instance(fi);
-        for (&id, &(n, bbox)) in &counts {
-            let Some(o) = frame.object(u32::from(id)) else {
-                return Err(Error::invalid(
-                    &ipath,
-                    format!("instance id {id}"),
-                    format!("{n} pixels carry id {id}, which frames[{fi}] does not annotate"),
-                ));
-            };
-            if o.visible_pixels != n || o.bbox_2d != Some(bbox) {
-                return Err(Error::invalid(
-                    sd.scene_json(),
-                    format!("frames[{fi}].objects[id={id}].visible_pixels/bbox_2d"),
-                    format!(
-                        "annotation says {} px, bbox_2d {}; mask {} has {n} px, bbox {bbox:?}",
-                        o.visible_pixels,
-                        o.bbox_2d
-                            .map_or_else(|| "none".to_string(), |b| format!("{b:?}")),
-                        ipath.display()
-                    ),
-                ));
-            }
-        }
-        for o in &frame.objects {
-            if o.visible_pixels > 0 && !counts.contains_key(&(o.instance_id as u16)) {
-                return Err(Error::invalid(
-                    sd.scene_json(),
-                    format!("frames[{fi}].objects[id={}].visible_pixels", o.instance_id),
-                    format!(
-                        "annotation says {} px, but {} has none",
-                        o.visible_pixels,
-                        ipath.display()
-                    ),
-                ));
-            }
-        }
+        check_instance_mask(&sd, &seq, fi, &im.instance)?;
     }
     for o in &seq.objects {
         // The reader refuses an empty grid.
         sd.read_voxels(o.instance_id)?;
     }
     Ok(seq)
+}
+
+/// Checks frame `fi`'s instance mask `instance` (row-major, the scene's
+/// size) against its annotations: every id in the mask is annotated in
+/// that frame, with `visible_pixels` and `bbox_2d` equal to its pixels'
+/// count and box, and every object with visible pixels is in the mask.
+/// What [`validate_scene`] checks of each frame, for readers that score
+/// against the masks (the detector's evaluation).
+pub fn check_instance_mask(
+    sd: &SceneDir,
+    seq: &Sequence,
+    fi: usize,
+    instance: &[u16],
+) -> Result<()> {
+    let Some(frame) = seq.frames.get(fi) else {
+        return Err(Error::invalid(
+            sd.scene_json(),
+            format!("frames[{fi}]"),
+            format!("no such frame (the scene has {})", seq.frames.len()),
+        ));
+    };
+    let w = seq.intrinsics.width as usize;
+    let mut counts: BTreeMap<u16, (u64, [u32; 4])> = BTreeMap::new();
+    for (i, &id) in instance.iter().enumerate() {
+        if id == 0 {
+            continue;
+        }
+        let (x, y) = ((i % w) as u32, (i / w) as u32);
+        let e = counts.entry(id).or_insert((0, [x, y, x + 1, y + 1]));
+        e.0 += 1;
+        e.1 = [
+            e.1[0].min(x),
+            e.1[1].min(y),
+            e.1[2].max(x + 1),
+            e.1[3].max(y + 1),
+        ];
+    }
+    let ipath = sd.instance(fi);
+    for (&id, &(n, bbox)) in &counts {
+        let Some(o) = frame.object(u32::from(id)) else {
+            return Err(Error::invalid(
+                &ipath,
+                format!("instance id {id}"),
+                format!("{n} pixels carry id {id}, which frames[{fi}] does not annotate"),
+            ));
+        };
+        if o.visible_pixels != n || o.bbox_2d != Some(bbox) {
+            return Err(Error::invalid(
+                sd.scene_json(),
+                format!("frames[{fi}].objects[id={id}].visible_pixels/bbox_2d"),
+                format!(
+                    "annotation says {} px, bbox_2d {}; mask {} has {n} px, bbox {bbox:?}",
+                    o.visible_pixels,
+                    o.bbox_2d
+                        .map_or_else(|| "none".to_string(), |b| format!("{b:?}")),
+                    ipath.display()
+                ),
+            ));
+        }
+    }
+    for o in &frame.objects {
+        if o.visible_pixels > 0 && !counts.contains_key(&(o.instance_id as u16)) {
+            return Err(Error::invalid(
+                sd.scene_json(),
+                format!("frames[{fi}].objects[id={}].visible_pixels", o.instance_id),
+                format!(
+                    "annotation says {} px, but {} has none",
+                    o.visible_pixels,
+                    ipath.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn scene_dirs(root: &Path) -> Result<Vec<PathBuf>> {

@@ -760,7 +760,10 @@ fn a_frame_missing_or_repeating_an_objects_state_is_named() -> R {
         }
     })?;
     let e = err_of(&dir);
-    assert!(e.contains("instance_id") && e.contains("second state"), "{e}");
+    assert!(
+        e.contains("instance_id") && e.contains("second state"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -805,7 +808,10 @@ fn a_folder_named_dataset_json_is_named() -> R {
     fs::remove_file(root.join("dataset.json"))?;
     fs::create_dir(root.join("dataset.json"))?;
     assert!(io::is_dataset_root(&root));
-    let e = io::read_dataset_index(&root).map(drop).unwrap_err().to_string();
+    let e = io::read_dataset_index(&root)
+        .map(drop)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("dataset.json"), "{e}");
     Ok(())
 }
