@@ -302,6 +302,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     out.display()
                 );
             }
+            if !scene.join("scene.json").is_file() && motfront::io::is_dataset_root(&scene) {
+                anyhow::bail!(
+                    "{} is a dataset root; give one of its scene folders (e.g. {})",
+                    scene.display(),
+                    scene.join(motfront_gen::dataset::scene_name(0)).display()
+                );
+            }
             if let Some(d) = motfront::io::enclosing_scene(&out, false) {
                 anyhow::bail!(
                     "--out {} lies in the scene folder {}, whose files it would replace or mix \

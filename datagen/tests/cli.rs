@@ -236,6 +236,18 @@ fn outputs_inside_a_scene_folder_are_refused() {
     assert!(!o.status.success(), "{err}");
     assert!(err.contains("lies in the scene folder"), "{err}");
     assert_eq!(std::fs::read(&frame).unwrap(), before);
+    // A dataset root is not a scene.
+    let o = gen(&[
+        "preview".as_ref(),
+        root.as_os_str(),
+        "--out".as_ref(),
+        dir.path().join("x.png").as_os_str(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("is a dataset root"),
+        "{err}"
+    );
     // Beside the scenes of a dataset root is fine.
     let sheet = root.join("sheet.png");
     let o = gen(&[

@@ -312,11 +312,12 @@ pub fn parse_tracks(text: &str, path: &Path) -> Result<Vec<TrackRecord>> {
                 }
                 Col::Frame => {
                     rec.frame = f.parse().map_err(|_| {
-                        err(
-                            lno,
-                            colname(i),
-                            format!("`{f}` is not a frame index (a non-negative integer)"),
-                        )
+                        let what = if !f.is_empty() && f.bytes().all(|b| b.is_ascii_digit()) {
+                            format!("{f} is too large a frame index (at most {})", u32::MAX)
+                        } else {
+                            format!("`{f}` is not a frame index (a non-negative integer)")
+                        };
+                        err(lno, colname(i), what)
                     })?;
                 }
                 Col::Id => {
@@ -662,6 +663,10 @@ mod tests {
             (
                 format!("{H}s,-1,1,chair,1,2,3\n"),
                 "f.csv:2: column 2 (frame): `-1` is not a frame",
+            ),
+            (
+                format!("{H}s,4294967296,1,chair,1,2,3\n"),
+                "f.csv:2: column 2 (frame): 4294967296 is too large a frame index (at most 4294967295)",
             ),
             (
                 format!("{H}s,0,1.5,chair,1,2,3\n"),
