@@ -408,31 +408,56 @@ struct Made {
     seed: u64,
     #[serde(default)]
     generator: serde_json::Value,
+    #[serde(default)]
+    num_frames: usize,
 }
 
-/// The complete scenes among the first `scenes` of `out`, with the seed
-/// they were all generated with, for `motfront-gen index`: an error when
-/// two were made with another seed or generator config (an index would
-/// present a mixed dataset as one), naming the first that differs from the
-/// first scene; `Ok(None)` when none is complete. Also lists the folders
-/// left out: each scene folder with a `scene.json` that does not parse, or
-/// without its last frame, and why.
-pub fn complete_scenes_agree(out: &Path, scenes: usize) -> Result<(Option<u64>, Vec<String>)> {
+/// What [`complete_scenes_agree`] found among a dataset's first scenes.
+pub struct CompleteScenes {
+    /// The indices of the complete scenes, in order.
+    pub indices: Vec<usize>,
+    /// The seed they were all generated with (`None` when none is
+    /// complete).
+    pub seed: Option<u64>,
+    /// The scene folders left out, each with why: a `scene.json` that does
+    /// not parse, or a missing last frame.
+    pub left_out: Vec<String>,
+}
+
+/// The complete scenes among the first `scenes` of `out`, for `motfront-gen
+/// index`, reading each `scene.json` once (at 100,000 scenes of about
+/// 0.5 MB each, every pass counts): an error when two were made with
+/// another seed or generator config (an index would present a mixed
+/// dataset as one), naming the scene that differs from the first.
+pub fn complete_scenes_agree(out: &Path, scenes: usize) -> Result<CompleteScenes> {
     let mut first: Option<(PathBuf, Made)> = None;
-    let mut left_out = Vec::new();
+    let mut found = CompleteScenes {
+        indices: Vec::new(),
+        seed: None,
+        left_out: Vec::new(),
+    };
     for i in 0..scenes {
         let dir = out.join(scene_name(i));
         let json = dir.join("scene.json");
-        if !scene_is_complete(&dir) {
-            if json.is_file() {
-                left_out.push(match motfront::io::read_json::<Made>(&json) {
-                    Err(e) => format!("{}: {e}", json.display()),
-                    Ok(_) => format!("{}: its last frame is missing", dir.display()),
-                });
-            }
+        if !json.is_file() {
             continue;
         }
-        let made: Made = motfront::io::read_json(&json)?;
+        let made: Made = match motfront::io::read_json(&json) {
+            Ok(m) => m,
+            Err(e) => {
+                found.left_out.push(format!("{}: {e}", json.display()));
+                continue;
+            }
+        };
+        // Complete as `scene_is_complete` says: the last frame is there.
+        let last = made.num_frames.checked_sub(1);
+        if !last.is_some_and(|l| SceneDir::new(&dir).rgb(l).is_file()) {
+            found
+                .left_out
+                .push(format!("{}: its last frame is missing", dir.display()));
+            continue;
+        }
+        found.indices.push(i);
         let Some((first_dir, f)) = &first else {
             first = Some((dir, made));
             continue;
@@ -460,7 +485,8 @@ pub fn complete_scenes_agree(out: &Path, scenes: usize) -> Result<(Option<u64>, 
             ),
         });
     }
-    Ok((first.map(|(_, m)| m.seed), left_out))
+    found.seed = first.map(|(_, m)| m.seed);
+    Ok(found)
 }
 
 /// [`generate`] with any scene source: `sample(index)` must depend only on
@@ -715,16 +741,28 @@ pub fn write_index(
     val_fraction: f64,
     test_fraction: f64,
 ) -> Result<DatasetIndex> {
+    let complete: Vec<usize> = (0..scenes)
+        .filter(|&i| scene_is_complete(&out.join(scene_name(i))))
+        .collect();
+    write_index_of(out, &complete, seed, val_fraction, test_fraction)
+}
+
+/// [`write_index`] for the complete scenes `complete` (indices, in order),
+/// already found.
+pub fn write_index_of(
+    out: &Path,
+    complete: &[usize],
+    seed: u64,
+    val_fraction: f64,
+    test_fraction: f64,
+) -> Result<DatasetIndex> {
     let mut idx = DatasetIndex {
         format_version: FORMAT_VERSION,
         scenes: Vec::new(),
         splits: Splits::default(),
     };
-    for i in 0..scenes {
+    for &i in complete {
         let name = scene_name(i);
-        if !scene_is_complete(&out.join(&name)) {
-            continue;
-        }
         match split_of(i, seed, val_fraction, test_fraction) {
             "test" => idx.splits.test.push(name.clone()),
             "val" => idx.splits.val.push(name.clone()),

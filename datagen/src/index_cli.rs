@@ -41,8 +41,8 @@ pub fn index(a: &IndexArgs) -> anyhow::Result<()> {
     // What `generate` refuses to index: a file, a scene folder, another
     // tool's dataset.json, complete scenes past --scenes, mixed scenes.
     dataset::check_index_target(&a.out, scenes)?;
-    let (made, left_out) = dataset::complete_scenes_agree(&a.out, scenes)?;
-    let Some(made_seed) = made else {
+    let found = dataset::complete_scenes_agree(&a.out, scenes)?;
+    let Some(made_seed) = found.seed else {
         anyhow::bail!(
             "{}: none of its first {scenes} scenes is complete",
             a.out.display()
@@ -61,12 +61,18 @@ pub fn index(a: &IndexArgs) -> anyhow::Result<()> {
     opts.val_fraction = a.val_fraction;
     opts.test_fraction = a.test_fraction;
     opts.validate()?;
-    for l in &left_out {
+    for l in &found.left_out {
         motfront::io::eprint_line(&format!(
             "motfront-gen: left out, incomplete (generate again to redo it): {l}"
         ));
     }
-    let idx = dataset::write_index(&a.out, scenes, seed, a.val_fraction, a.test_fraction)?;
+    let idx = dataset::write_index_of(
+        &a.out,
+        &found.indices,
+        seed,
+        a.val_fraction,
+        a.test_fraction,
+    )?;
     motfront::io::eprint_line(&format!(
         "motfront-gen: dataset.json lists {} of {} scenes (train {}, val {}, test {})",
         idx.scenes.len(),

@@ -122,16 +122,14 @@ fn count(n: u64, noun: &str) -> String {
 /// are then finished, so that none is left half-written); a second one
 /// quits at once (the next run removes the partial scenes).
 fn stop_on_interrupt() -> Arc<AtomicBool> {
-    motfront::interrupt::stop_flag(
+    let (stop, missing) = motfront::interrupt::stop_flag(
         "motfront-gen: stopping after the scenes in progress (Ctrl-C again to quit now)",
         "motfront-gen: quitting now; the next run redoes the unfinished scenes",
-    )
-    .unwrap_or_else(|e| {
-        motfront::io::eprint_line(&format!(
-            "motfront-gen: {e}; interrupting will quit at once"
-        ));
-        Arc::new(AtomicBool::new(false))
-    })
+    );
+    if let Some(m) = missing {
+        motfront::io::eprint_line(&format!("motfront-gen: {m}; that signal will quit at once"));
+    }
+    stop
 }
 
 fn generate(a: &GenerateArgs) -> anyhow::Result<()> {

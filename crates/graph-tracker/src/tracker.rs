@@ -126,7 +126,14 @@ impl ModelFile {
             return bad("graph.feature_scale", format!("{v} is not finite"));
         }
         let m = &self.model;
-        if m.mp_steps == 0 || !(1..=m.mp_steps).contains(&m.classify_from) {
+        if m.mp_steps == 0 {
+            return bad(
+                "model.mp_steps",
+                "0: the edges need at least one message passing step".into(),
+            );
+        }
+        // 0 counts as 1 (the network's own reading).
+        if m.classify_from > m.mp_steps {
             return bad(
                 "model.classify_from",
                 format!(

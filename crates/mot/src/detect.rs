@@ -199,7 +199,8 @@ pub fn note_missing_depth(dir: &Path, st: &DetectStats) {
     if st.missing_depth() > 0.5 {
         errln!(
             "note: {}: {:.0}% of the depth pixels have no measurement; the detector and the \
-             pose fits need depth (check the depth maps, or --depth-scale at import)",
+             pose fits need depth (check the depth maps: the sensor's range, their registration to \
+             the colour camera)",
             dir.display(),
             100.0 * st.missing_depth()
         );

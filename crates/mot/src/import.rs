@@ -737,7 +737,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         staging.path(),
         &stop,
     )?;
-    let Some(report) = written else {
+    // Also an interrupt after the last frame had started: the note
+    // promised that --out stays as it was.
+    let Some(report) = written.filter(|_| !stop.load(std::sync::atomic::Ordering::SeqCst)) else {
         errln!(
             "mot import: interrupted; nothing was written to {}",
             a.out.display()

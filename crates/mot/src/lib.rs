@@ -30,10 +30,11 @@ macro_rules! errln {
 /// safe point and exits with code 130) and on a second (it quits at once);
 /// see [`motfront::interrupt`].
 pub(crate) fn stop_on_interrupt(notes: [&str; 2]) -> Arc<AtomicBool> {
-    motfront::interrupt::stop_flag(notes[0], notes[1]).unwrap_or_else(|e| {
-        errln!("mot: {e}; interrupting will quit at once, without saving");
-        Arc::new(AtomicBool::new(false))
-    })
+    let (stop, missing) = motfront::interrupt::stop_flag(notes[0], notes[1]);
+    if let Some(m) = missing {
+        errln!("mot: {m}; that signal will end the job at once, without saving");
+    }
+    stop
 }
 
 /// Prints a command's closing report and returns `code`, also when

@@ -337,7 +337,7 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     let stop = crate::stop_on_interrupt([
         "mot: stopping before the next step; the epoch in progress is dropped \
          and the last completed epoch's checkpoint kept (Ctrl-C again to quit now)",
-        "mot: quitting now; the last completed epoch's checkpoint is kept \
+        "mot: quitting now; the last completed epoch's checkpoint, if there is one, is kept \
          (run the same command again to resume from it)",
     ]);
     let res = train(

@@ -180,7 +180,7 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
 /// What the detector trainers print on a first and a second interrupt.
 pub(crate) const CHECKPOINT_NOTES: [&str; 2] = [
     "mot: stopping at the next step to save a checkpoint (Ctrl-C again to quit now)",
-    "mot: quitting now; the last checkpoint saved is kept (continue with --resume)",
+    "mot: quitting now; the last checkpoint saved, if one was, is kept (continue with --resume)",
 ];
 
 /// On `--resume` the network is the run's own: a `--preset` or `--input`

@@ -22,8 +22,12 @@ fn model_detections_tracks_and_scores_do_not_depend_on_the_thread_count() {
     let root = dir.path().join("data");
     let mut opts = motfront_gen::dataset::GenerateOptions::new(&root, 1, 6161);
     opts.quiet = true;
+    // 8 frames: enough detections to compare, and a fast test.
     motfront_gen::dataset::generate(
-        &motfront_gen::config::GenConfig::default(),
+        &motfront_gen::config::GenConfig {
+            num_frames: 8,
+            ..Default::default()
+        },
         &motfront_gen::assets::AssetLibrary::procedural(),
         &opts,
     )

@@ -25,7 +25,7 @@ struct Handler {
     stop: Arc<AtomicBool>,
     notes: Mutex<Notes>,
     /// Why a signal could not be caught, if one could not.
-    installed: Result<(), String>,
+    missing: Option<String>,
 }
 
 #[derive(Clone, Default)]
@@ -43,14 +43,14 @@ static HANDLER: OnceLock<Handler> = OnceLock::new();
 /// call; later calls (one process running several jobs, as the tests do)
 /// reuse them with their own notes.
 ///
-/// An error says which signal could not be caught; the flag is then
-/// still returned by the next call, but that signal ends the process the
-/// default way.
-pub fn stop_flag(first: &str, second: &str) -> Result<Arc<AtomicBool>, String> {
+/// The flag is always the one the handlers set. The second value says
+/// which signals could not be caught, if any (each is installed on its
+/// own): those end the process the default way, without saving.
+pub fn stop_flag(first: &str, second: &str) -> (Arc<AtomicBool>, Option<String>) {
     let h = HANDLER.get_or_init(|| Handler {
         stop: Arc::new(AtomicBool::new(false)),
         notes: Mutex::new(Notes::default()),
-        installed: install(),
+        missing: install(),
     });
     if let Ok(mut n) = h.notes.lock() {
         *n = Notes {
@@ -59,7 +59,7 @@ pub fn stop_flag(first: &str, second: &str) -> Result<Arc<AtomicBool>, String> {
         };
     }
     h.stop.store(false, Ordering::SeqCst);
-    h.installed.clone().map(|()| h.stop.clone())
+    (h.stop.clone(), h.missing.clone())
 }
 
 /// What an interrupt does; it runs on the signal crates' own threads, not
@@ -77,9 +77,16 @@ fn on_interrupt() {
     crate::io::eprint_line(&format!("\n{}", notes.first));
 }
 
-fn install() -> Result<(), String> {
-    ctrlc::set_handler(on_interrupt).map_err(|e| format!("no Ctrl-C handler ({e})"))?;
-    install_sigterm()
+/// Installs each handler on its own; `Some` lists those that failed.
+fn install() -> Option<String> {
+    let failed: Vec<String> = [
+        ctrlc::set_handler(on_interrupt).map_err(|e| format!("no Ctrl-C handler ({e})")),
+        install_sigterm(),
+    ]
+    .into_iter()
+    .filter_map(Result::err)
+    .collect();
+    (!failed.is_empty()).then(|| failed.join("; "))
 }
 
 #[cfg(unix)]
@@ -130,13 +137,14 @@ mod tests {
     /// end the test process, so each job's first one is sent alone.
     #[test]
     fn sigint_and_sigterm_set_a_fresh_flag_for_each_job() {
-        let a = stop_flag("stopping a", "quitting a").expect("handlers install");
+        let (a, missing) = stop_flag("stopping a", "quitting a");
+        assert_eq!(missing, None);
         assert!(!a.load(Ordering::SeqCst));
         raise_and_wait("-INT", &a);
         // The next job starts with the flag down, and SIGTERM raises it.
-        let b = stop_flag("stopping b", "quitting b").expect("handlers install");
+        let (b, _) = stop_flag("stopping b", "quitting b");
         assert!(!b.load(Ordering::SeqCst) && !a.load(Ordering::SeqCst));
         raise_and_wait("-TERM", &b);
-        stop_flag("", "").expect("handlers install");
+        stop_flag("", "");
     }
 }

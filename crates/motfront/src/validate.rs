@@ -404,6 +404,19 @@ pub fn check_instance_mask(
         ));
     };
     let w = seq.intrinsics.width as usize;
+    let want = w * seq.intrinsics.height as usize;
+    if instance.len() != want {
+        return Err(Error::invalid(
+            sd.instance(fi),
+            "size",
+            format!(
+                "{} pixels, but scene.json intrinsics say {}x{}",
+                instance.len(),
+                seq.intrinsics.width,
+                seq.intrinsics.height
+            ),
+        ));
+    }
     let mut counts: BTreeMap<u16, (u64, [u32; 4])> = BTreeMap::new();
     for (i, &id) in instance.iter().enumerate() {
         if id == 0 {
