@@ -418,6 +418,19 @@ fn import_reports_bad_captures_clearly() -> anyhow::Result<()> {
     // attempt left a staging folder.
     assert!(motfront::io::scene_is_complete(&out));
     assert!(hidden(dir.path()).is_empty(), "{:?}", hidden(dir.path()));
+    // --out inside a dataset root (not listed there) is refused.
+    motfront::fixture::write_tiny_dataset(&dir.path().join("ds"), 2, 2)?;
+    let inside = dir.path().join("ds").join("capture");
+    let e = run_to(
+        &inside.to_string_lossy(),
+        "60,60,15.5,11.5",
+        &["--size", "32x24"],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("lies in the dataset"), "{e}");
+    assert!(!inside.exists());
+    std::fs::remove_dir_all(dir.path().join("ds"))?;
     // --out a file, a name the tracks CSV cannot hold, and a folder with
     // other files are refused before any work.
     let file = dir.path().join("afile");

@@ -349,7 +349,17 @@ pub fn generate(
     opts.validate()?;
     check_complete_scenes_match(opts, &cfg.to_json())?;
     generate_with(opts, &cfg.render, |index| {
-        crate::sample::sample_scene(cfg, assets, opts.seed, index as u64)
+        let s = crate::sample::sample_scene_detailed(cfg, assets, opts.seed, index as u64)?;
+        // Resampled rooms are routine: logged unless quiet.
+        if !opts.quiet {
+            for r in &s.skipped {
+                motfront::io::eprint_line(&format!(
+                    "motfront-gen: {}: room attempt {} skipped: {}",
+                    s.spec.sequence.name, r.attempt, r.reason
+                ));
+            }
+        }
+        Ok(s.spec)
     })
 }
 

@@ -126,9 +126,23 @@ impl Detector {
             path: cfg_path.clone(),
             source,
         })?;
-        let cfg: Config = serde_json::from_str(&text).map_err(|source| Error::Json {
-            path: cfg_path.clone(),
-            source,
+        let cfg: Config = serde_json::from_str(&text).map_err(|source| {
+            // A graph tracker's folder holds the same two file names.
+            let keys = serde_json::from_str::<serde_json::Value>(&text).ok();
+            let has = |k: &str| keys.as_ref().and_then(|v| v.get(k)).is_some();
+            if has("graph") && has("assembly") && !has("preset") {
+                Error::Model {
+                    path: dir.to_path_buf(),
+                    message: "is a graph tracker's model folder (its config.json has `graph` and \
+                              `assembly`), not a detector's"
+                        .into(),
+                }
+            } else {
+                Error::Json {
+                    path: cfg_path.clone(),
+                    source,
+                }
+            }
         })?;
         cfg.validate()?;
         let mut varmap = VarMap::new();
@@ -786,7 +800,8 @@ fn model_dir_from(env: Option<std::ffi::OsString>) -> Option<PathBuf> {
         .join("..")
         .join("..")
         .join(&rel);
-    ok(&src).then_some(src)
+    // Spelled without `crates/detector/../..` (messages name it).
+    ok(&src).then(|| src.canonicalize().unwrap_or(src))
 }
 
 /// Name prefix of the voxel head's variables.

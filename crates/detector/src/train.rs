@@ -511,7 +511,13 @@ impl Trainer {
         })
     }
 
-    /// Steps per epoch.
+    /// Whether each epoch ends with a validation pass: the dataset's val
+    /// split lists scenes and `eval.max_frames` is not 0.
+    pub fn validates(&self) -> bool {
+        !self.val_dirs.is_empty() && self.cfg.eval.max_frames > 0
+    }
+
+    /// Optimizer steps per epoch.
     pub fn steps_per_epoch(&self) -> usize {
         self.items.len().div_ceil(self.cfg.batch_size.max(1))
     }
@@ -641,7 +647,7 @@ impl Trainer {
             let mut mean = LossValues::default();
             let kept = spe.saturating_sub(self.state.epoch_skipped).max(1);
             mean.add_scaled(&self.state.epoch_loss_sum, 1.0 / kept as f64);
-            let val = if self.val_dirs.is_empty() || self.cfg.eval.max_frames == 0 {
+            let val = if !self.validates() {
                 None
             } else {
                 Some(evaluate(&self.detector, &self.val_dirs, &self.cfg.eval)?)

@@ -244,8 +244,23 @@ impl GraphTracker {
 
     /// Loads `config.json` and `model.safetensors` from a model folder.
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
-        let file: ModelFile = motfront::io::read_json(&dir.join(CONFIG_FILE))?;
-        file.validate(&dir.join(CONFIG_FILE).display().to_string())?;
+        let path = dir.join(CONFIG_FILE);
+        let file: ModelFile = motfront::io::read_json(&path).map_err(|e| {
+            // A detector's folder holds the same two file names.
+            let is_detector = motfront::io::read_json::<serde_json::Value>(&path)
+                .is_ok_and(|v| v.get("preset").is_some() && v.get("graph").is_none());
+            if is_detector {
+                Error::invalid(
+                    dir.display().to_string(),
+                    "config.json",
+                    "is a detector's model folder (its config.json has `preset`), not a graph \
+                     tracker's",
+                )
+            } else {
+                e.into()
+            }
+        })?;
+        file.validate(&path.display().to_string())?;
         let weights = dir.join(WEIGHTS_FILE);
         let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, device).map_err(|e| {

@@ -179,8 +179,18 @@ pub fn render(m: &ValMetrics, cfg: &EvalConfig, centre_refiner: bool) -> String 
             m.pose_failures,
             m.pose_fits
         ));
+        // Which `mot track` fits this way: its default is the upright
+        // fit with the centre refiner.
+        let how = match (cfg.pose_upright, centre_refiner) {
+            (true, true) => "as mot track fits it by default",
+            (true, false) => "as mot track --no-centre-refiner fits it",
+            (false, _) => {
+                "as mot track --pose-rotation free fits it (mot track's default is upright: \
+                 --pose-rotation upright here)"
+            }
+        };
         s.push_str(&format!(
-            "pose as mot track fits it ({fit}, RANSAC or its fallback{}): within 5°/5 cm {}, \
+            "pose {how} ({fit}, RANSAC or its fallback{}): within 5°/5 cm {}, \
              within 10°/10 cm {}, centre within 0.4 m {}; {} of {} failed\n",
             if centre_refiner && cfg.pose_upright {
                 ", centre refiner"
@@ -356,7 +366,11 @@ mod tests {
         assert!(s.contains("at least 30 visible pixels") && s.contains("at least 30 % visible"));
         assert!(s.contains("pose (free 7-DoF fit, RANSAC alone)"), "{s}");
         assert!(s.contains("0 of 0 fits failed"), "{s}");
-        assert!(s.contains("pose as mot track fits it (free 7-DoF fit, RANSAC or its fallback)"));
+        assert!(
+            s.contains("pose as mot track --pose-rotation free fits it")
+                && s.contains("(free 7-DoF fit, RANSAC or its fallback)"),
+            "{s}"
+        );
         let upright = EvalConfig {
             pose_upright: true,
             ..cfg.clone()

@@ -301,7 +301,9 @@ pub struct PostArgs {
     #[arg(long)]
     pub no_reid: bool,
     /// Fill bridged gaps with interpolated poses where the depth maps show
-    /// the object should have been visible (the graph tracker's default).
+    /// the object should have been visible (the default of the graph
+    /// tracker's model for oracle detections; the one for model detections,
+    /// on-model-detections/, leaves it off).
     #[arg(long, conflicts_with = "no_fill_gaps")]
     pub fill_gaps: bool,
     /// Do not fill gaps.
@@ -635,6 +637,19 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             _ => "the default",
         };
         errln!("graph tracker: {} ({what})", dir.display());
+        let sub = dir.join(ON_MODEL_DETECTIONS);
+        if a.model.is_some()
+            && a.det.detections == DetectionsArg::Model
+            && sub.join(graph_tracker::CONFIG_FILE).is_file()
+        {
+            errln!(
+                "note: {} also holds {ON_MODEL_DETECTIONS}/, the tracker trained on the \
+                 detector's output, which the default uses with --detections model; \
+                 --model {} selects it",
+                dir.display(),
+                sub.display()
+            );
+        }
     }
     let dirs = some_scene_dirs(&a.path, a.split.as_deref())?;
     let scenes = read_scenes(&dirs, a.det.detections)?;

@@ -329,6 +329,13 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
         crate::count(train_sc.len(), "scene"),
         val_sc.len()
     );
+    if val_sc.is_empty() {
+        errln!(
+            "note: {}'s val split lists no scenes, so nothing is validated (val MOTA n/a); \
+             from 13 scenes on, a generated dataset has all three splits",
+            a.data.display()
+        );
+    }
     let t0 = std::time::Instant::now();
     // Model detections are computed once for both splits.
     let all_dirs: Vec<_> = train_dirs.iter().chain(&val_dirs).cloned().collect();

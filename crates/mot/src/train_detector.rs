@@ -126,6 +126,13 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
             errln!("{n}");
         }
     }
+    if !trainer.validates() && trainer.state.config.eval.max_frames > 0 {
+        errln!(
+            "note: {}'s val split lists no scenes, so no epoch is validated; from 13 scenes on, \
+             a generated dataset has all three splits",
+            a.data.display()
+        );
+    }
     let stop = crate::stop_on_interrupt(CHECKPOINT_NOTES);
     let spe = trainer.steps_per_epoch() as u64;
     let epochs = trainer.state.config.epochs;
@@ -141,10 +148,10 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
     );
     bar.set_position(trainer.state.global_step);
     errln!(
-        "training {} ({} steps per epoch, {} epochs) into {}",
+        "training {} ({} per epoch, {}) into {}",
         trainer.detector.config().preset,
-        spe,
-        trainer.state.config.epochs,
+        crate::count(spe as usize, "step"),
+        crate::count(trainer.state.config.epochs, "epoch"),
         a.out.display()
     );
     let res = trainer.run(
@@ -174,7 +181,12 @@ pub fn run(a: &DetectorArgs) -> anyhow::Result<ExitCode> {
             st.history.last().and_then(|h| h.val.clone()),
         )
     });
-    report_outcome(res, &a.out, "training the detector")
+    report_outcome(
+        res,
+        &a.out,
+        &trainer.state.config.eval,
+        "training the detector",
+    )
 }
 
 /// What the detector trainers print on a first and a second interrupt.
@@ -210,7 +222,7 @@ fn network_note(preset: Option<&str>, input: Option<InputKind>, run: &Config) ->
 }
 
 /// On `--resume` the run's own settings are used (more `--epochs`
-/// excepted): the settings asked for on the command line that differ from
+/// excepted): this command's settings (given or their flags' defaults) that differ from
 /// them (leaves named in `skip` aside), as one note; `None` when none do.
 pub(crate) fn resume_note<T: serde::Serialize>(
     run: &T,
@@ -228,12 +240,14 @@ pub(crate) fn resume_note<T: serde::Serialize>(
             let path = d.split(':').next().unwrap_or_default();
             !skip.contains(&path.rsplit('.').next().unwrap_or_default())
         })
-        .map(|d| d.replace(" now", " asked"))
+        .map(|d| d.replace(" now", " here"))
         .collect();
+    // "here" is this command's value, given or its flag's default: a
+    // resume without --checkpoint-every is not asking for 200.
     (!diffs.is_empty()).then(|| {
         format!(
-            "note: resuming with the run's own settings; the command line's differ and are \
-             ignored (only more --epochs is taken): {}",
+            "note: resuming with the run's own settings, where this command's (given or \
+             default) differ (only more --epochs is taken): {}",
             diffs.join("; ")
         )
     })
@@ -251,8 +265,16 @@ pub(crate) fn epoch_line(
 ) -> String {
     let mut line = format!("epoch {}/{epochs}: {what} {loss:.4}", epoch + 1);
     if let Some(v) = val {
-        line.push_str(", val ");
-        line.push_str(&serde_json::to_string(v).unwrap_or_default());
+        // The headline figures; train_state.json keeps every field.
+        let opt = |x: Option<f64>| x.map_or_else(|| "-".to_string(), |x| format!("{x:.3}"));
+        line.push_str(&format!(
+            ", val box AP50 {:.3}, mask AP50 {:.3}, recall {:.3}, voxel IoU {}, NOCS L1 {}",
+            v.box_ap50,
+            v.mask_ap50,
+            v.recall50_visible,
+            opt(v.voxel_iou),
+            opt(v.nocs_l1)
+        ));
     }
     line
 }
@@ -268,18 +290,27 @@ pub(crate) fn log_line(bar: &ProgressBar, line: String) {
 }
 
 /// The exit of a training run: its summary and last validation on
-/// success (given as steps, seconds, metrics), exit code 130 with a hint
+/// success (given as steps, seconds, metrics; the validation printed as
+/// `mot eval-detector` prints its report, with `eval`'s settings; every
+/// field is in the run's train_state.json), exit code 130 with a hint
 /// after Ctrl-C, else the error with `what` as context.
 pub(crate) fn report_outcome(
     res: detector::Result<(u64, f64, Option<ValMetrics>)>,
     out: &Path,
+    eval: &detector::eval::EvalConfig,
     what: &'static str,
 ) -> anyhow::Result<ExitCode> {
     match res {
         Ok((steps, secs, val)) => {
             errln!("done: {steps} steps in {secs:.0} s -> {}", out.display());
             if let Some(v) = val {
-                outln!("{}", serde_json::to_string_pretty(&v)?)?;
+                // Training validates with the detector's centre refiner
+                // when the model has one; a fresh model has none.
+                let refiner = out.join(detector::CENTRE_FILE).is_file();
+                outln!(
+                    "last validation:\n{}",
+                    crate::eval_detector::render(&v, eval, refiner)
+                )?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -311,7 +342,7 @@ mod tests {
         };
         let n = super::resume_note(&run, &asked, &["epochs", "init"]).expect("a note");
         assert!(
-            n.contains("lr: 0.0003 in the run, 0.001 asked") && !n.contains("epochs:"),
+            n.contains("lr: 0.0003 in the run, 0.001 here") && !n.contains("epochs:"),
             "{n}"
         );
         let same = detector::train::TrainConfig {
@@ -347,9 +378,10 @@ mod tests {
         );
         let v = detector::eval::ValMetrics::default();
         let line = super::epoch_line(4, 5, "mean voxel loss", 0.5, Some(&v));
-        assert!(
-            line.starts_with("epoch 5/5: mean voxel loss 0.5000, val {"),
-            "{line}"
+        assert_eq!(
+            line,
+            "epoch 5/5: mean voxel loss 0.5000, val box AP50 0.000, mask AP50 0.000, recall \
+             0.000, voxel IoU -, NOCS L1 -"
         );
     }
 

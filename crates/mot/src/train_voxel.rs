@@ -174,8 +174,10 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
     bar.set_length(spe * epochs as u64);
     bar.set_position(stage.state.global_step);
     errln!(
-        "training the voxel head on {} cached RoIs ({spe} steps per epoch, {epochs} epochs) into {}",
+        "training the voxel head on {} cached RoIs ({} per epoch, {}) into {}",
         stage.rois(),
+        crate::count(spe as usize, "step"),
+        crate::count(epochs, "epoch"),
         a.out.display()
     );
     let res = stage.run(
@@ -212,7 +214,12 @@ pub fn run(a: &VoxelHeadArgs) -> anyhow::Result<ExitCode> {
             st.history.last().and_then(|h| h.val.clone()),
         )
     });
-    report_outcome(res, &a.out, "training the voxel head")
+    report_outcome(
+        res,
+        &a.out,
+        &stage.state.config.train.eval,
+        "training the voxel head",
+    )
 }
 
 #[cfg(test)]
