@@ -56,6 +56,15 @@ fn the_detector_is_scored_and_the_kappa_filter_only_drops_false_positives() -> a
         "{km} vs {pm}"
     );
     assert_eq!(km["pose_10deg_10cm"], serde_json::Value::Null);
+    // --as-tracked: mot track's detector settings.
+    let tracked = dir.path().join("tracked.json");
+    with(&["--as-tracked", "--no-pose"], &tracked)?;
+    let t = read_json(&tracked)?;
+    assert_eq!(t["as_tracked"], true);
+    assert_eq!(t["rescorer"], false);
+    assert_eq!(t["score_threshold"].as_f64().map(|v| v as f32), Some(0.65));
+    assert_eq!(t["proposals"][1], 100);
+    assert!(f(&t["metrics"], "detections") <= f(pm, "detections"));
     Ok(())
 }
 

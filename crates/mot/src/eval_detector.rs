@@ -60,8 +60,15 @@ pub struct Args {
     /// track` fits it (RANSAC or, where it finds too few agreeing pairs,
     /// Umeyama on the outlier-filtered pairs; for an upright fit the
     /// centre refiner's centre).
-    #[arg(long, value_enum, default_value = "free")]
-    pub pose_rotation: crate::track::PoseRotationArg,
+    /// [default: free; upright with --as-tracked]
+    #[arg(long, value_enum)]
+    pub pose_rotation: Option<crate::track::PoseRotationArg>,
+    /// Score what `mot track --detections model` tracks by default: its
+    /// score threshold (0.65), its 100 RPN proposals, no class rescorer,
+    /// and the upright pose fit with the centre refiner. --score-threshold,
+    /// --proposals and --pose-rotation given as well still apply.
+    #[arg(long)]
+    pub as_tracked: bool,
     /// Evaluation only: the paper's κ filter. Drops every detection whose
     /// best 2D IoU with a ground-truth box is below KAPPA (the paper uses
     /// 0.35) before scoring. It reads ground truth, so the figures are no
@@ -82,6 +89,8 @@ pub struct Args {
 struct Report<'a> {
     data: &'a std::path::Path,
     split: Option<&'a str>,
+    /// `--as-tracked`: `mot track`'s detector settings.
+    as_tracked: bool,
     model: &'a str,
     rescorer: bool,
     /// The tracking pose used the model's centre refiner (upright fits).
@@ -124,7 +133,9 @@ impl Args {
             max_frames: self.max_frames.unwrap_or(usize::MAX),
             frame_stride: self.frame_stride,
             pose: !self.no_pose,
-            pose_upright: self.pose_rotation == crate::track::PoseRotationArg::Upright,
+            pose_upright: self.pose_rotation.map_or(self.as_tracked, |r| {
+                r == crate::track::PoseRotationArg::Upright
+            }),
             gt_iou_filter: self.paper_kappa_filter,
             ..Default::default()
         })
@@ -219,16 +230,22 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     let dirs = crate::track::some_scene_dirs(&a.data, a.split.as_deref())?;
     let mut det = crate::detect::load_detector(a.detector_model.as_deref(), &a.dev.open()?)?;
-    if a.no_rescorer {
+    if a.no_rescorer || a.as_tracked {
         det.set_rescorer(None);
     }
     if a.no_centre_refiner {
         det.set_centre_refiner(None);
     }
-    if let Some(t) = a.score_threshold {
+    if let Some(t) = a.score_threshold.or(a
+        .as_tracked
+        .then_some(crate::track::TRACKING_SCORE_THRESHOLD))
+    {
         det.options.score_threshold = t;
     }
-    if let Some(n) = a.proposals {
+    if let Some(n) = a
+        .proposals
+        .or(a.as_tracked.then_some(crate::track::TRACKING_PROPOSALS))
+    {
         det.options.rpn_proposals = Some(crate::track::proposal_counts("--proposals", n)?);
     }
     let proposals = det.options.proposals(&det.config().rpn);
@@ -261,6 +278,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         let report = Report {
             data: &a.data,
             split: a.split.as_deref(),
+            as_tracked: a.as_tracked,
             model: &model,
             rescorer,
             centre_refiner: centre_refiner && cfg.pose && cfg.pose_upright,

@@ -78,6 +78,10 @@ pub struct DetectionArgs {
 /// (docs/results.md).
 pub const TRACKING_SCORE_THRESHOLD: f32 = 0.65;
 
+/// The RPN proposals per frame that tracking keeps (`--detector-proposals`):
+/// the operating point the shipped on-model tracker was trained on.
+pub const TRACKING_PROPOSALS: usize = 100;
+
 /// The shortest track kept with model detections (`--min-track-len`),
 /// in detections: chosen with [`TRACKING_SCORE_THRESHOLD`] on the same
 /// val split for MOTA (docs/results.md). The detector's spurious
@@ -131,7 +135,7 @@ pub struct SourceSettings {
     /// `config.json`, what `mot eval-detector` scores) keeps 200, for 2D
     /// recall; for tracking their extra detections are mostly false
     /// positives (docs/detector.md).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = TRACKING_PROPOSALS)]
     pub detector_proposals: usize,
     /// With `--detections model`, keep the detector's class rescorer. Off
     /// by default for tracking: it raises 2D recall, but its extra
