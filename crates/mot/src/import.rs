@@ -767,7 +767,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::from(130));
     };
+    // Moving an earlier scene aside and this one into place must not be
+    // cut in two by a second interrupt.
+    let step = motfront::interrupt::Critical::enter(
+        "mot import: moving the finished scene into --out; one moment",
+    );
     put_in_place(staging, &out_path, replacing)?;
+    drop(step);
     motfront::io::print(&report.to_string())?;
     Ok(ExitCode::SUCCESS)
 }

@@ -32,6 +32,8 @@ struct Handler {
 struct Notes {
     first: String,
     second: String,
+    /// Printed instead while a [`Critical`] guard lives.
+    critical: Option<String>,
 }
 
 static HANDLER: OnceLock<Handler> = OnceLock::new();
@@ -56,6 +58,7 @@ pub fn stop_flag(first: &str, second: &str) -> (Arc<AtomicBool>, Option<String>)
         *n = Notes {
             first: first.to_owned(),
             second: second.to_owned(),
+            critical: None,
         };
     }
     h.stop.store(false, Ordering::SeqCst);
@@ -70,11 +73,45 @@ fn on_interrupt() {
         std::process::exit(i32::from(EXIT_INTERRUPTED));
     };
     let notes = h.notes.lock().map(|n| n.clone()).unwrap_or_default();
+    if let Some(note) = notes.critical {
+        // A step that must not be cut in two: no quitting now.
+        h.stop.store(true, Ordering::SeqCst);
+        crate::io::eprint_line(&format!("\n{note}"));
+        return;
+    }
     if h.stop.swap(true, Ordering::SeqCst) {
         crate::io::eprint_line(&format!("\n{}", notes.second));
         std::process::exit(i32::from(EXIT_INTERRUPTED));
     }
     crate::io::eprint_line(&format!("\n{}", notes.first));
+}
+
+/// While it lives, interrupts do not quit the process: they set the stop
+/// flag and print its note. For a step that must not be cut in two (a
+/// folder moved aside and another moved into its place); hold it for that
+/// step alone.
+pub struct Critical(());
+
+impl Critical {
+    /// Enters the critical step; `note` is what an interrupt then prints.
+    pub fn enter(note: &str) -> Self {
+        if let Some(h) = HANDLER.get() {
+            if let Ok(mut n) = h.notes.lock() {
+                n.critical = Some(note.to_owned());
+            }
+        }
+        Self(())
+    }
+}
+
+impl Drop for Critical {
+    fn drop(&mut self) {
+        if let Some(h) = HANDLER.get() {
+            if let Ok(mut n) = h.notes.lock() {
+                n.critical = None;
+            }
+        }
+    }
 }
 
 /// Installs each handler on its own; `Some` lists those that failed.
@@ -145,6 +182,17 @@ mod tests {
         let (b, _) = stop_flag("stopping b", "quitting b");
         assert!(!b.load(Ordering::SeqCst) && !a.load(Ordering::SeqCst));
         raise_and_wait("-TERM", &b);
+        // A critical step: two interrupts set the flag, and the process
+        // (this test) goes on.
+        let (c, _) = stop_flag("stopping c", "quitting c");
+        {
+            let _step = Critical::enter("finishing c");
+            raise_and_wait("-INT", &c);
+            raise_and_wait("-INT", &c);
+            // The second is handled while the step lasts (the flag was up
+            // already): a handler that quit would end this test here.
+            std::thread::sleep(Duration::from_millis(300));
+        }
         stop_flag("", "");
     }
 }
