@@ -352,12 +352,7 @@ pub fn generate(
         let s = crate::sample::sample_scene_detailed(cfg, assets, opts.seed, index as u64)?;
         // Resampled rooms are routine: logged unless quiet.
         if !opts.quiet {
-            for r in &s.skipped {
-                motfront::io::eprint_line(&format!(
-                    "motfront-gen: {}: room attempt {} skipped: {}",
-                    s.spec.sequence.name, r.attempt, r.reason
-                ));
-            }
+            s.log_skipped();
         }
         Ok(s.spec)
     })
@@ -380,23 +375,7 @@ fn check_complete_scenes_match(
             continue;
         }
         let made: Made = motfront::io::read_json(&dir.join("scene.json"))?;
-        let diffs = motfront::io::json_diffs_as(
-            "generator",
-            &made.generator,
-            generator,
-            ("in that scene", "in this run"),
-        );
-        let what = if made.seed != opts.seed {
-            format!("seed {} (this run: {})", made.seed, opts.seed)
-        } else if let Some(d) = diffs.first() {
-            format!(
-                "another generator config ({d}{})",
-                match diffs.len() {
-                    1 => String::new(),
-                    n => format!(", and {} more", n - 1),
-                }
-            )
-        } else {
+        let Some(what) = made.differs_from(opts.seed, generator, ("that scene", "this run")) else {
             continue;
         };
         return Err(Error::Option {
@@ -420,6 +399,37 @@ struct Made {
     generator: serde_json::Value,
     #[serde(default)]
     num_frames: usize,
+}
+
+impl Made {
+    /// How this scene's making differs from `seed` and `generator` (the
+    /// seed first, then the first differing config field and how many
+    /// more), or `None`; `(this, other)` name the two sides.
+    fn differs_from(
+        &self,
+        seed: u64,
+        generator: &serde_json::Value,
+        (this, other): (&str, &str),
+    ) -> Option<String> {
+        if self.seed != seed {
+            return Some(format!("seed {} ({other}: {seed})", self.seed));
+        }
+        let diffs = motfront::io::json_diffs_as(
+            "generator",
+            &self.generator,
+            generator,
+            (&format!("in {this}"), &format!("in {other}")),
+        );
+        diffs.first().map(|d| {
+            format!(
+                "another generator config ({d}{})",
+                match diffs.len() {
+                    1 => String::new(),
+                    n => format!(", and {} more", n - 1),
+                }
+            )
+        })
+    }
 }
 
 /// What [`complete_scenes_agree`] found among a dataset's first scenes.
@@ -472,17 +482,8 @@ pub fn complete_scenes_agree(out: &Path, scenes: usize) -> Result<CompleteScenes
             first = Some((dir, made));
             continue;
         };
-        let diffs = motfront::io::json_diffs_as(
-            "generator",
-            &made.generator,
-            &f.generator,
-            ("in this scene", "in the first"),
-        );
-        let what = if made.seed != f.seed {
-            format!("seed {} (the first: {})", made.seed, f.seed)
-        } else if let Some(d) = diffs.first() {
-            format!("another generator config ({d})")
-        } else {
+        let Some(what) = made.differs_from(f.seed, &f.generator, ("this scene", "the first"))
+        else {
             continue;
         };
         return Err(Error::Option {

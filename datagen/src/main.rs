@@ -239,12 +239,7 @@ fn sample(a: &SampleArgs) -> anyhow::Result<()> {
             .map(|i| {
                 let s = motfront_gen::sample::sample_scene_detailed(&cfg, &assets, a.seed, i)?;
                 if !a.quiet {
-                    for r in &s.skipped {
-                        motfront::io::eprint_line(&format!(
-                            "motfront-gen: scene_{i:05}: room attempt {} skipped: {}",
-                            r.attempt, r.reason
-                        ));
-                    }
+                    s.log_skipped();
                 }
                 let dir = motfront::io::SceneDir::new(a.out.join(&s.spec.sequence.name));
                 // scene.json alone: a rendered scene's would no longer

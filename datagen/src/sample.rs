@@ -323,6 +323,18 @@ pub struct Sampled {
     pub skipped: Vec<SkipReason>,
 }
 
+impl Sampled {
+    /// Logs the skipped rooms to stderr, one line each, naming the scene.
+    pub fn log_skipped(&self) {
+        for r in &self.skipped {
+            motfront::io::eprint_line(&format!(
+                "motfront-gen: {}: room attempt {} skipped: {}",
+                self.spec.sequence.name, r.attempt, r.reason
+            ));
+        }
+    }
+}
+
 /// The random stream of room attempt `attempt` of scene `index`.
 ///
 /// Each input passes through the SplitMix64 finalizer before the next one
@@ -349,12 +361,7 @@ pub fn sample_scene(
     index: u64,
 ) -> Result<SceneSpec> {
     let s = sample_scene_detailed(cfg, assets, seed, index)?;
-    for r in &s.skipped {
-        motfront::io::eprint_line(&format!(
-            "motfront-gen: {}: room attempt {} skipped: {}",
-            s.spec.sequence.name, r.attempt, r.reason
-        ));
-    }
+    s.log_skipped();
     Ok(s.spec)
 }
 

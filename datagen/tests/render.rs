@@ -194,21 +194,7 @@ fn visibility_annotations_match_the_mask_and_an_unoccluded_render() -> Result<()
     let k = out.sequence.intrinsics;
     let w = k.width as usize;
     for (fi, fr) in out.frames.iter().enumerate() {
-        let mut counts: BTreeMap<u16, (u64, [u32; 4])> = BTreeMap::new();
-        for (p, &id) in fr.images.instance.iter().enumerate() {
-            if id == 0 {
-                continue;
-            }
-            let (x, y) = ((p % w) as u32, (p / w) as u32);
-            let e = counts.entry(id).or_insert((0, [x, y, x + 1, y + 1]));
-            e.0 += 1;
-            e.1 = [
-                e.1[0].min(x),
-                e.1[1].min(y),
-                e.1[2].max(x + 1),
-                e.1[3].max(y + 1),
-            ];
-        }
+        let counts = motfront::validate::instance_pixels(&fr.images.instance, w);
         let frame = &out.sequence.frames[fi];
         ensure!(
             frame.objects.len() == spec.sequence.objects.len(),

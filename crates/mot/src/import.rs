@@ -658,23 +658,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     // Not inside a dataset root (its dataset.json would not list the
     // capture: `mot inspect` reports it, `mot track` of the root skips it)
     // nor inside a scene folder.
-    if let Some(d) = crate::resolved(&out_path).and_then(|real| {
-        real.ancestors()
-            .skip(1)
-            .find(|p| p.join("scene.json").is_file() || motfront::io::is_dataset_root(p))
-            .map(Path::to_path_buf)
-    }) {
-        anyhow::bail!(
-            "--out {} lies in the {} {}, which does not list it; import into a folder of \
-             its own or a folder of captures (nothing was written)",
-            a.out.display(),
-            if d.join("scene.json").is_file() {
-                "scene folder"
-            } else {
-                "dataset"
-            },
-            d.display()
-        );
+    if let Some(real) = motfront::io::resolve_path(&out_path) {
+        if let Some((d, kind)) = crate::enclosing_dataset(&real, false) {
+            anyhow::bail!(
+                "--out {} lies in the {kind} {}, which does not list it; import into a folder \
+                 of its own or a folder of captures (nothing was written)",
+                a.out.display(),
+                d.display()
+            );
+        }
     }
     let replacing = check_out(&out_path, a.overwrite)?;
     if replacing {

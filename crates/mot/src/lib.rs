@@ -337,9 +337,22 @@ pub(crate) fn non_negative_finite(s: &str) -> Result<f64, String> {
     }
 }
 
-/// [`motfront::io::resolve_path`], for the output checks below.
-pub(crate) fn resolved(path: &std::path::Path) -> Option<std::path::PathBuf> {
-    motfront::io::resolve_path(path)
+/// The scene folder or dataset root that the resolved path `real` lies in
+/// (or, with `or_is`, is), the nearest one, with which of the two it is:
+/// an output there would mix with the dataset's files.
+pub(crate) fn enclosing_dataset(
+    real: &std::path::Path,
+    or_is: bool,
+) -> Option<(&std::path::Path, &'static str)> {
+    real.ancestors().skip(usize::from(!or_is)).find_map(|p| {
+        if p.join("scene.json").is_file() {
+            Some((p, "scene folder"))
+        } else if motfront::io::is_dataset_root(p) {
+            Some((p, "dataset"))
+        } else {
+            None
+        }
+    })
 }
 
 /// Refuses an output file (`flag`'s path `out`) that would replace part of
@@ -354,7 +367,7 @@ pub(crate) fn check_output_file(
     inputs: &[&std::path::Path],
 ) -> anyhow::Result<()> {
     check_not_dataset_file(flag, out)?;
-    let Some(real) = resolved(out) else {
+    let Some(real) = motfront::io::resolve_path(out) else {
         return Ok(());
     };
     if let Some(model) = real
@@ -370,7 +383,7 @@ pub(crate) fn check_output_file(
         );
     }
     for input in inputs {
-        if resolved(input).is_some_and(|i| i == real) {
+        if motfront::io::resolve_path(input).is_some_and(|i| i == real) {
             anyhow::bail!(
                 "{flag} {} is also an input of this command, which it would replace; write it \
                  elsewhere",
@@ -385,7 +398,7 @@ pub(crate) fn check_output_file(
 /// a scene folder, or that is a dataset's `dataset.json` or a scene's
 /// `scene.json`.
 pub(crate) fn check_not_dataset_file(flag: &str, out: &std::path::Path) -> anyhow::Result<()> {
-    let Some(real) = resolved(out) else {
+    let Some(real) = motfront::io::resolve_path(out) else {
         return Ok(());
     };
     if let Some(scene) = real
@@ -420,22 +433,14 @@ pub(crate) fn check_output_folder(flag: &str, out: &std::path::Path) -> anyhow::
     if out.is_file() {
         anyhow::bail!("{flag} {} is a file; give a folder", out.display());
     }
-    let Some(real) = resolved(out) else {
+    let Some(real) = motfront::io::resolve_path(out) else {
         return Ok(());
     };
-    if let Some(d) = real
-        .ancestors()
-        .find(|p| p.join("scene.json").is_file() || motfront::io::is_dataset_root(p))
-    {
+    if let Some((d, kind)) = enclosing_dataset(&real, true) {
         anyhow::bail!(
-            "{flag} {} is or lies in the {} {}, whose files it would mix with; write it \
+            "{flag} {} is or lies in the {kind} {}, whose files it would mix with; write it \
              elsewhere (nothing was changed)",
             out.display(),
-            if d.join("scene.json").is_file() {
-                "scene folder"
-            } else {
-                "dataset"
-            },
             d.display()
         );
     }

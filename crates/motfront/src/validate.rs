@@ -384,6 +384,28 @@ pub fn validate_scene(dir: &Path) -> Result<Sequence> {
     Ok(seq)
 }
 
+/// Each id's pixel count and box `[x0, y0, x1, y1)` in an instance mask
+/// `instance` (row-major, `width` pixels wide; 0 is background): what a
+/// frame's `visible_pixels` and `bbox_2d` must say.
+pub fn instance_pixels(instance: &[u16], width: usize) -> BTreeMap<u16, (u64, [u32; 4])> {
+    let mut counts: BTreeMap<u16, (u64, [u32; 4])> = BTreeMap::new();
+    for (i, &id) in instance.iter().enumerate() {
+        if id == 0 {
+            continue;
+        }
+        let (x, y) = ((i % width) as u32, (i / width) as u32);
+        let e = counts.entry(id).or_insert((0, [x, y, x + 1, y + 1]));
+        e.0 += 1;
+        e.1 = [
+            e.1[0].min(x),
+            e.1[1].min(y),
+            e.1[2].max(x + 1),
+            e.1[3].max(y + 1),
+        ];
+    }
+    counts
+}
+
 /// Checks frame `fi`'s instance mask `instance` (row-major, the scene's
 /// size) against its annotations: every id in the mask is annotated in
 /// that frame, with `visible_pixels` and `bbox_2d` equal to its pixels'
@@ -417,21 +439,7 @@ pub fn check_instance_mask(
             ),
         ));
     }
-    let mut counts: BTreeMap<u16, (u64, [u32; 4])> = BTreeMap::new();
-    for (i, &id) in instance.iter().enumerate() {
-        if id == 0 {
-            continue;
-        }
-        let (x, y) = ((i % w) as u32, (i / w) as u32);
-        let e = counts.entry(id).or_insert((0, [x, y, x + 1, y + 1]));
-        e.0 += 1;
-        e.1 = [
-            e.1[0].min(x),
-            e.1[1].min(y),
-            e.1[2].max(x + 1),
-            e.1[3].max(y + 1),
-        ];
-    }
+    let counts = instance_pixels(instance, w);
     let ipath = sd.instance(fi);
     for (&id, &(n, bbox)) in &counts {
         let Some(o) = frame.object(u32::from(id)) else {
