@@ -464,6 +464,14 @@ pub fn collect(
     cfg: &CollectConfig,
     mut progress: impl FnMut(usize),
 ) -> Result<Vec<CentreSample>> {
+    // Every frame first (a fraction of the detector's time), so that a
+    // bad one stops the collection before it starts.
+    crate::data::check_frames(
+        dirs,
+        cfg.frame_stride,
+        cfg.max_frames,
+        crate::data::FrameReads::Annotated,
+    )?;
     let mut out = Vec::new();
     let mut frames = 0usize;
     'scenes: for dir in dirs {

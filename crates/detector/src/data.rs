@@ -301,6 +301,66 @@ impl OpenScene {
     }
 }
 
+/// What [`check_frames`] reads of each frame: what the pass after it
+/// reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameReads {
+    /// [`OpenScene::open`] and [`OpenScene::frame`]: the annotations,
+    /// every object's voxel grid, and all four images, the instance mask
+    /// checked against the annotations.
+    Annotated,
+    /// `scene.json`, RGB and depth (what the class rescorer's fit reads).
+    Rgbd,
+}
+
+/// Reads every frame a long pass over `dirs` will read before it starts,
+/// so that a missing or corrupt file, or a mask that contradicts its
+/// annotations, stops the pass at its start, with the error naming the
+/// file, rather than minutes or hours into it: every `stride`-th frame of
+/// each scene, in `dirs` order, at most `max_frames` in all (the frames a
+/// pass with the same stride and budget reads). One scene at a time, its
+/// frames in parallel; the error is the first in that order, whatever the
+/// thread count. Returns the frames read.
+pub fn check_frames(
+    dirs: &[PathBuf],
+    stride: usize,
+    max_frames: Option<usize>,
+    reads: FrameReads,
+) -> Result<usize> {
+    use rayon::prelude::*;
+    let mut n = 0usize;
+    for dir in dirs {
+        if max_frames.is_some_and(|m| n >= m) {
+            break;
+        }
+        let (scene, seq) = match reads {
+            FrameReads::Annotated => {
+                let s = OpenScene::open(dir)?;
+                let seq = s.seq.clone();
+                (Some(s), seq)
+            }
+            FrameReads::Rgbd => (None, SceneDir::new(dir).read_sequence()?),
+        };
+        let mut frames: Vec<usize> = (0..seq.num_frames).step_by(stride.max(1)).collect();
+        if let Some(m) = max_frames {
+            frames.truncate(m - n);
+        }
+        n += frames.len();
+        let sd = SceneDir::new(dir);
+        let failed = frames.par_iter().find_map_first(|&f| {
+            let r = match &scene {
+                Some(s) => s.frame(f).map(drop),
+                None => sd.read_rgbd(&seq, f).map(drop).map_err(Error::from),
+            };
+            r.err()
+        });
+        if let Some(e) = failed {
+            return Err(e);
+        }
+    }
+    Ok(n)
+}
+
 /// The scene folders of a dataset split (`train`, `val`, `test`), in
 /// `dataset.json` order.
 pub fn split_dirs(root: &Path, split: &str) -> Result<Vec<PathBuf>> {
@@ -399,6 +459,56 @@ mod tests {
         assert_eq!(t.dims(), &[4, 6, 8]);
         assert!(input_tensor(8, 5, &a.images.rgb, None, InputKind::Rgb, &Device::Cpu).is_err());
         assert!(input_tensor(8, 6, &a.images.rgb, None, InputKind::Rgbd, &Device::Cpu).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn check_frames_reads_what_the_pass_reads_and_names_the_first_bad_file() -> anyhow::Result<()> {
+        let root = tempfile::tempdir()?;
+        motfront::fixture::write_tiny_dataset(root.path(), 3, 5)?;
+        let dirs: Vec<PathBuf> = (0..3)
+            .map(|i| root.path().join(format!("scene_{i:05}")))
+            .collect();
+        let all = FrameReads::Annotated;
+        // Frames 0, 2, 4 of each scene; the budget cuts within a scene.
+        assert_eq!(check_frames(&dirs, 2, None, all)?, 9);
+        assert_eq!(check_frames(&dirs, 2, Some(4), all)?, 4);
+        assert_eq!(check_frames(&dirs, 1, Some(0), all)?, 0);
+
+        // Scene 1: frame 3's RGB is cut short, frame 4's mask is erased.
+        let sd = SceneDir::new(&dirs[1]);
+        let rgb3 = sd.rgb(3);
+        let bytes = std::fs::read(&rgb3)?;
+        std::fs::write(&rgb3, &bytes[..bytes.len() / 2])?;
+        let (w, h, _) = motfront::io::read_gray16(&sd.instance(4))?;
+        let zeros = vec![0u16; (w * h) as usize];
+        let png = motfront::io::encode_gray16(&sd.instance(4), w, h, &zeros)?;
+        std::fs::write(sd.instance(4), png)?;
+
+        // The first bad frame in pass order is named, on any thread count.
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()?;
+            let e = pool
+                .install(|| check_frames(&dirs, 1, None, all))
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default();
+            assert!(e.contains("0003.png"), "{threads} threads: {e}");
+        }
+        // Frames the pass does not read are not checked: stride 2 skips
+        // frame 3 and finds the mask of frame 4; a budget that ends in
+        // scene 0 finds nothing.
+        let e = check_frames(&dirs, 2, None, all)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("instance") && e.contains("0004.png"), "{e}");
+        assert_eq!(check_frames(&dirs, 1, Some(5), all)?, 5);
+        // The rescorer's reads (RGB and depth) do not include the mask.
+        assert_eq!(check_frames(&dirs, 2, None, FrameReads::Rgbd)?, 9);
+        assert!(check_frames(&dirs, 1, None, FrameReads::Rgbd).is_err());
         Ok(())
     }
 }

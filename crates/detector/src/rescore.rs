@@ -515,6 +515,9 @@ pub fn collect(
             format!("embedding of {} above {MAX_EMBEDDING}", s.embedding),
         ));
     }
+    // Every frame first (a fraction of the detector's time), so that a
+    // bad one stops the collection before it starts.
+    crate::data::check_frames(dirs, frame_stride, None, crate::data::FrameReads::Rgbd)?;
     let mut feat = [0f32; FEATURES];
     let mut frames = 0usize;
     for (si, dir) in dirs.iter().enumerate() {

@@ -18,7 +18,9 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{augment, split_dirs, targets, AugmentConfig, OpenScene};
+use crate::data::{
+    augment, check_frames, split_dirs, targets, AugmentConfig, FrameReads, OpenScene,
+};
 use crate::eval::{evaluate, EvalConfig, ValMetrics};
 use crate::forward::{training_losses, LossValues};
 use crate::prior::ShapePrior;
@@ -498,6 +500,18 @@ impl Trainer {
             }
         }
         let val_dirs = split_dirs(data, "val")?;
+        // Every frame training and validation will read, read once now: a
+        // corrupt file or a contradicting mask stops the run here, not at
+        // the step or the validation pass that first reads it.
+        check_frames(&train_dirs, cfg.frame_stride, None, FrameReads::Annotated)?;
+        if cfg.eval.max_frames > 0 {
+            check_frames(
+                &val_dirs,
+                cfg.eval.frame_stride,
+                Some(cfg.eval.max_frames),
+                FrameReads::Annotated,
+            )?;
+        }
         Ok(Self {
             cfg,
             detector,

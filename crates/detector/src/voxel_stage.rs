@@ -25,7 +25,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::data::{augment, split_dirs, visible_objects, OpenScene};
+use crate::data::{augment, check_frames, split_dirs, visible_objects, FrameReads, OpenScene};
 use crate::detector::VOXEL_HEAD_PREFIX;
 use crate::eval::evaluate;
 use crate::forward::{rois_tensor, LossValues};
@@ -229,6 +229,18 @@ impl VoxelStage {
             .iter()
             .map(|d| OpenScene::open(d))
             .collect::<Result<Vec<_>>>()?;
+        // The cache below reads every training frame; the validation
+        // frames are read once now, so that a corrupt one stops the stage
+        // here rather than at the end of its first epoch.
+        let val_dirs = split_dirs(data, "val")?;
+        if cfg.train.eval.max_frames > 0 {
+            check_frames(
+                &val_dirs,
+                cfg.train.eval.frame_stride,
+                Some(cfg.train.eval.max_frames),
+                FrameReads::Annotated,
+            )?;
+        }
         let (features, targets, grids) = build_cache(&detector, &scenes, cfg, progress)?;
         Ok(Self {
             detector,
@@ -237,7 +249,7 @@ impl VoxelStage {
             features,
             targets,
             grids,
-            val_dirs: split_dirs(data, "val")?,
+            val_dirs,
             out: out.to_path_buf(),
             guard: DivergenceGuard::default(),
         })

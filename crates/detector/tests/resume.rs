@@ -326,6 +326,31 @@ fn resume_without_a_checkpoint_is_an_error() -> anyhow::Result<()> {
 }
 
 #[test]
+fn a_corrupt_frame_stops_the_setup_not_the_run() -> anyhow::Result<()> {
+    let data = tempfile::tempdir()?;
+    motfront::fixture::write_tiny_dataset(data.path(), 3, 4)?;
+    // The last train scene's last frame (the last one a run would read).
+    let depth = motfront::io::SceneDir::new(data.path().join("scene_00001")).depth(3);
+    std::fs::write(&depth, b"not an exr")?;
+    let out = tempfile::tempdir()?;
+    let err = Trainer::new(
+        data.path(),
+        Config::tiny(),
+        TrainConfig::default(),
+        out.path(),
+        false,
+        &Device::Cpu,
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(err.contains(&depth.display().to_string()), "{err}");
+    // Nothing was written.
+    assert_eq!(std::fs::read_dir(out.path())?.count(), 0);
+    Ok(())
+}
+
+#[test]
 fn recall_counts_only_objects_visible_enough() -> anyhow::Result<()> {
     let data = tempfile::tempdir()?;
     motfront::fixture::write_tiny_dataset(data.path(), 2, 3)?;
