@@ -4,6 +4,7 @@ mod eval_detector;
 mod import;
 mod inspect;
 mod overlay;
+mod shapes;
 mod track;
 mod train_centre;
 

@@ -44,6 +44,11 @@
 //!   gets the per-axis median box size and the median scale of its
 //!   detected rows: objects are rigid, while each detection's voxel grid
 //!   and pose fit give their own.
+//! - **Shapes** ([`track_shapes`], on request: `mot track --shapes`).
+//!   Each kept track's reconstruction is the mean of its detections' 32³
+//!   voxel probabilities. The grids are in the object's NOCS frame, which
+//!   does not move with the object, so they average without alignment;
+//!   the track's rows place the shape in the world.
 
 use std::collections::HashMap;
 
@@ -573,6 +578,70 @@ pub fn smooth_tracks(rows: &mut [Track], cfg: &SmoothConfig) {
     }
 }
 
+/// One track's reconstruction ([`track_shapes`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackShape {
+    /// The track's id.
+    pub track_id: u64,
+    /// The most frequent class of the detections fused (ties: the first
+    /// in [`Class::ALL`] order).
+    pub class: Class,
+    /// The detections fused.
+    pub detections: usize,
+    /// 32³ occupancy probabilities in NOCS space ([`motfront::VoxelGrid`]
+    /// order): the mean of the detections' grids.
+    pub probabilities: Vec<f32>,
+}
+
+/// The shape of every track in `keep` (ids as in `ids`, `ids[t][i]` for
+/// `frames[t][i]`): the mean of the 32³ voxel probabilities of its
+/// detections that have a pose and a grid of that size (the detections
+/// [`build_tracks`] turns into rows). A track without any such detection
+/// has no shape. In track id order; the sum runs in frame order, so the
+/// result is the same whatever the thread count.
+pub fn track_shapes(
+    frames: &[Vec<Detection>],
+    ids: &[Vec<u64>],
+    keep: &std::collections::BTreeSet<u64>,
+) -> Vec<TrackShape> {
+    let len = motfront::VOXEL_RES.pow(3);
+    // Per track: the sum of its grids, their count and its class votes.
+    let mut acc: std::collections::BTreeMap<u64, (Vec<f32>, usize, [usize; 7])> =
+        std::collections::BTreeMap::new();
+    for (dets, ids) in frames.iter().zip(ids) {
+        for (d, &id) in dets.iter().zip(ids) {
+            let Some(v) = d.voxels.as_deref().filter(|v| v.len() == len) else {
+                continue;
+            };
+            if d.pose.is_none() || !keep.contains(&id) {
+                continue;
+            }
+            let (sum, n, votes) = acc.entry(id).or_insert_with(|| (vec![0.0; len], 0, [0; 7]));
+            for (s, &p) in sum.iter_mut().zip(v) {
+                *s += p;
+            }
+            *n += 1;
+            votes[d.class.index()] += 1;
+        }
+    }
+    acc.into_iter()
+        .map(|(track_id, (mut sum, n, votes))| {
+            let inv = 1.0 / n as f32;
+            for s in &mut sum {
+                *s *= inv;
+            }
+            // The first class with the most votes.
+            let best = (0..7).fold(0, |b, k| if votes[k] > votes[b] { k } else { b });
+            TrackShape {
+                track_id,
+                class: Class::ALL[best],
+                detections: n,
+                probabilities: sum,
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -597,6 +666,56 @@ mod tests {
             )),
             gt_instance: None,
         }
+    }
+
+    #[test]
+    fn a_tracks_shape_is_the_mean_of_its_posed_detections_grids() {
+        let n = motfront::VOXEL_RES.pow(3);
+        let grid = |v: f32| Some(vec![v; n]);
+        let mut frames = vec![Vec::new(); 3];
+        // Track 4: three chairs, 0.2, 0.4 and 0.9 everywhere, and a table
+        // whose grid is not 32³; the 0.9 has no pose.
+        // Track 9: one sofa. Track 7 is not kept.
+        for (t, v) in [(0usize, 0.2f32), (1, 0.4), (2, 0.9)] {
+            let mut d = det(t, Class::Chair, 0.0, 0.0);
+            d.voxels = grid(v);
+            if t == 2 {
+                d.pose = None;
+            }
+            frames[t].push(d);
+        }
+        let mut odd = det(1, Class::Table, 0.0, 0.0);
+        odd.voxels = Some(vec![1.0; 8]);
+        frames[1].push(odd);
+        let mut sofa = det(0, Class::Sofa, 3.0, 0.0);
+        sofa.voxels = grid(0.7);
+        frames[0].push(sofa.clone());
+        frames[2].push(sofa);
+        let ids = vec![vec![4, 9], vec![4, 4], vec![4, 7]];
+        let keep = [4u64, 9].into_iter().collect();
+        let shapes = track_shapes(&frames, &ids, &keep);
+        assert_eq!(
+            shapes
+                .iter()
+                .map(|s| (s.track_id, s.class, s.detections))
+                .collect::<Vec<_>>(),
+            vec![(4, Class::Chair, 2), (9, Class::Sofa, 1)]
+        );
+        assert!(shapes[0]
+            .probabilities
+            .iter()
+            .all(|&p| (p - 0.3).abs() < 1e-6));
+        assert!(shapes[1].probabilities.iter().all(|&p| p == 0.7));
+        // Class ties go to the first class in Class::ALL order.
+        let frames = vec![
+            vec![det(0, Class::Table, 0.0, 0.0)],
+            vec![det(1, Class::Chair, 0.0, 0.0)],
+        ];
+        let s = track_shapes(&frames, &[vec![1], vec![1]], &[1u64].into_iter().collect());
+        assert_eq!(
+            s[0].class,
+            Class::ALL[Class::Chair.index().min(Class::Table.index())]
+        );
     }
 
     /// Flat ids from a per-frame layout of detections.

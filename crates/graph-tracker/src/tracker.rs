@@ -17,8 +17,8 @@ use crate::baselines::{track_f2f, track_kalman, track_l2, F2fConfig, KalmanConfi
 use crate::graph::{combine_probabilities, BatchGraph, GraphConfig, Nodes};
 use crate::model::{voxel_tensor, GraphTensors, ModelConfig, TrackerNet};
 use crate::post::{
-    build_tracks, prune_tracks, reidentify, smooth_tracks, steady_extents, FillConfig, PostConfig,
-    SceneViews,
+    build_tracks, prune_tracks, reidentify, smooth_tracks, steady_extents, track_shapes,
+    FillConfig, PostConfig, SceneViews, TrackShape,
 };
 use crate::{Error, Result};
 
@@ -527,13 +527,43 @@ impl Tracker {
         views: Option<&SceneViews>,
         post: &PostConfig,
     ) -> Result<Vec<Track>> {
+        Ok(self.track_inner(name, frames, views, post, false)?.0)
+    }
+
+    /// [`Tracker::track_with`], plus the shape of every track it outputs
+    /// ([`crate::post::track_shapes`]: the mean of its detections' voxel
+    /// grids), in track id order. The rows are exactly `track_with`'s.
+    pub fn track_and_reconstruct(
+        &self,
+        name: &str,
+        frames: &[Vec<Detection>],
+        views: Option<&SceneViews>,
+        post: &PostConfig,
+    ) -> Result<(Vec<Track>, Vec<TrackShape>)> {
+        self.track_inner(name, frames, views, post, true)
+    }
+
+    fn track_inner(
+        &self,
+        name: &str,
+        frames: &[Vec<Detection>],
+        views: Option<&SceneViews>,
+        post: &PostConfig,
+        shapes: bool,
+    ) -> Result<(Vec<Track>, Vec<TrackShape>)> {
         post.smooth.validate("post-association settings")?;
         let ids = self.associate_with(name, frames, post)?;
         let mut rows = build_tracks(name, frames, &ids, views, &post.fill);
         prune_tracks(&mut rows, frames, &ids, &post.prune);
         smooth_tracks(&mut rows, &post.smooth);
         steady_extents(&mut rows);
-        Ok(rows)
+        let shapes = if shapes {
+            let kept = rows.iter().map(|r| r.track_id).collect();
+            track_shapes(frames, &ids, &kept)
+        } else {
+            Vec::new()
+        };
+        Ok((rows, shapes))
     }
 }
 

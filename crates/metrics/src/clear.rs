@@ -349,7 +349,15 @@ impl Accumulator {
 
     /// Finishes the sequence: track ratios, fragmentations and the global
     /// identity matching.
-    pub fn finish(mut self) -> Counts {
+    pub fn finish(self) -> Counts {
+        self.finish_with_identities().0
+    }
+
+    /// [`Accumulator::finish`], also returning the global identity
+    /// matching IDF1 counts: `(object id, hypothesis id, frames)` for each
+    /// matched pair, the frames in which the pair was within the gate, in
+    /// object id order. Pairs matched with 0 frames are left out.
+    pub fn finish_with_identities(mut self) -> (Counts, Vec<(u64, u64, u64)>) {
         let c = &mut self.counts;
         c.unique_objects = self.objs.len() as u64;
         for o in &self.objs {
@@ -380,17 +388,35 @@ impl Accumulator {
             };
             cost[r * nc + q] = -(n as f64);
         }
-        let idtp: f64 = self
-            .lap
-            .assign(&cost, nr, nc)
-            .unwrap_or_default()
-            .iter()
-            .map(|&(r, q)| -cost[r * nc + q])
-            .sum();
+        let assigned = self.lap.assign(&cost, nr, nc).unwrap_or_default();
+        let idtp: f64 = assigned.iter().map(|&(r, q)| -cost[r * nc + q]).sum();
         c.idtp = idtp as u64;
         c.idfn = c.gt - c.idtp;
         c.idfp = c.predictions - c.idtp;
-        self.counts
+        let ids = |index: &FxMap<u64, usize>, n: usize| {
+            let mut v = vec![0u64; n];
+            for (&id, &i) in index {
+                v[i] = id;
+            }
+            v
+        };
+        let (obj_ids, hyp_ids) = (
+            ids(&self.obj_index, self.objs.len()),
+            ids(&self.hyp_index, self.hyps.len()),
+        );
+        let mut pairs: Vec<(u64, u64, u64)> = assigned
+            .iter()
+            .filter(|&&(r, q)| cost[r * nc + q] < 0.0)
+            .map(|&(r, q)| {
+                (
+                    obj_ids[rows[r]],
+                    hyp_ids[cols[q]],
+                    (-cost[r * nc + q]) as u64,
+                )
+            })
+            .collect();
+        pairs.sort_unstable();
+        (self.counts, pairs)
     }
 }
 
@@ -444,6 +470,25 @@ mod tests {
         assert_eq!((c.ascends, c.transfers), (1, 0));
         // Identity: object 1 with 11 for 2 frames beats 10 for 1.
         assert_eq!((c.idtp, c.idfn, c.idfp), (2, 1, 2));
+    }
+
+    #[test]
+    fn identity_pairs_are_the_idf1_matching_by_id() {
+        // Object 5 follows hypothesis 11 (2 frames) over 10 (1 frame);
+        // object 3 has hypothesis 10 to itself in the last two frames;
+        // hypothesis 12 is never within the gate.
+        let mut acc = Accumulator::new(Distance::Euclidean, 0.4, false);
+        let frames = [
+            (vec![p(5, 0.0)], vec![p(10, 0.1), p(12, 9.0)]),
+            (vec![p(5, 0.0), p(3, 2.0)], vec![p(11, 0.2), p(10, 2.1)]),
+            (vec![p(5, 0.0), p(3, 2.0)], vec![p(11, 0.2), p(10, 2.1)]),
+        ];
+        for (o, h) in &frames {
+            acc.update(o, h);
+        }
+        let (c, pairs) = acc.finish_with_identities();
+        assert_eq!(pairs, vec![(3, 10, 2), (5, 11, 2)]);
+        assert_eq!(c.idtp, pairs.iter().map(|p| p.2).sum::<u64>());
     }
 
     #[test]

@@ -187,6 +187,23 @@ pub struct EvalReport {
     pub box_iou: IouSummary,
     /// The same for the world-axis-aligned bounding boxes of those boxes.
     pub aabb_iou: IouSummary,
+    /// Per sequence, the global identity matching of the overall table
+    /// (the one IDF1 counts): which track follows which object. Not in
+    /// the JSON.
+    #[serde(skip)]
+    pub identities: BTreeMap<String, Vec<IdentityMatch>>,
+}
+
+/// One pair of the global identity matching (IDF1's, per sequence): a
+/// ground-truth object and the track assigned to it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct IdentityMatch {
+    /// The object's id (the ground truth's `id` column).
+    pub object: u64,
+    /// The track's id.
+    pub track: u64,
+    /// Frames in which the two were within the gate (the pair's IDTP).
+    pub frames: u64,
 }
 
 type FrameRows<'a> = (Vec<&'a TrackRecord>, Vec<&'a TrackRecord>);
@@ -267,6 +284,7 @@ struct SeqResult {
     summary: Summary,
     boxes: IouStats,
     aabbs: IouStats,
+    identities: Vec<IdentityMatch>,
 }
 
 /// Evaluates one sequence, optionally restricted to a class. Returns `None`
@@ -297,10 +315,21 @@ fn eval_sequence(
             }
         }
     }
-    any.then(|| SeqResult {
-        summary: Summary::from_counts(acc.finish()),
-        boxes,
-        aabbs,
+    any.then(|| {
+        let (counts, pairs) = acc.finish_with_identities();
+        SeqResult {
+            summary: Summary::from_counts(counts),
+            boxes,
+            aabbs,
+            identities: pairs
+                .into_iter()
+                .map(|(object, track, frames)| IdentityMatch {
+                    object,
+                    track,
+                    frames,
+                })
+                .collect(),
+        }
     })
 }
 
@@ -341,10 +370,12 @@ pub fn evaluate(gt: &[TrackRecord], pred: &[TrackRecord], cfg: &EvalConfig) -> R
 
     let n = seq_list.len();
     let mut per_sequence = BTreeMap::new();
+    let mut identities = BTreeMap::new();
     let (mut boxes, mut aabbs) = (IouStats::default(), IouStats::default());
     for (s, r) in results[..n].iter().enumerate() {
         if let Some(r) = r {
             per_sequence.insert(seq_list[s].0.to_string(), r.summary.clone());
+            identities.insert(seq_list[s].0.to_string(), r.identities.clone());
             boxes.merge(&r.boxes);
             aabbs.merge(&r.aabbs);
         }
@@ -379,6 +410,7 @@ pub fn evaluate(gt: &[TrackRecord], pred: &[TrackRecord], cfg: &EvalConfig) -> R
         per_sequence,
         box_iou: boxes.summary(),
         aabb_iou: aabbs.summary(),
+        identities,
     })
 }
 

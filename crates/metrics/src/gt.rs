@@ -44,6 +44,8 @@ pub struct GtSequence {
     pub name: String,
     /// Its number of frames.
     pub num_frames: usize,
+    /// Its scene folder (where its objects' voxel grids are).
+    pub dir: std::path::PathBuf,
 }
 
 /// [`gt_from_dataset`]'s records, and the sequences it read, in its order:
@@ -92,6 +94,7 @@ pub fn dataset_ground_truth(
         names.push(GtSequence {
             name: seq.name,
             num_frames: seq.num_frames,
+            dir,
         });
     }
     Ok((out, names))

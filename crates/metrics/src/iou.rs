@@ -317,6 +317,95 @@ impl IouStats {
     }
 }
 
+/// What [`score_shapes`] measured: the 3D IoU of tracked reconstructions
+/// against their objects' ground-truth grids.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShapeScores {
+    /// IoU of each matched object's grid with its track's shape, per
+    /// object class and overall (`count` = objects scored).
+    pub iou: IouSummary,
+    /// Ground-truth objects that could be scored (every object given).
+    pub objects: u64,
+    /// Objects no track is matched to: not in the mean.
+    pub unmatched: u64,
+    /// Objects whose matched track has no shape: not in the mean.
+    pub without_shape: u64,
+}
+
+impl ShapeScores {
+    /// One line: the mean and what it counts.
+    pub fn line(&self) -> String {
+        let mean = if self.iou.count > 0 {
+            format!("{:.3}", self.iou.overall)
+        } else {
+            "n/a".into()
+        };
+        let mut s = format!(
+            "reconstruction: 3D IoU {mean} over {} of {} objects (each object's grid against \
+             its identity-matched track's fused shape)",
+            self.iou.count, self.objects
+        );
+        if self.unmatched > 0 {
+            s += &format!("; {} without a matched track", self.unmatched);
+        }
+        if self.without_shape > 0 {
+            s += &format!("; {} whose track has no shape", self.without_shape);
+        }
+        if !self.iou.per_class.is_empty() {
+            let per: Vec<String> = self
+                .iou
+                .per_class
+                .iter()
+                .map(|(c, (m, n))| format!("{c} {m:.3} ({n})"))
+                .collect();
+            s += &format!("\n  per class: {}", per.join(", "));
+        }
+        s
+    }
+}
+
+/// Scores reconstructions: for every ground-truth object in `gt`
+/// (`(sequence, object id)` to its class and grid), the IoU of its grid
+/// with the shape in `shapes` (`(sequence, track id)` to 32³
+/// probabilities, thresholded at [`VOXEL_THRESHOLD`]) of the track that
+/// the identity matching (`identities`, per sequence: IDF1's one-to-one
+/// pairs, [`crate::EvalReport::identities`]) pairs it with. Objects
+/// without a matched track, or whose track has no shape, are counted
+/// apart and not in the mean; an object whose grid and shape are both
+/// empty counts as 1. The IoU is taken in the NOCS frame as is (the
+/// detector's per-detection measure), without a symmetry search.
+pub fn score_shapes(
+    identities: &BTreeMap<String, Vec<crate::IdentityMatch>>,
+    gt: &BTreeMap<(String, u64), (Class, VoxelGrid)>,
+    shapes: &BTreeMap<(String, u64), Vec<f32>>,
+) -> Result<ShapeScores> {
+    let mut track_of: BTreeMap<(&str, u64), u64> = BTreeMap::new();
+    for (seq, pairs) in identities {
+        for p in pairs {
+            track_of.insert((seq.as_str(), p.object), p.track);
+        }
+    }
+    let mut stats = IouStats::default();
+    let (mut unmatched, mut without_shape) = (0u64, 0u64);
+    for ((seq, object), (class, grid)) in gt {
+        let Some(&track) = track_of.get(&(seq.as_str(), *object)) else {
+            unmatched += 1;
+            continue;
+        };
+        let Some(shape) = shapes.get(&(seq.clone(), track)) else {
+            without_shape += 1;
+            continue;
+        };
+        stats.add(*class, Some(voxel_iou_gt(shape, grid)?.unwrap_or(1.0)));
+    }
+    Ok(ShapeScores {
+        iou: stats.summary(),
+        objects: gt.len() as u64,
+        unmatched,
+        without_shape,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -468,5 +557,53 @@ mod tests {
         let sum = s.summary();
         assert_eq!(sum.count, 3);
         assert_eq!(sum.per_class["bed"], (0.0, 1));
+    }
+
+    #[test]
+    fn shapes_are_scored_against_their_identity_matched_objects() {
+        let mut half = VoxelGrid::default();
+        half.data[..GRID_LEN / 2].fill(1);
+        let mut full = VoxelGrid::default();
+        full.data.fill(1);
+        let probs = |g: &VoxelGrid| g.data.iter().map(|&v| f32::from(v)).collect::<Vec<f32>>();
+        let m = |object, track| crate::IdentityMatch {
+            object,
+            track,
+            frames: 3,
+        };
+        let identities: BTreeMap<String, Vec<crate::IdentityMatch>> = [
+            ("s".to_string(), vec![m(1, 10), m(2, 11)]),
+            ("t".to_string(), vec![m(4, 10)]),
+        ]
+        .into();
+        let key = |s: &str, id: u64| (s.to_string(), id);
+        let gt: BTreeMap<(String, u64), (Class, VoxelGrid)> = [
+            (key("s", 1), (Class::Chair, half.clone())),
+            (key("s", 2), (Class::Chair, half.clone())),
+            (key("s", 3), (Class::Sofa, half.clone())),
+            (key("t", 4), (Class::Bed, half.clone())),
+        ]
+        .into();
+        // Track 10 of `s` is exact; track 10 of `t` fills the whole grid;
+        // track 11 has no shape, object 3 no track.
+        let shapes: BTreeMap<(String, u64), Vec<f32>> =
+            [(key("s", 10), probs(&half)), (key("t", 10), probs(&full))].into();
+        let r = score_shapes(&identities, &gt, &shapes).expect("sizes");
+        assert_eq!(
+            (r.objects, r.unmatched, r.without_shape, r.iou.count),
+            (4, 1, 1, 2)
+        );
+        assert_eq!(r.iou.per_class["chair"], (1.0, 1));
+        assert_eq!(r.iou.per_class["bed"], (0.5, 1));
+        assert!((r.iou.overall - 0.75).abs() < 1e-12);
+        let line = r.line();
+        assert!(
+            line.contains("0.750 over 2 of 4 objects")
+                && line.contains("1 without a matched track"),
+            "{line}"
+        );
+        // A shape of the wrong size is an error, not a score.
+        let bad = [(key("s", 10), vec![1.0; 8])].into();
+        assert!(score_shapes(&identities, &gt, &bad).is_err());
     }
 }

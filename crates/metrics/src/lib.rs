@@ -35,5 +35,5 @@ pub use csv::{
     TrackRecord, REQUIRED_COLUMNS,
 };
 pub use error::{Error, Result};
-pub use eval::{evaluate, f1_score, Averaging, EvalConfig, EvalReport, Summary};
+pub use eval::{evaluate, f1_score, Averaging, EvalConfig, EvalReport, IdentityMatch, Summary};
 pub use gt::{dataset_ground_truth, gt_from_dataset, gt_from_sequence, GtSequence};

@@ -97,7 +97,8 @@ fn ground_truth_from_dataset_root_and_scene() -> anyhow::Result<()> {
         seqs.iter()
             .map(|s| metrics::GtSequence {
                 name: s.name.clone(),
-                num_frames: s.num_frames
+                num_frames: s.num_frames,
+                dir: dir.path().join(&s.name),
             })
             .collect::<Vec<_>>()
     );

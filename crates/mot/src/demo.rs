@@ -128,15 +128,19 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .iter()
         .flat_map(|s| metrics::gt_from_sequence(&s.seq))
         .collect();
+    // The objects' grids, against which each tracker's shapes are scored.
+    let grids = crate::shapes::gt_grids(&dirs)?;
     for &detections in kinds {
         let det = DetectionArgs {
             detections,
             settings: a.settings.clone(),
         };
-        table(&root, &dirs, &scenes, &gt, &det, a.min_track_len)?;
+        table(&root, &dirs, &scenes, (&gt, &grids), &det, a.min_track_len)?;
     }
     outln!(
-        "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; generation {:.1} s, total {:.1} s)",
+        "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; shape: the mean 3D IoU of \
+         each object's voxel grid with the fused shape of the track matched to it, as `mot eval --shapes`; \
+         generation {:.1} s, total {:.1} s)",
         gt.len(),
         t_gen,
         t0.elapsed().as_secs_f64()
@@ -150,7 +154,7 @@ fn table(
     root: &std::path::Path,
     dirs: &[PathBuf],
     scenes: &[graph_tracker::source::SceneData],
-    gt: &[metrics::TrackRecord],
+    (gt, grids): (&[metrics::TrackRecord], &crate::shapes::GtGrids),
     det: &DetectionArgs,
     min_track_len: Option<usize>,
 ) -> anyhow::Result<()> {
@@ -251,7 +255,7 @@ fn table(
             String::new()
         }
     )?;
-    outln!("{}  {:>6}", table_header(), "secs")?;
+    outln!("{}  {:>6}  {:>6}", table_header(), "shape", "secs")?;
     for (name, kind, ng, np, fill, smooth) in rows {
         let loaded;
         let tracker = if kind == TrackerKind::Graph && !ng && !np {
@@ -279,21 +283,29 @@ fn table(
         }
         post.prune.min_len = min_len;
         let t_row = std::time::Instant::now();
-        let tracks = track_scenes(
+        let (tracks, shapes) = track_scenes(
             tracker,
             scenes,
             &source,
             det.settings.oracle_seed.unwrap_or(0),
             &post,
+            true,
         )?;
         let pred: Vec<metrics::TrackRecord> = tracks
             .iter()
             .map(metrics::TrackRecord::from_track)
             .collect();
         let r = metrics::evaluate(gt, &pred, &metrics::EvalConfig::default())?;
+        let sh =
+            metrics::iou::score_shapes(&r.identities, grids, &crate::shapes::shape_map(&shapes))?;
         outln!(
-            "{}  {:>6.1}",
+            "{}  {:>6}  {:>6.1}",
             table_row(name, &r.overall),
+            if sh.iou.count > 0 {
+                format!("{:.3}", sh.iou.overall)
+            } else {
+                "-".into()
+            },
             t_row.elapsed().as_secs_f64()
         )?;
     }

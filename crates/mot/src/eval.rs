@@ -47,6 +47,12 @@ pub struct Args {
     /// and the tables to standard error
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Also score the track shapes `mot track --shapes DIR` wrote: the 3D
+    /// IoU of each ground-truth object's voxel grid with the shape of the
+    /// track the identity matching (IDF1's) assigns to it, per class and
+    /// overall. Needs a dataset (or scene folder) as --gt, for the grids
+    #[arg(long, value_parser = motfront::io::parse_folder_arg)]
+    pub shapes: Option<PathBuf>,
 }
 
 impl Args {
@@ -83,12 +89,18 @@ enum GtSequences {
 /// truth is a dataset (a CSV does not say).
 type FrameCounts = BTreeMap<String, usize>;
 
+/// What [`read_gt`] read: the records, the sequences, their frame counts
+/// and (a dataset's) scene folders.
+type GtRead = (
+    Vec<metrics::TrackRecord>,
+    GtSequences,
+    FrameCounts,
+    Vec<PathBuf>,
+);
+
 /// Reads ground truth from a tracks CSV file or a dataset folder, with its
 /// sequences.
-fn read_gt(
-    path: &Path,
-    split: Option<&str>,
-) -> anyhow::Result<(Vec<metrics::TrackRecord>, GtSequences, FrameCounts)> {
+fn read_gt(path: &Path, split: Option<&str>) -> anyhow::Result<GtRead> {
     if !crate::is_stdio(path) && path.is_dir() {
         // Nothing to score against is an error, as for `mot track`.
         if motfront::io::is_dataset_root(path) {
@@ -97,8 +109,9 @@ fn read_gt(
         let (gt, seqs) = metrics::dataset_ground_truth(path, split)
             .with_context(|| format!("reading ground truth from dataset {}", path.display()))?;
         let names = seqs.iter().map(|s| s.name.clone()).collect();
+        let dirs = seqs.iter().map(|s| s.dir.clone()).collect();
         let frames = seqs.into_iter().map(|s| (s.name, s.num_frames)).collect();
-        Ok((gt, GtSequences::Dataset(names), frames))
+        Ok((gt, GtSequences::Dataset(names), frames, dirs))
     } else {
         if split.is_some() {
             bail!(
@@ -108,7 +121,7 @@ fn read_gt(
         }
         let gt = crate::read_tracks(path)?;
         let names = gt.iter().map(|r| r.sequence.clone()).collect();
-        Ok((gt, GtSequences::Csv(names), FrameCounts::new()))
+        Ok((gt, GtSequences::Csv(names), FrameCounts::new(), Vec::new()))
     }
 }
 
@@ -260,7 +273,17 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             crate::check_output_file("--json", p, &[&a.gt, &a.pred])?;
         }
     }
-    let (mut gt, mut sequences, frame_counts) = read_gt(&a.gt, a.split.as_deref())?;
+    if let Some(d) = &a.shapes {
+        if crate::is_stdio(&a.gt) || !a.gt.is_dir() {
+            bail!(
+                "--shapes {} needs the objects' voxel grids: give a dataset or scene folder as \
+                 --gt, not the file {}",
+                d.display(),
+                crate::shown_in(&a.gt)
+            );
+        }
+    }
+    let (mut gt, mut sequences, frame_counts, gt_dirs) = read_gt(&a.gt, a.split.as_deref())?;
     let pred = crate::read_tracks(&a.pred)?;
     if a.only_predicted_sequences {
         let predicted: BTreeSet<&str> = pred.iter().map(|r| r.sequence.as_str()).collect();
@@ -303,13 +326,50 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         errln!("{note}");
     }
     let report = metrics::evaluate(&gt, &pred, &cfg)?;
+    let shapes = match &a.shapes {
+        Some(d) => {
+            let (GtSequences::Dataset(names) | GtSequences::Csv(names)) = &sequences;
+            let mut grids = crate::shapes::gt_grids(&gt_dirs)?;
+            grids.retain(|(seq, _), _| names.contains(seq));
+            let scored = crate::shapes::read(d)?;
+            Some(metrics::iou::score_shapes(
+                &report.identities,
+                &grids,
+                &scored,
+            )?)
+        }
+        None => None,
+    };
     // The file first: a closed stdout must not lose it.
     if let Some(p) = &a.json {
-        let mut s = report.to_json();
+        let mut s = match &shapes {
+            None => report.to_json(),
+            // The report's keys, then `shapes`.
+            Some(sh) => {
+                #[derive(serde::Serialize)]
+                struct WithShapes<'a> {
+                    #[serde(flatten)]
+                    report: &'a metrics::EvalReport,
+                    shapes: &'a metrics::iou::ShapeScores,
+                }
+                serde_json::to_string_pretty(&WithShapes {
+                    report: &report,
+                    shapes: sh,
+                })?
+            }
+        };
         s.push('\n');
         crate::write_output(p, &s).with_context(|| format!("writing {}", crate::shown(p)))?;
     }
-    crate::finish(&report.to_string(), ExitCode::SUCCESS)
+    let mut text = report.to_string();
+    if let Some(sh) = &shapes {
+        if !text.ends_with('\n') {
+            text.push('\n');
+        }
+        text.push_str(&sh.line());
+        text.push('\n');
+    }
+    crate::finish(&text, ExitCode::SUCCESS)
 }
 
 #[cfg(test)]

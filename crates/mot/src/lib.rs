@@ -162,6 +162,7 @@ mod export_gt;
 mod import;
 mod inspect;
 mod overlay;
+mod shapes;
 mod track;
 mod train;
 mod train_centre;
@@ -204,7 +205,7 @@ pub enum Cmd {
     Track(track::Args),
     /// Draw a tracks CSV onto a scene's RGB frames: 3D boxes, labels and trails (and the ground truth's boxes with --gt), one PNG per frame.
     Overlay(overlay::Args),
-    /// Generate 5 scenes, track them with the default model and the baselines, print the MOTA table.
+    /// Generate 5 scenes, track them with the default model and the baselines, print the MOTA table (and each tracker's reconstruction score).
     Demo(demo::Args),
 }
 

@@ -287,6 +287,15 @@ pub struct Args {
     /// messages to standard error)
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write each track's reconstruction into this folder: the mean
+    /// of its detections' 32³ voxel grids, as `SEQUENCE/ID.npy` (occupancy
+    /// at 0.5, the dataset's voxel format) and `SEQUENCE/ID.obj` (its
+    /// surface in NOCS units; a CSV row's pose places it in the world),
+    /// listed in `shapes.json` (docs/dataset-format.md). A new or empty
+    /// folder, or an earlier --shapes output, which is replaced. `mot eval
+    /// --shapes` scores them
+    #[arg(long, value_parser = motfront::io::parse_folder_arg)]
+    pub shapes: Option<PathBuf>,
 }
 
 /// The values of `--tracker`: every [`TrackerKind`]'s name.
@@ -542,15 +551,18 @@ pub fn read_scenes(dirs: &[PathBuf], detections: DetectionsArg) -> anyhow::Resul
 }
 
 /// Tracks every scene. With gap filling on, each scene's depth maps are
-/// the tracker's views.
+/// the tracker's views. With `shapes`, also each scene's track shapes
+/// (`Tracker::track_and_reconstruct`); else that list is empty.
 pub fn track_scenes(
     tracker: &Tracker,
     scenes: &[SceneData],
     source: &SceneSource,
     seed: u64,
     post: &PostConfig,
-) -> anyhow::Result<Vec<motfront::Track>> {
+    shapes: bool,
+) -> anyhow::Result<(Vec<motfront::Track>, crate::shapes::SceneShapes)> {
     let mut out = Vec::new();
+    let mut all_shapes = Vec::new();
     let mut stats = crate::detect::DetectStats::default();
     let t0 = std::time::Instant::now();
     for s in scenes {
@@ -578,16 +590,23 @@ pub fn track_scenes(
                 (frames, Some(views))
             }
         };
-        out.extend(
+        let (rows, sh) = if shapes {
+            tracker.track_and_reconstruct(&s.seq.name, &frames, views.as_ref(), post)
+        } else {
             tracker
                 .track_with(&s.seq.name, &frames, views.as_ref(), post)
-                .with_context(|| format!("tracking {}", s.seq.name))?,
-        );
+                .map(|r| (r, Vec::new()))
+        }
+        .with_context(|| format!("tracking {}", s.seq.name))?;
+        out.extend(rows);
+        if shapes {
+            all_shapes.push((s.seq.name.clone(), sh));
+        }
     }
     if matches!(source, SceneSource::Model { .. }) {
         crate::detect::report(&stats, t0.elapsed().as_secs_f64());
     }
-    Ok(out)
+    Ok((out, all_shapes))
 }
 
 /// Oracle detections come from the annotations: a scene without any
@@ -616,6 +635,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if !crate::is_stdout(&a.out) {
         crate::check_output_file("--out", &a.out, &[])?;
         motfront::io::check_writable(&a.out).context("--out")?;
+    }
+    if let Some(d) = &a.shapes {
+        crate::shapes::check_folder(d)?;
     }
     let kind: TrackerKind = a.tracker.parse()?;
     let tracker = load_tracker(
@@ -663,12 +685,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let t0 = std::time::Instant::now();
     let source = a.det.scene_source()?;
     let post = a.post.apply(&tracker, a.det.detections)?;
-    let tracks = track_scenes(
+    let (tracks, shapes) = track_scenes(
         &tracker,
         &scenes,
         &source,
         a.det.settings.oracle_seed.unwrap_or(0),
         &post,
+        a.shapes.is_some(),
     )?;
     let frames: usize = scenes.iter().map(|s| s.seq.frames.len()).sum();
     let records: Vec<metrics::TrackRecord> = tracks
@@ -685,6 +708,18 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         t0.elapsed().as_secs_f64(),
         crate::shown(&a.out)
     );
+    if let Some(d) = &a.shapes {
+        let made_by = format!(
+            "mot track --tracker {kind} --detections {}",
+            match a.det.detections {
+                DetectionsArg::Oracle => "oracle",
+                DetectionsArg::Model => "model",
+            }
+        );
+        let n = crate::shapes::write(d, &shapes, &made_by)
+            .with_context(|| format!("writing the track shapes into {}", d.display()))?;
+        errln!("{} -> {}", crate::count(n, "track shape"), d.display());
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -25,6 +25,7 @@ pub mod import;
 pub mod interrupt;
 pub mod io;
 mod scene;
+pub mod shapes;
 pub mod validate;
 
 pub use class::Class;

@@ -1,0 +1,164 @@
+//! `mot track --shapes` and `mot eval --shapes` end to end: each track's
+//! fused voxel grid and mesh, scored against the objects' grids.
+
+use std::path::Path;
+
+use crate::mot;
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap_or_default()
+}
+
+/// `mot eval --shapes` on `data`, the JSON report's `shapes`.
+fn shape_scores(data: &Path, csv: &Path, shapes: &Path) -> anyhow::Result<serde_json::Value> {
+    let json = csv.with_extension("json");
+    mot(&[
+        "mot",
+        "eval",
+        "--gt",
+        s(data),
+        "--pred",
+        s(csv),
+        "--shapes",
+        s(shapes),
+        "--json",
+        s(&json),
+    ])?;
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json)?)?;
+    assert!(v["overall"]["mota"].is_number(), "the report's keys stay");
+    Ok(v["shapes"].clone())
+}
+
+#[test]
+fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let data = dir.path().join("data");
+    crate::track::generate(&data, 4343)?;
+    let csv = dir.path().join("t.csv");
+    let shapes = dir.path().join("shapes");
+    let track = |extra: &[&str], path: &Path| {
+        let mut args = vec![
+            "mot",
+            "track",
+            s(path),
+            "--out",
+            s(&csv),
+            "--shapes",
+            s(&shapes),
+        ];
+        args.extend_from_slice(extra);
+        mot(&args)
+    };
+
+    // Exact detections: every object's track carries its own grid.
+    track(&["--oracle-noise", "none"], &data)?;
+    let idx = motfront::shapes::read_shapes_index(&shapes)?;
+    let rows = metrics::read_tracks(&csv)?;
+    let tracks: std::collections::BTreeSet<(String, u64)> =
+        rows.iter().map(|r| (r.sequence.clone(), r.id)).collect();
+    let listed: std::collections::BTreeSet<(String, u64)> = idx
+        .shapes
+        .iter()
+        .map(|e| (e.sequence.clone(), e.track_id))
+        .collect();
+    assert_eq!(listed, tracks, "one shape per track of the CSV");
+    for e in &idx.shapes {
+        let grid = motfront::io::read_voxels_npy(&shapes.join(&e.npy))?;
+        assert_eq!(grid.count(), e.occupied);
+        assert!(e.detections > 0 && e.occupied > 0, "{e:?}");
+        let obj = std::fs::read_to_string(shapes.join(&e.obj))?;
+        assert!(obj.contains(&format!("o track_{}", e.track_id)) && obj.contains("\nf "));
+        // The track is its object's: the same id under exact detections
+        // is not promised, so compare with the best-matching object.
+        let scene = motfront::io::SceneDir::new(data.join(&e.sequence));
+        let seq = scene.read_sequence()?;
+        let best = seq
+            .objects
+            .iter()
+            .map(|o| scene.read_voxels(o.instance_id))
+            .collect::<Result<Vec<_>, _>>()?
+            .iter()
+            .filter(|g| g.data == grid.data)
+            .count();
+        assert!(best >= 1, "{e:?}: no object has this grid");
+    }
+    let sc = shape_scores(&data, &csv, &shapes)?;
+    assert_eq!(sc["iou"]["overall"], 1.0, "{sc}");
+    assert_eq!(sc["unmatched"], 0, "{sc}");
+    assert_eq!(sc["iou"]["count"], sc["objects"], "{sc}");
+
+    // Noisy detections score below 1, and a second run into the folder
+    // replaces the first: a run on one scene leaves only its shapes.
+    track(&[], &data)?;
+    let sc = shape_scores(&data, &csv, &shapes)?;
+    let iou = sc["iou"]["overall"].as_f64().unwrap_or_default();
+    assert!(iou > 0.5 && iou < 1.0, "{sc}");
+    let before = motfront::shapes::read_shapes_index(&shapes)?;
+    let one = data.join("scene_00001");
+    track(&[], &one)?;
+    let after = motfront::shapes::read_shapes_index(&shapes)?;
+    assert!(after.shapes.iter().all(|e| e.sequence == "scene_00001"));
+    for e in before.shapes.iter().filter(|e| e.sequence == "scene_00000") {
+        assert!(!shapes.join(&e.npy).exists() && !shapes.join(&e.obj).exists());
+    }
+
+    // Refused before any work: a folder of other files, one inside the
+    // dataset; and scoring shapes against a ground-truth CSV.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other)?;
+    std::fs::write(other.join("notes.txt"), "mine")?;
+    let err = |r: anyhow::Result<std::process::ExitCode>| {
+        r.err().map(|e| format!("{e:#}")).unwrap_or_default()
+    };
+    let e = err(mot(&[
+        "mot",
+        "track",
+        s(&data),
+        "--out",
+        s(&csv),
+        "--shapes",
+        s(&other),
+    ]));
+    assert!(e.contains("holds files but no shapes.json"), "{e}");
+    assert_eq!(std::fs::read_to_string(other.join("notes.txt"))?, "mine");
+    let inside = data.join("shapes");
+    let e = err(mot(&[
+        "mot",
+        "track",
+        s(&data),
+        "--out",
+        s(&csv),
+        "--shapes",
+        s(&inside),
+    ]));
+    assert!(e.contains("--shapes") && e.contains("dataset"), "{e}");
+    assert!(!inside.exists());
+    let e = err(mot(&[
+        "mot",
+        "eval",
+        "--gt",
+        s(&csv),
+        "--pred",
+        s(&csv),
+        "--shapes",
+        s(&shapes),
+    ]));
+    assert!(e.contains("voxel grids") && e.contains("--gt"), "{e}");
+    // A shapes.json naming a file that is not there names it.
+    std::fs::remove_file(shapes.join(&after.shapes[0].npy))?;
+    let e = err(mot(&[
+        "mot",
+        "eval",
+        "--gt",
+        s(&data),
+        "--pred",
+        s(&csv),
+        "--shapes",
+        s(&shapes),
+    ]));
+    assert!(
+        e.contains(&after.shapes[0].npy.display().to_string()),
+        "{e}"
+    );
+    Ok(())
+}
