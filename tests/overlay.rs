@@ -212,3 +212,84 @@ fn ground_truth_boxes_enclose_every_visible_object() -> anyhow::Result<()> {
     assert!(e.contains("is a file"), "{e}");
     Ok(())
 }
+
+#[test]
+fn track_shapes_are_drawn_onto_their_objects() -> anyhow::Result<()> {
+    // Exact oracle detections: each track's shape is its object's grid and
+    // its rows its poses, so the dots land on the objects' pixels.
+    let dir = tempfile::tempdir()?;
+    let root = dir.path().join("data");
+    crate::track::generate(&root, 7474)?;
+    let scene = root.join("scene_00000");
+    let p = |x: &std::path::Path| x.to_string_lossy().into_owned();
+    let (csv, shapes) = (dir.path().join("t.csv"), dir.path().join("shapes"));
+    let (plain, dotted) = (dir.path().join("plain"), dir.path().join("dotted"));
+    mot(&[
+        "mot",
+        "track",
+        &p(&scene),
+        "--oracle-noise",
+        "none",
+        "--out",
+        &p(&csv),
+        "--shapes",
+        &p(&shapes),
+    ])?;
+    let base = [
+        "mot",
+        "overlay",
+        &p(&scene),
+        "--tracks",
+        &p(&csv),
+        "--label",
+        "none",
+    ];
+    let mut a = base.to_vec();
+    let o1 = p(&plain);
+    a.extend(["--out", &o1]);
+    mot(&a)?;
+    let mut b = base.to_vec();
+    let (o2, sh) = (p(&dotted), p(&shapes));
+    b.extend(["--out", &o2, "--shapes", &sh]);
+    mot(&b)?;
+    let sd = SceneDir::new(&scene);
+    let seq = sd.read_sequence()?;
+    let (mut dots, mut on_objects) = (0usize, 0usize);
+    for fi in 0..seq.num_frames {
+        let name = format!("{fi:04}.png");
+        let (_, _, with) = read_rgb8(&dotted.join(&name))?;
+        let (_, _, without) = read_rgb8(&plain.join(&name))?;
+        let (_, _, inst) = motfront::io::read_gray16(&sd.instance(fi))?;
+        for (i, (x, y)) in with.chunks(3).zip(without.chunks(3)).enumerate() {
+            if x != y {
+                dots += 1;
+                on_objects += usize::from(inst[i] != 0);
+            }
+        }
+    }
+    eprintln!("{on_objects} of {dots} shape dots on object pixels");
+    assert!(dots > 1000, "{dots} dots");
+    // Surface voxel centres lie half a voxel inside the surface; the few
+    // off the objects are rounding at their outlines.
+    assert!(
+        on_objects as f64 >= 0.95 * dots as f64,
+        "{on_objects} of {dots}"
+    );
+    // A folder without this scene's shapes is an error naming it.
+    let other = dir.path().join("other_shapes");
+    mot(&[
+        "mot",
+        "track",
+        &p(&root.join("scene_00001")),
+        "--out",
+        &p(&dir.path().join("o.csv")),
+        "--shapes",
+        &p(&other),
+    ])?;
+    let mut c = base.to_vec();
+    let (o3, oth) = (p(&dir.path().join("o3")), p(&other));
+    c.extend(["--out", &o3, "--shapes", &oth]);
+    let e = mot(&c).err().map(|e| format!("{e:#}")).unwrap_or_default();
+    assert!(e.contains("no shape of the tracks of `scene_00000`"), "{e}");
+    Ok(())
+}

@@ -50,6 +50,12 @@ pub struct Args {
     /// missed (a generated scene; an imported capture has none)
     #[arg(long)]
     pub gt: bool,
+    /// Also draw each track's reconstruction from this `mot track --shapes`
+    /// folder: the centres of its shape's surface voxels, placed by each
+    /// row's pose (position, rotation and scale), as dots blended half
+    /// and half with the image in the track's colour, under the boxes
+    #[arg(long, value_parser = motfront::io::parse_folder_arg)]
+    pub shapes: Option<PathBuf>,
 }
 
 /// What a box's label says.
@@ -112,10 +118,84 @@ fn corners(r: &TrackRecord) -> Option<[[f64; 3]; 8]> {
 }
 
 /// How one frame is drawn.
-struct Style {
+struct Style<'a> {
     trail: usize,
     label: Label,
     text_scale: i64,
+    /// Each track's surface voxel centres in NOCS (`--shapes`).
+    shapes: &'a BTreeMap<u64, Vec<Point3<f64>>>,
+}
+
+/// The centres of the surface voxels of `g` in NOCS: the occupied voxels
+/// with an empty 6-neighbour or on the grid's border.
+fn surface_points(g: &motfront::VoxelGrid) -> Vec<Point3<f64>> {
+    let n = motfront::VOXEL_RES;
+    let occ = |i: usize, j: usize, k: usize, d: [isize; 3]| {
+        let (a, b, c) = (i as isize + d[0], j as isize + d[1], k as isize + d[2]);
+        let inside = |v: isize| (0..n as isize).contains(&v);
+        inside(a) && inside(b) && inside(c) && g.get(a as usize, b as usize, c as usize)
+    };
+    let dirs = [
+        [1, 0, 0],
+        [-1, 0, 0],
+        [0, 1, 0],
+        [0, -1, 0],
+        [0, 0, 1],
+        [0, 0, -1],
+    ];
+    let mut out = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                if g.get(i, j, k) && dirs.iter().any(|&d| !occ(i, j, k, d)) {
+                    out.push(Point3::new(
+                        motfront::VoxelGrid::center(i),
+                        motfront::VoxelGrid::center(j),
+                        motfront::VoxelGrid::center(k),
+                    ));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Draws the shape `pts` (NOCS) of row `r`, placed by its pose, as dots
+/// blended half and half with the image in colour `c`. Nothing without a
+/// scale (a ground-truth row).
+fn draw_shape(
+    canvas: &mut Canvas<'_>,
+    cam: &Camera,
+    r: &TrackRecord,
+    pts: &[Point3<f64>],
+    c: [u8; 3],
+) {
+    let Some(s) = r.scale else { return };
+    let rot = r
+        .rotation
+        .map_or_else(UnitQuaternion::identity, |[w, x, y, z]| {
+            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
+        });
+    let pose = Pose::new(Vector3::from(r.position), rot, s);
+    let k = &cam.intrinsics;
+    for p in pts {
+        let w = pose.transform_point(p);
+        let pc = cam.cam_to_world.inverse_transform_point(&w);
+        let Some((u, v, _)) = k.project(&pc) else {
+            continue;
+        };
+        if !(u.is_finite() && v.is_finite()) || -pc.z < NEAR {
+            continue;
+        }
+        let (x, y) = (u.round(), v.round());
+        if x < 0.0 || y < 0.0 {
+            continue;
+        }
+        let old = canvas.get(x as usize, y as usize);
+        let mix: [u8; 3] =
+            std::array::from_fn(|i| ((u16::from(old[i]) + u16::from(c[i])) / 2) as u8);
+        canvas.put(x as i64, y as i64, mix);
+    }
 }
 
 /// Draws the box of a row in colour `c`.
@@ -145,6 +225,11 @@ fn draw_frame(
     let to_cam = |p: [f64; 3]| cam.cam_to_world.inverse_transform_point(&Point3::from(p));
     for r in gt {
         draw_box(canvas, cam, r, GT_COLOUR);
+    }
+    for r in rows {
+        if let Some(pts) = style.shapes.get(&r.id) {
+            draw_shape(canvas, cam, r, pts, palette(r.id));
+        }
     }
     let mut labels = Vec::new();
     for r in rows {
@@ -177,6 +262,34 @@ fn draw_frame(
     if style.label != Label::None {
         canvas.text(0, 0, &format!("frame {frame}"), s, [255, 255, 255]);
     }
+}
+
+/// The surface points of the shapes in `dir` of sequence `name`'s tracks
+/// (`tracks`, by id): an error when the folder has none of them.
+fn read_shapes(
+    dir: &std::path::Path,
+    name: &str,
+    tracks: &BTreeMap<u64, BTreeMap<u32, [f64; 3]>>,
+) -> anyhow::Result<BTreeMap<u64, Vec<Point3<f64>>>> {
+    let idx = motfront::shapes::read_shapes_index(dir)
+        .with_context(|| format!("--shapes {}", dir.display()))?;
+    let mut out = BTreeMap::new();
+    for e in idx
+        .shapes
+        .iter()
+        .filter(|e| e.sequence == name && tracks.contains_key(&e.track_id))
+    {
+        let g = motfront::io::read_voxels_npy(&dir.join(&e.npy))?;
+        out.insert(e.track_id, surface_points(&g));
+    }
+    if out.is_empty() {
+        anyhow::bail!(
+            "--shapes {}: no shape of the tracks of `{name}` drawn here (its shapes.json lists {})",
+            dir.display(),
+            crate::count(idx.shapes.len(), "shape")
+        );
+    }
+    Ok(out)
 }
 
 /// Runs `mot overlay`.
@@ -266,10 +379,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     for r in &gt_rows {
         gt_by_frame.entry(r.frame).or_default().push(r);
     }
+    let shapes = match &a.shapes {
+        Some(d) => read_shapes(d, &seq.name, &centres)?,
+        None => BTreeMap::new(),
+    };
     let style = Style {
         trail: a.trail,
         label: a.label,
         text_scale: i64::from(a.text_scale),
+        shapes: &shapes,
     };
     let frames: Vec<usize> = (0..seq.num_frames).step_by(a.stride).collect();
     // Every frame's image exists before any is drawn, so that a missing
