@@ -104,6 +104,12 @@ pub struct TrackerArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Insist on continuing the run in --out: an error when --out holds
+    /// none, instead of starting one. Running the same command again
+    /// resumes without it; the flag is for scripts, and matches `mot train
+    /// detector --resume`
+    #[arg(long)]
+    pub resume: bool,
 }
 
 impl TrackerArgs {
@@ -310,6 +316,13 @@ fn run_tracker(a: &TrackerArgs) -> anyhow::Result<ExitCode> {
     // Before the detections are computed (minutes with the detector).
     let resumed = check_resume(&file, &tc, &a.out)
         .with_context(|| format!("resuming {}", a.out.display()))?;
+    if a.resume && resumed.is_none() {
+        anyhow::bail!(
+            "--resume: {} holds no run to resume (no checkpoint.safetensors with its \
+             state.json); without --resume the same command starts one",
+            a.out.display()
+        );
+    }
     if let Some(state) = resumed {
         if state.epoch >= a.epochs {
             errln!(
@@ -492,7 +505,22 @@ mod tests {
             let base = ["x", "--data", d, "--out", o, "--quiet"];
             run_tracker(&Wrap::try_parse_from(base.iter().chain(extra))?.t)
         };
+        // --resume with nothing to resume is refused, and starts nothing.
+        let fresh = dir.path().join("fresh");
+        let w = Wrap::try_parse_from([
+            "x",
+            "--data",
+            d,
+            "--out",
+            fresh.to_str().unwrap_or_default(),
+            "--resume",
+        ])?;
+        let e = format!("{:#}", run_tracker(&w.t).expect_err("nothing to resume"));
+        assert!(e.contains("holds no run to resume"), "{e}");
+        assert!(!fresh.exists());
         assert_eq!(run(&["--epochs", "1"])?, ExitCode::SUCCESS);
+        // With a run there, --resume continues it as the plain command does.
+        assert_eq!(run(&["--epochs", "1", "--resume"])?, ExitCode::SUCCESS);
         for (extra, field) in [
             (
                 &["--epochs", "2", "--max-scenes", "1"][..],
