@@ -32,6 +32,7 @@ use detector::centre::{tracking_pose, TrackingPose};
 use detector::{Detector, FrameInput, Image};
 use graph_tracker::post::SceneViews;
 use graph_tracker::source::{DetectionSource, PrecomputedDetections, SceneData};
+use indicatif::{ProgressBar, ProgressFinish, ProgressStyle};
 use motfront::io::SceneDir;
 use motfront::Detection;
 use pose::PoseConfig;
@@ -88,6 +89,7 @@ pub fn detect_scene(
     dir: &Path,
     scene: &SceneData,
     pose_cfg: &PoseConfig,
+    bar: &ProgressBar,
 ) -> anyhow::Result<(Vec<Vec<Detection>>, SceneViews, DetectStats)> {
     let sd = SceneDir::new(dir);
     let seq = &scene.seq;
@@ -163,8 +165,26 @@ pub fn detect_scene(
         views
             .depth
             .extend(images.into_iter().map(|(_, _, _, depth)| depth));
+        bar.inc(chunk.len() as u64);
     }
     Ok((out, views, stats))
+}
+
+/// A progress bar over `frames` detector frames, on standard error when
+/// it is a terminal (hidden otherwise, and when `quiet`), cleared when it
+/// is dropped.
+pub fn frames_bar(frames: usize, quiet: bool) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    // Cleared also when an error returns before the end.
+    let bar = ProgressBar::new(frames as u64).with_finish(ProgressFinish::AndClear);
+    if let Ok(style) = ProgressStyle::with_template(
+        "detector [{bar:30}] {pos}/{len} frames, {elapsed} (eta {eta})",
+    ) {
+        bar.set_style(style);
+    }
+    bar
 }
 
 /// Runs the detector over every scene and returns the detections as a
@@ -179,12 +199,14 @@ pub fn model_source(
     let mut map = PrecomputedDetections::new();
     let mut total = DetectStats::default();
     let t0 = std::time::Instant::now();
+    let bar = frames_bar(scenes.iter().map(|s| s.seq.frames.len()).sum(), quiet);
     for (dir, scene) in dirs.iter().zip(scenes) {
-        let (frames, _, st) = detect_scene(det, dir, scene, pose_cfg)?;
-        note_missing_depth(dir, &st);
+        let (frames, _, st) = detect_scene(det, dir, scene, pose_cfg, &bar)?;
+        bar.suspend(|| note_missing_depth(dir, &st));
         total += st;
         map.insert(scene.seq.name.clone(), frames);
     }
+    bar.finish_and_clear();
     if !quiet {
         report(&total, t0.elapsed().as_secs_f64());
     }

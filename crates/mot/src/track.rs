@@ -565,6 +565,12 @@ pub fn track_scenes(
     let mut all_shapes = Vec::new();
     let mut stats = crate::detect::DetectStats::default();
     let t0 = std::time::Instant::now();
+    let bar = match source {
+        SceneSource::Model { .. } => {
+            crate::detect::frames_bar(scenes.iter().map(|s| s.seq.frames.len()).sum(), false)
+        }
+        SceneSource::Ready(_) => indicatif::ProgressBar::hidden(),
+    };
     for s in scenes {
         let (frames, views) = match source {
             SceneSource::Ready(src) => {
@@ -584,8 +590,8 @@ pub fn track_scenes(
                 let dir = s.dir.as_deref().with_context(|| {
                     format!("{}: model detections need the scene folder", s.seq.name)
                 })?;
-                let (frames, views, st) = crate::detect::detect_scene(det, dir, s, pose_cfg)?;
-                crate::detect::note_missing_depth(dir, &st);
+                let (frames, views, st) = crate::detect::detect_scene(det, dir, s, pose_cfg, &bar)?;
+                bar.suspend(|| crate::detect::note_missing_depth(dir, &st));
                 stats += st;
                 (frames, Some(views))
             }
@@ -603,6 +609,7 @@ pub fn track_scenes(
             all_shapes.push((s.seq.name.clone(), sh));
         }
     }
+    bar.finish_and_clear();
     if matches!(source, SceneSource::Model { .. }) {
         crate::detect::report(&stats, t0.elapsed().as_secs_f64());
     }
