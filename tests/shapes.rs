@@ -101,6 +101,16 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
     for e in before.shapes.iter().filter(|e| e.sequence == "scene_00000") {
         assert!(!shapes.join(&e.npy).exists() && !shapes.join(&e.obj).exists());
     }
+    // Its emptied folder goes too; a folder holding a file of the user's
+    // stays, with the file.
+    assert!(!shapes.join("scene_00000").exists());
+    std::fs::write(shapes.join("scene_00001").join("mine.txt"), "keep")?;
+    track(&[], &data.join("scene_00000"))?;
+    assert_eq!(
+        std::fs::read_to_string(shapes.join("scene_00001").join("mine.txt"))?,
+        "keep"
+    );
+    track(&[], &data)?;
 
     // Refused before any work: a folder of other files, one inside the
     // dataset; and scoring shapes against a ground-truth CSV.
@@ -144,6 +154,87 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
         s(&shapes),
     ]));
     assert!(e.contains("voxel grids") && e.contains("--gt"), "{e}");
+    // Output files inside the shapes folder, either way round: refused
+    // before anything is tracked or written.
+    let csv_in = shapes.join("scene_00001").join("t.csv");
+    let e = err(mot(&[
+        "mot",
+        "track",
+        s(&data),
+        "--out",
+        s(&csv_in),
+        "--shapes",
+        s(&shapes),
+    ]));
+    assert!(
+        e.contains("--out") && e.contains("lies in the --shapes folder"),
+        "{e}"
+    );
+    assert!(!csv_in.exists());
+    let json_in = shapes.join(motfront::shapes::SHAPES_FILE);
+    let index_before = std::fs::read(&json_in)?;
+    let e = err(mot(&[
+        "mot",
+        "eval",
+        "--gt",
+        s(&data),
+        "--pred",
+        s(&csv),
+        "--shapes",
+        s(&shapes),
+        "--json",
+        s(&json_in),
+    ]));
+    assert!(e.contains("--json") && e.contains("--shapes"), "{e}");
+    assert_eq!(std::fs::read(&json_in)?, index_before);
+    // An empty path, and a folder that cannot be written, before the run.
+    assert!(mot(&["mot", "track", s(&data), "--out", s(&csv), "--shapes", ""]).is_err());
+    let csv2 = dir.path().join("t2.csv");
+    let e = err(mot(&[
+        "mot",
+        "track",
+        s(&data),
+        "--out",
+        s(&csv2),
+        "--shapes",
+        "/proc/mot-shapes",
+    ]));
+    assert!(e.contains("/proc/mot-shapes"), "{e}");
+    assert!(!csv2.exists(), "nothing tracked");
+    // A folder holding a scene, and a damaged index: refused, unchanged.
+    let holder = dir.path().join("holder");
+    crate::track::generate(&holder.join("ds"), 1)?;
+    std::fs::rename(
+        holder.join("ds").join("scene_00000"),
+        holder.join("scene_00000"),
+    )?;
+    let e = err(mot(&[
+        "mot",
+        "track",
+        s(&data),
+        "--out",
+        s(&csv),
+        "--shapes",
+        s(&holder),
+    ]));
+    assert!(e.contains("holds the scene or dataset"), "{e}");
+    let damaged = dir.path().join("damaged");
+    std::fs::create_dir_all(&damaged)?;
+    std::fs::write(damaged.join(motfront::shapes::SHAPES_FILE), "{oops")?;
+    let e = err(mot(&[
+        "mot",
+        "track",
+        s(&data),
+        "--out",
+        s(&csv),
+        "--shapes",
+        s(&damaged),
+    ]));
+    assert!(e.contains("not a valid index"), "{e}");
+    assert_eq!(
+        std::fs::read_to_string(damaged.join(motfront::shapes::SHAPES_FILE))?,
+        "{oops"
+    );
     // A shapes.json naming a file that is not there names it.
     std::fs::remove_file(shapes.join(&after.shapes[0].npy))?;
     let e = err(mot(&[

@@ -138,7 +138,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         table(&root, &dirs, &scenes, (&gt, &grids), &det, a.min_track_len)?;
     }
     outln!(
-        "(gt objects {}; standard protocol: 0.4 m centre gate, class-agnostic; shape: the mean 3D IoU of \
+        "(ground truth: {} object-frames; standard protocol: 0.4 m centre gate, class-agnostic; shape: the mean 3D IoU of \
          each object's voxel grid with the fused shape of the track matched to it, as `mot eval --shapes`; \
          generation {:.1} s, total {:.1} s)",
         gt.len(),

@@ -51,7 +51,7 @@ pub struct Args {
     /// IoU of each ground-truth object's voxel grid with the shape of the
     /// track the identity matching (IDF1's) assigns to it, per class and
     /// overall. Needs a dataset (or scene folder) as --gt, for the grids
-    #[arg(long, value_parser = motfront::io::parse_folder_arg)]
+    #[arg(long, value_parser = motfront::io::parse_input_folder_arg)]
     pub shapes: Option<PathBuf>,
 }
 
@@ -273,6 +273,17 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             crate::check_output_file("--json", p, &[&a.gt, &a.pred])?;
         }
     }
+    if let (Some(d), Some(j)) = (&a.shapes, &a.json) {
+        let (rd, rj) = (motfront::io::resolve_path(d), motfront::io::resolve_path(j));
+        if !crate::is_stdout(j) && rd.is_some_and(|d| rj.is_some_and(|j| j.starts_with(&d))) {
+            bail!(
+                "--json {} lies in the --shapes folder {}, whose files it would replace; write \
+                 it elsewhere",
+                j.display(),
+                d.display()
+            );
+        }
+    }
     if let Some(d) = &a.shapes {
         if crate::is_stdio(&a.gt) || !a.gt.is_dir() {
             bail!(
@@ -332,6 +343,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             let mut grids = crate::shapes::gt_grids(&gt_dirs)?;
             grids.retain(|(seq, _), _| names.contains(seq));
             let scored = crate::shapes::read(d)?;
+            let tracks: BTreeSet<(String, u64)> = pred
+                .iter()
+                .filter(|r| names.contains(&r.sequence))
+                .map(|r| (r.sequence.clone(), r.id))
+                .collect();
+            let listed: BTreeSet<(String, u64)> = scored.keys().cloned().collect();
+            if let Some(n) = crate::shapes::mismatch_note(d, &listed, &tracks, names) {
+                errln!("{n}");
+            }
             Some(metrics::iou::score_shapes(
                 &report.identities,
                 &grids,

@@ -54,7 +54,7 @@ pub struct Args {
     /// folder: the centres of its shape's surface voxels, placed by each
     /// row's pose (position, rotation and scale), as dots blended half
     /// and half with the image in the track's colour, under the boxes
-    #[arg(long, value_parser = motfront::io::parse_folder_arg)]
+    #[arg(long, value_parser = motfront::io::parse_input_folder_arg)]
     pub shapes: Option<PathBuf>,
 }
 
@@ -274,13 +274,28 @@ fn read_shapes(
     let idx = motfront::shapes::read_shapes_index(dir)
         .with_context(|| format!("--shapes {}", dir.display()))?;
     let mut out = BTreeMap::new();
-    for e in idx
+    for (i, e) in idx.shapes.iter().enumerate() {
+        if e.sequence != name || !tracks.contains_key(&e.track_id) {
+            continue;
+        }
+        let g = motfront::io::read_voxels_npy(&dir.join(&e.npy)).with_context(|| {
+            format!(
+                "--shapes {}: {}'s shapes[{i}].npy",
+                dir.display(),
+                motfront::shapes::SHAPES_FILE
+            )
+        })?;
+        out.insert(e.track_id, surface_points(&g));
+    }
+    let listed = idx
         .shapes
         .iter()
-        .filter(|e| e.sequence == name && tracks.contains_key(&e.track_id))
-    {
-        let g = motfront::io::read_voxels_npy(&dir.join(&e.npy))?;
-        out.insert(e.track_id, surface_points(&g));
+        .map(|e| (e.sequence.clone(), e.track_id))
+        .collect();
+    let drawn = tracks.keys().map(|&id| (name.to_string(), id)).collect();
+    let only = [name.to_string()].into_iter().collect();
+    if let Some(n) = crate::shapes::mismatch_note(dir, &listed, &drawn, &only) {
+        errln!("{n}");
     }
     if out.is_empty() {
         anyhow::bail!(

@@ -24,15 +24,54 @@ pub type ShapeMap = BTreeMap<(String, u64), Vec<f32>>;
 /// Ground-truth grids by (sequence, object id).
 pub type GtGrids = BTreeMap<(String, u64), (Class, VoxelGrid)>;
 
-/// Refuses a `--shapes` folder before any work: one inside a dataset or a
-/// scene, or one holding files but no `shapes.json` (not an earlier
-/// `--shapes` output, whose files this run would mix with).
-pub fn check_folder(dir: &Path) -> anyhow::Result<()> {
+/// Refuses a `--shapes` folder before any work, creating nothing: one in
+/// a dataset or a scene, or one holding one; one holding files but no
+/// `shapes.json`, or a `shapes.json` that is not a valid index (another
+/// tool's, or a damaged one), whose files this run would mix with; and
+/// one that holds or is one of `outputs` (the command's other output
+/// files, `(flag, path)`), which the shapes would overwrite or be
+/// overwritten by.
+pub fn check_folder(dir: &Path, outputs: &[(&str, &Path)]) -> anyhow::Result<()> {
     crate::check_output_folder("--shapes", dir)?;
-    if dir.join(SHAPES_FILE).is_file() {
-        return Ok(());
+    let real = motfront::io::resolve_path(dir);
+    for (flag, out) in outputs {
+        if let (Some(d), Some(o)) = (&real, motfront::io::resolve_path(out)) {
+            if o.starts_with(d) {
+                anyhow::bail!(
+                    "{flag} {} lies in the --shapes folder {}, whose files it would replace or \
+                     be replaced by; write it elsewhere (nothing was changed)",
+                    out.display(),
+                    dir.display()
+                );
+            }
+        }
     }
-    if std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some()) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let mut any = false;
+    for e in entries.flatten() {
+        any = true;
+        let p = e.path();
+        if p.join("scene.json").is_file() || motfront::io::is_dataset_root(&p) {
+            anyhow::bail!(
+                "--shapes {} holds the scene or dataset {}, whose files the shapes would mix \
+                 with; give a folder of its own (nothing was changed)",
+                dir.display(),
+                p.display()
+            );
+        }
+    }
+    if dir.join(SHAPES_FILE).exists() {
+        read_shapes_index(dir).with_context(|| {
+            format!(
+                "--shapes {} holds a {SHAPES_FILE} that is not a valid index of an earlier \
+                 --shapes run, so the folder is not replaced; give another folder (nothing was \
+                 changed)",
+                dir.display()
+            )
+        })?;
+    } else if any {
         anyhow::bail!(
             "--shapes {} holds files but no {SHAPES_FILE}: give a new or empty folder, or one \
              an earlier --shapes run wrote (nothing was changed)",
@@ -42,14 +81,53 @@ pub fn check_folder(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Creates the `--shapes` folder and checks that files can be created in
+/// it: before a long run, not after it.
+pub fn check_writable(dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("--shapes: creating {}", dir.display()))?;
+    tempfile::tempfile_in(dir)
+        .with_context(|| format!("--shapes: writing into {}", dir.display()))?;
+    Ok(())
+}
+
+/// A note when the shapes of `index` do not match the tracks `tracks`
+/// (`(sequence, id)` of the rows scored or drawn) of `sequences`: tracks
+/// without a shape, and shapes of tracks the rows do not have, as when
+/// the shapes folder is another run's.
+pub fn mismatch_note(
+    dir: &Path,
+    shapes: &BTreeSet<(String, u64)>,
+    tracks: &BTreeSet<(String, u64)>,
+    sequences: &BTreeSet<String>,
+) -> Option<String> {
+    let listed: BTreeSet<&(String, u64)> = shapes
+        .iter()
+        .filter(|(seq, _)| sequences.contains(seq))
+        .collect();
+    let without = tracks.iter().filter(|k| !listed.contains(k)).count();
+    let extra = listed.iter().filter(|k| !tracks.contains(k)).count();
+    (without + extra > 0).then(|| {
+        format!(
+            "note: --shapes {}: {} of the tracks have no shape there, and {} there are of tracks \
+             the tracks file does not have (written by another mot track run?)",
+            dir.display(),
+            without,
+            crate::count(extra, "shape")
+        )
+    })
+}
+
 /// Writes every track's shape into `dir` (checked by [`check_folder`]):
 /// `<sequence>/<track id>.npy` and `.obj`, then `shapes.json` last. Files
 /// an earlier run listed in `shapes.json` and this one does not write are
 /// removed after the new index is in place. Returns the shapes written.
 pub fn write(dir: &Path, scenes: &SceneShapes, made_by: &str) -> anyhow::Result<usize> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let old = if dir.join(SHAPES_FILE).is_file() {
-        read_shapes_index(dir).ok()
+    // Checked by check_folder: an index that no longer reads is an error,
+    // not a reason to forget the files it lists.
+    let old = if dir.join(SHAPES_FILE).exists() {
+        Some(read_shapes_index(dir)?)
     } else {
         None
     };
@@ -112,13 +190,29 @@ pub fn write(dir: &Path, scenes: &SceneShapes, made_by: &str) -> anyhow::Result<
     };
     write_shapes_index(dir, &idx)?;
     if let Some(old) = old {
-        let now: BTreeSet<&PathBuf> = idx.shapes.iter().flat_map(|e| [&e.npy, &e.obj]).collect();
+        // The old index's files are `FOLDER/NAME.npy|obj` (its check);
+        // those this run did not write go, then their folders if empty.
+        let now: BTreeSet<PathBuf> = idx
+            .shapes
+            .iter()
+            .flat_map(|e| [&e.npy, &e.obj])
+            .map(|p| dir.join(p))
+            .collect();
+        let mut folders = BTreeSet::new();
         for e in &old.shapes {
             for p in [&e.npy, &e.obj] {
-                if !now.contains(p) {
-                    let _ = std::fs::remove_file(dir.join(p));
+                let p = dir.join(p);
+                if !now.contains(&p) && p.is_file() {
+                    let _ = std::fs::remove_file(&p);
+                    if let Some(f) = p.parent() {
+                        folders.insert(f.to_path_buf());
+                    }
                 }
             }
+        }
+        for f in folders {
+            // Only succeeds when empty: a user's own files keep it.
+            let _ = std::fs::remove_dir(f);
         }
     }
     Ok(n)
@@ -128,8 +222,13 @@ pub fn write(dir: &Path, scenes: &SceneShapes, made_by: &str) -> anyhow::Result<
 pub fn read(dir: &Path) -> anyhow::Result<ShapeMap> {
     let idx = read_shapes_index(dir).with_context(|| format!("--shapes {}", dir.display()))?;
     let mut out = ShapeMap::new();
-    for e in &idx.shapes {
-        let g = motfront::io::read_voxels_npy(&dir.join(&e.npy))?;
+    for (i, e) in idx.shapes.iter().enumerate() {
+        let g = motfront::io::read_voxels_npy(&dir.join(&e.npy)).with_context(|| {
+            format!(
+                "--shapes {}: {SHAPES_FILE}'s shapes[{i}].npy",
+                dir.display()
+            )
+        })?;
         out.insert(
             (e.sequence.clone(), e.track_id),
             g.data.iter().map(|&v| f32::from(v)).collect(),
@@ -210,7 +309,7 @@ mod tests {
             ("a b".into(), vec![shape(1, 0.2), shape(4, 0.6)]),
             ("empty".into(), Vec::new()),
         ];
-        check_folder(&out)?;
+        check_folder(&out, &[])?;
         assert_eq!(write(&out, &scenes, "test")?, 3);
         let idx = read_shapes_index(&out)?;
         let files: Vec<(&str, u64, String)> = idx
@@ -232,7 +331,24 @@ mod tests {
         assert!(!full(("a b", 1)) && full(("a b", 4)) && full(("a_b", 1)));
         assert_eq!(idx.shapes[0].occupied, 0);
         // The folder it wrote is accepted again.
-        check_folder(&out)?;
+        check_folder(&out, &[])?;
         Ok(())
+    }
+
+    #[test]
+    fn a_mismatch_between_shapes_and_tracks_is_noted() {
+        let k = |s: &str, id: u64| (s.to_string(), id);
+        let seqs: BTreeSet<String> = ["a".to_string()].into();
+        let tracks: BTreeSet<_> = [k("a", 1), k("a", 2)].into();
+        // Shapes of another sequence do not count.
+        let same: BTreeSet<_> = [k("a", 1), k("a", 2), k("b", 9)].into();
+        assert_eq!(mismatch_note(Path::new("d"), &same, &tracks, &seqs), None);
+        let other: BTreeSet<_> = [k("a", 2), k("a", 3), k("a", 4)].into();
+        let n = mismatch_note(Path::new("d"), &other, &tracks, &seqs).expect("a note");
+        assert!(
+            n.contains("1 of the tracks have no shape")
+                && n.contains("2 shapes there are of tracks"),
+            "{n}"
+        );
     }
 }

@@ -639,12 +639,23 @@ fn check_annotated(scenes: &[SceneData]) -> anyhow::Result<()> {
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     // Before minutes of detection, not after.
     crate::claim_stdout(&a.out);
-    if !crate::is_stdout(&a.out) {
+    let to_file = !crate::is_stdout(&a.out);
+    if to_file {
         crate::check_output_file("--out", &a.out, &[])?;
+    }
+    if let Some(d) = &a.shapes {
+        let out: &[(&str, &Path)] = if to_file {
+            &[("--out", a.out.as_path())]
+        } else {
+            &[]
+        };
+        crate::shapes::check_folder(d, out)?;
+    }
+    if to_file {
         motfront::io::check_writable(&a.out).context("--out")?;
     }
     if let Some(d) = &a.shapes {
-        crate::shapes::check_folder(d)?;
+        crate::shapes::check_writable(d)?;
     }
     let kind: TrackerKind = a.tracker.parse()?;
     let tracker = load_tracker(
@@ -716,13 +727,21 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         crate::shown(&a.out)
     );
     if let Some(d) = &a.shapes {
-        let made_by = format!(
-            "mot track --tracker {kind} --detections {}",
-            match a.det.detections {
-                DetectionsArg::Oracle => "oracle",
-                DetectionsArg::Model => "model",
-            }
-        );
+        let made_by = match a.det.detections {
+            DetectionsArg::Oracle => format!(
+                "mot track --tracker {kind} --detections oracle --oracle-noise {} --oracle-seed {}",
+                a.det.settings.oracle_noise.name(),
+                a.det.settings.oracle_seed.unwrap_or(0)
+            ),
+            DetectionsArg::Model => format!(
+                "mot track --tracker {kind} --detections model --detector-model {}",
+                a.det
+                    .settings
+                    .detector_model
+                    .as_deref()
+                    .map_or_else(|| "(the default)".to_string(), |p| p.display().to_string())
+            ),
+        };
         let n = crate::shapes::write(d, &shapes, &made_by)
             .with_context(|| format!("writing the track shapes into {}", d.display()))?;
         errln!("{} -> {}", crate::count(n, "track shape"), d.display());

@@ -74,6 +74,23 @@ pub fn parse_folder_arg(s: &str) -> std::result::Result<PathBuf, String> {
                     (./- if that is really its name)"
             .into());
     }
+    if s.is_empty() {
+        return Err("an empty path; give a folder path (. for the current folder)".into());
+    }
+    Ok(s.into())
+}
+
+/// Parses a command-line flag that names a folder to read, refusing `-`
+/// (standard input cannot hold a folder) and the empty path.
+pub fn parse_input_folder_arg(s: &str) -> std::result::Result<PathBuf, String> {
+    if s == "-" {
+        return Err("standard input cannot hold a folder; give a folder path \
+                    (./- if that is really its name)"
+            .into());
+    }
+    if s.is_empty() {
+        return Err("an empty path; give a folder path (. for the current folder)".into());
+    }
     Ok(s.into())
 }
 

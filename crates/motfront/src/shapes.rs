@@ -76,10 +76,23 @@ pub fn sequence_folder(sequence: &str) -> String {
     }
 }
 
-/// Whether `p` is a relative path that stays inside its folder (no root,
-/// no `..`).
-fn stays_inside(p: &Path) -> bool {
-    !p.as_os_str().is_empty() && p.components().all(|c| matches!(c, Component::Normal(_)))
+/// Whether `p` is `FOLDER/NAME.ext` inside the shapes folder: two plain
+/// components (`.` components aside), the second ending in `.ext`.
+fn is_shape_file(p: &Path, ext: &str) -> bool {
+    let parts: Vec<Component> = p
+        .components()
+        .filter(|c| !matches!(c, Component::CurDir))
+        .collect();
+    parts.len() == 2
+        && parts.iter().all(|c| matches!(c, Component::Normal(_)))
+        && p.extension().is_some_and(|x| x == ext)
+}
+
+/// `p` without its `.` components.
+fn plain(p: &Path) -> PathBuf {
+    p.components()
+        .filter(|c| !matches!(c, Component::CurDir))
+        .collect()
 }
 
 impl ShapesIndex {
@@ -98,6 +111,7 @@ impl ShapesIndex {
             ));
         }
         let mut seen = std::collections::BTreeSet::new();
+        let mut files = std::collections::BTreeSet::new();
         for (i, e) in self.shapes.iter().enumerate() {
             let field = |f: &str| format!("shapes[{i}].{f}");
             if !crate::validate::is_csv_safe_name(&e.sequence) {
@@ -118,11 +132,21 @@ impl ShapesIndex {
                 ));
             }
             for (f, p) in [("npy", &e.npy), ("obj", &e.obj)] {
-                if !stays_inside(p) {
+                if !is_shape_file(p, f) {
                     return Err(Error::invalid(
                         path,
                         field(f),
-                        format!("{} is not a path inside the shapes folder", p.display()),
+                        format!(
+                            "{:?} is not a file SEQUENCE_FOLDER/NAME.{f} inside the shapes folder",
+                            p.display().to_string()
+                        ),
+                    ));
+                }
+                if !files.insert(plain(p)) {
+                    return Err(Error::invalid(
+                        path,
+                        field(f),
+                        format!("{} is also another entry's file", p.display()),
                     ));
                 }
             }
@@ -149,7 +173,9 @@ pub fn write_shapes_index(dir: &Path, idx: &ShapesIndex) -> Result<()> {
 /// on): one quad for each face between an occupied voxel and an empty one
 /// or the outside, wound counter-clockwise seen from outside (outward
 /// normals), vertices shared between faces and numbered in the order
-/// first used. `comments` go first, each on a `#` line; then `o name`. An
+/// first used. The surface is closed; where two voxels touch along an
+/// edge or at a corner alone it is not a manifold (that edge has four
+/// faces, that vertex two fans). `comments` go first, each on a `#` line; then `o name`. An
 /// empty grid gives the comments and the name alone.
 pub fn encode_voxel_obj(grid: &VoxelGrid, name: &str, comments: &[String]) -> String {
     use std::fmt::Write;
@@ -259,16 +285,21 @@ mod tests {
     fn the_mesh_is_the_closed_outward_surface_of_the_voxels() {
         // One voxel: a cube; two side by side: a box of 10 faces; one in a
         // corner of the grid; an L of three.
-        for (cells, verts, faces) in [
-            (vec![(3, 4, 5)], 8, 6),
-            (vec![(3, 4, 5), (4, 4, 5)], 12, 10),
-            (vec![(31, 0, 31)], 8, 6),
-            (vec![(0, 0, 0), (1, 0, 0), (0, 1, 0)], 16, 14),
+        for (cells, verts, faces, diagonal) in [
+            (vec![(3, 4, 5)], 8, 6, false),
+            (vec![(3, 4, 5), (4, 4, 5)], 12, 10, false),
+            (vec![(31, 0, 31)], 8, 6, false),
+            (vec![(0, 0, 0), (1, 0, 0), (0, 1, 0)], 16, 14, false),
+            // Two voxels sharing one edge: two cubes, the edge's two
+            // vertices shared.
+            (vec![(5, 5, 5), (6, 6, 5)], 14, 12, true),
         ] {
             let g = grid(&cells);
             let (v, f) = parse(&encode_voxel_obj(&g, "t", &[]));
             assert_eq!((v.len(), f.len()), (verts, faces), "{cells:?}");
-            // Closed: every edge is used once in each direction.
+            // Closed: every edge is used as often in each direction (once,
+            // but twice where two voxels touch along an edge alone: the
+            // surface is not a manifold there).
             let mut edges = std::collections::BTreeMap::new();
             for q in &f {
                 for e in 0..4 {
@@ -276,7 +307,11 @@ mod tests {
                 }
             }
             for (&(a, b), &n) in &edges {
-                assert_eq!((n, edges.get(&(b, a))), (1, Some(&1)), "{cells:?}");
+                assert_eq!(Some(&n), edges.get(&(b, a)), "{cells:?}");
+                assert!(
+                    n == 1 || (n == 2 && diagonal),
+                    "{cells:?}: edge used {n} times"
+                );
             }
             // Outward: each face's normal points away from its voxel's
             // centre, and the face lies on that voxel's boundary.
@@ -342,10 +377,19 @@ mod tests {
         write_shapes_index(dir.path(), &idx).expect("write");
         assert_eq!(read_shapes_index(dir.path()).expect("read"), idx);
         type Edit = fn(&mut ShapesIndex);
-        let cases: [(&str, Edit); 4] = [
+        let cases: [(&str, Edit); 8] = [
             ("format_version", |i| i.format_version = 9),
             ("shapes[1].track_id", |i| i.shapes.push(i.shapes[0].clone())),
             ("shapes[0].npy", |i| i.shapes[0].npy = "../x.npy".into()),
+            ("shapes[0].npy", |i| i.shapes[0].npy = "s/3.obj".into()),
+            ("shapes[0].obj", |i| i.shapes[0].obj = SHAPES_FILE.into()),
+            ("shapes[0].obj", |i| i.shapes[0].obj = "a/b/3.obj".into()),
+            ("shapes[1].npy", |i| {
+                let mut e = i.shapes[0].clone();
+                e.track_id = 4;
+                e.obj = "s/4.obj".into();
+                i.shapes.push(e);
+            }),
             ("shapes[0].sequence", |i| {
                 i.shapes[0].sequence = "a,b".into()
             }),
@@ -357,7 +401,10 @@ mod tests {
             let e = read_shapes_index(dir.path()).expect_err(field).to_string();
             assert!(e.contains(field) && e.contains(SHAPES_FILE), "{field}: {e}");
         }
-        idx.shapes[0].obj = "/abs.obj".into();
+        // `.` components are fine; a root is not.
+        idx.shapes[0].npy = "./s/3.npy".into();
+        idx.check(Path::new("x")).expect("./ is inside");
+        idx.shapes[0].obj = "/abs/3.obj".into();
         assert!(idx.check(Path::new("x")).is_err());
     }
 }
