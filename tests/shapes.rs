@@ -50,6 +50,9 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
         mot(&args)
     };
 
+    let err = |r: anyhow::Result<std::process::ExitCode>| {
+        r.err().map(|e| format!("{e:#}")).unwrap_or_default()
+    };
     // Exact detections: every object's track carries its own grid.
     track(&["--oracle-noise", "none"], &data)?;
     let idx = motfront::shapes::read_shapes_index(&shapes)?;
@@ -84,6 +87,113 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
     }
     let sc = shape_scores(&data, &csv, &shapes)?;
     assert_eq!(sc["iou"]["overall"], 1.0, "{sc}");
+
+    // The scene as glTF: a node per track of the scene with its
+    // reconstruction, keyed at every frame at the row's pose, and the
+    // camera.
+    let scene0 = data.join("scene_00000");
+    let glb = dir.path().join("scene.glb");
+    mot(&[
+        "mot",
+        "export-glb",
+        s(&scene0),
+        "--tracks",
+        s(&csv),
+        "--shapes",
+        s(&shapes),
+        "--out",
+        s(&glb),
+    ])?;
+    let (doc, buffers, _) = gltf::import(&glb)?;
+    let ids: Vec<u64> = idx
+        .shapes
+        .iter()
+        .filter(|e| e.sequence == "scene_00000")
+        .map(|e| e.track_id)
+        .collect();
+    let nodes: Vec<String> = doc
+        .nodes()
+        .map(|n| n.name().unwrap_or("").to_string())
+        .collect();
+    assert_eq!(nodes.len(), ids.len() + 2, "{nodes:?}");
+    assert_eq!(doc.meshes().count(), ids.len());
+    assert!(nodes.last().is_some_and(|n| n == "camera"));
+    let anim = doc.animations().next().expect("an animation");
+    let mut checked = 0;
+    for ch in anim.channels() {
+        let node = ch.target().node();
+        let name = node.name().unwrap_or("");
+        let Some(id) = name
+            .strip_prefix("track_")
+            .and_then(|n| n.split(' ').next())
+            .and_then(|n| n.parse::<u64>().ok())
+        else {
+            continue;
+        };
+        let r = ch.reader(|b| Some(&buffers[b.index()]));
+        if let Some(gltf::animation::util::ReadOutputs::Translations(t)) = r.read_outputs() {
+            let t: Vec<[f32; 3]> = t.collect();
+            assert_eq!(t.len(), 25);
+            for row in rows
+                .iter()
+                .filter(|r| r.sequence == "scene_00000" && r.id == id)
+            {
+                let want = row.position.map(|v| v as f32);
+                assert_eq!(
+                    t[row.frame as usize], want,
+                    "track {id} frame {}",
+                    row.frame
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 20, "{checked} rows checked");
+    // Without shapes, the ground truth's boxes: one unit cube per object.
+    let gt_csv = dir.path().join("gt.csv");
+    mot(&["mot", "export-gt", s(&scene0), "--out", s(&gt_csv)])?;
+    let gt_glb = dir.path().join("gt.glb");
+    mot(&[
+        "mot",
+        "export-glb",
+        s(&scene0),
+        "--tracks",
+        s(&gt_csv),
+        "--out",
+        s(&gt_glb),
+    ])?;
+    let (doc, _, _) = gltf::import(&gt_glb)?;
+    let objects = metrics::read_tracks(&gt_csv)?
+        .iter()
+        .map(|r| r.id)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    assert_eq!(doc.meshes().count(), objects);
+    assert!(doc.meshes().all(|m| m.primitives().all(|p| p
+        .get(&gltf::Semantic::Positions)
+        .is_some_and(|a| a.count() == 8))));
+    // Not a .glb name, and a scene the file has no row of: refused.
+    let bad = dir.path().join("scene.gltf");
+    let e = err(mot(&[
+        "mot",
+        "export-glb",
+        s(&scene0),
+        "--tracks",
+        s(&gt_csv),
+        "--out",
+        s(&bad),
+    ]));
+    assert!(e.contains(".glb"), "{e}");
+    let e = err(mot(&[
+        "mot",
+        "export-glb",
+        s(&data.join("scene_00001")),
+        "--tracks",
+        s(&gt_csv),
+        "--out",
+        s(&gt_glb),
+    ]));
+    assert!(e.contains("no row of sequence `scene_00001`"), "{e}");
     assert_eq!(sc["unmatched"], 0, "{sc}");
     assert_eq!(sc["iou"]["count"], sc["objects"], "{sc}");
 
@@ -117,9 +227,6 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
     let other = dir.path().join("other");
     std::fs::create_dir_all(&other)?;
     std::fs::write(other.join("notes.txt"), "mine")?;
-    let err = |r: anyhow::Result<std::process::ExitCode>| {
-        r.err().map(|e| format!("{e:#}")).unwrap_or_default()
-    };
     let e = err(mot(&[
         "mot",
         "track",

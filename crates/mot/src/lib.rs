@@ -158,6 +158,7 @@ mod detect;
 mod device;
 mod eval;
 mod eval_detector;
+mod export_glb;
 mod export_gt;
 mod import;
 mod inspect;
@@ -193,6 +194,8 @@ pub enum Cmd {
     EvalDetector(eval_detector::Args),
     /// Export a dataset's ground truth as a tracks CSV.
     ExportGt(export_gt::Args),
+    /// Export a tracked scene as an animated binary glTF (.glb): each track's reconstruction or box, frame by frame, and the camera.
+    ExportGlb(export_glb::Args),
     /// Import a captured RGB-D sequence (TUM RGB-D, or RGB and depth folders) as a scene to track.
     ///
     /// The scene is written to a staging folder and moved to --out when it
@@ -270,6 +273,7 @@ fn run_here(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Eval(a) => eval::run(&a),
         Cmd::EvalDetector(a) => eval_detector::run(&a),
         Cmd::ExportGt(a) => export_gt::run(&a),
+        Cmd::ExportGlb(a) => export_glb::run(&a),
         Cmd::Import(a) => import::run(&a),
         Cmd::Train(a) => train::run(&a),
         Cmd::Track(a) => track::run(&a),

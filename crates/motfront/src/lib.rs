@@ -20,6 +20,7 @@ pub mod draw;
 mod error;
 pub mod fixture;
 pub mod geometry;
+pub mod glb;
 pub mod hash;
 pub mod import;
 pub mod interrupt;

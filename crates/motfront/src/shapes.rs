@@ -179,8 +179,6 @@ pub fn write_shapes_index(dir: &Path, idx: &ShapesIndex) -> Result<()> {
 /// empty grid gives the comments and the name alone.
 pub fn encode_voxel_obj(grid: &VoxelGrid, name: &str, comments: &[String]) -> String {
     use std::fmt::Write;
-    let n = VOXEL_RES;
-    let lattice = n + 1;
     let mut out = String::new();
     for c in comments {
         for line in c.lines() {
@@ -188,14 +186,38 @@ pub fn encode_voxel_obj(grid: &VoxelGrid, name: &str, comments: &[String]) -> St
         }
     }
     let _ = writeln!(out, "o {name}");
-    // Vertex numbers (1-based; 0 = not yet written) of the lattice points.
+    let surface = voxel_surface(grid);
+    for v in &surface.vertices {
+        let _ = writeln!(out, "v {} {} {}", v[0], v[1], v[2]);
+    }
+    for q in &surface.quads {
+        let _ = writeln!(out, "f {} {} {} {}", q[0] + 1, q[1] + 1, q[2] + 1, q[3] + 1);
+    }
+    out
+}
+
+/// The surface of a voxel grid ([`voxel_surface`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct VoxelSurface {
+    /// Vertex positions in NOCS units, in the order first used.
+    pub vertices: Vec<[f64; 3]>,
+    /// Quads (0-based vertex indices), counter-clockwise seen from outside.
+    pub quads: Vec<[u32; 4]>,
+}
+
+/// The faces between the occupied voxels of `grid` and the empty ones or
+/// the grid's outside, as [`encode_voxel_obj`] writes them.
+pub fn voxel_surface(grid: &VoxelGrid) -> VoxelSurface {
+    let n = VOXEL_RES;
+    let lattice = n + 1;
+    let mut out = VoxelSurface::default();
+    // Vertex numbers (1-based; 0 = not yet used) of the lattice points.
     let mut vid = vec![0u32; lattice * lattice * lattice];
-    let mut next = 1u32;
-    let mut faces = String::new();
     let occupied = |i: isize, j: isize, k: isize| {
         let inside = |v: isize| (0..n as isize).contains(&v);
         inside(i) && inside(j) && inside(k) && grid.get(i as usize, j as usize, k as usize)
     };
+    let coord = |x: usize| -0.5 + x as f64 / n as f64;
     for i in 0..n {
         for j in 0..n {
             for k in 0..n {
@@ -219,8 +241,8 @@ pub fn encode_voxel_obj(grid: &VoxelGrid, name: &str, comments: &[String]) -> St
                         if side < 0 {
                             corners.reverse();
                         }
-                        let _ = write!(faces, "f");
-                        for (db, dc) in corners {
+                        let mut quad = [0u32; 4];
+                        for (q, (db, dc)) in quad.iter_mut().zip(corners) {
                             let mut p = v;
                             if side > 0 {
                                 p[a] += 1;
@@ -229,26 +251,17 @@ pub fn encode_voxel_obj(grid: &VoxelGrid, name: &str, comments: &[String]) -> St
                             p[c] += dc;
                             let slot = &mut vid[(p[0] * lattice + p[1]) * lattice + p[2]];
                             if *slot == 0 {
-                                *slot = next;
-                                next += 1;
-                                let coord = |x: usize| -0.5 + x as f64 / n as f64;
-                                let _ = writeln!(
-                                    out,
-                                    "v {} {} {}",
-                                    coord(p[0]),
-                                    coord(p[1]),
-                                    coord(p[2])
-                                );
+                                out.vertices.push(p.map(coord));
+                                *slot = out.vertices.len() as u32;
                             }
-                            let _ = write!(faces, " {slot}");
+                            *q = *slot - 1;
                         }
-                        faces.push('\n');
+                        out.quads.push(quad);
                     }
                 }
             }
         }
     }
-    out.push_str(&faces);
     out
 }
 
