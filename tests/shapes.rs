@@ -325,6 +325,23 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
         s(&holder),
     ]));
     assert!(e.contains("holds the scene or dataset"), "{e}");
+    #[cfg(unix)]
+    {
+        // A link into a scene counts as the scene.
+        let linked = dir.path().join("linked");
+        std::fs::create_dir_all(&linked)?;
+        std::os::unix::fs::symlink(data.join("scene_00000").join("voxels"), linked.join("s"))?;
+        let e = err(mot(&[
+            "mot",
+            "track",
+            s(&data),
+            "--out",
+            s(&csv),
+            "--shapes",
+            s(&linked),
+        ]));
+        assert!(e.contains("holds the scene or dataset"), "{e}");
+    }
     let damaged = dir.path().join("damaged");
     std::fs::create_dir_all(&damaged)?;
     std::fs::write(damaged.join(motfront::shapes::SHAPES_FILE), "{oops")?;

@@ -24,8 +24,9 @@ pub struct Args {
     #[arg(long)]
     pub tracks: PathBuf,
     /// A `mot track --shapes` folder: each track's reconstruction is its
-    /// mesh. Without it, or for a track it has no shape of, the row's box
-    /// (`sx,sy,sz`) is
+    /// mesh (rows without a `scale` are hidden). Without it, and for a
+    /// track it has no shape of (or an empty one), each row's box is: the
+    /// unit cube scaled by `sx,sy,sz`, else the NOCS cube of side `scale`
     #[arg(long, value_parser = motfront::io::parse_input_folder_arg)]
     pub shapes: Option<PathBuf>,
     /// Frames per second of the animation (frame f is shown at f / fps s)
@@ -106,6 +107,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     // Each shaped track's surface, in NOCS units.
     let mut shapes: BTreeMap<u64, Mesh> = BTreeMap::new();
+    let mut empty = 0usize;
     if let Some(dir) = &a.shapes {
         let idx = motfront::shapes::read_shapes_index(dir)
             .with_context(|| format!("--shapes {}", dir.display()))?;
@@ -121,32 +123,48 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 )
             })?;
             let s = motfront::shapes::voxel_surface(&g);
+            if s.quads.is_empty() {
+                // An empty grid: the track is drawn as its box.
+                empty += 1;
+                continue;
+            }
             let pos = s.vertices.iter().map(|v| v.map(|x| x as f32)).collect();
             shapes.insert(e.track_id, Mesh::from_quads(pos, &s.quads));
         }
-        if shapes.is_empty() {
+        if shapes.is_empty() && empty == 0 {
             anyhow::bail!(
                 "--shapes {}: no shape of the tracks of `{}`",
                 dir.display(),
                 seq.name
             );
         }
+        let listed = idx
+            .shapes
+            .iter()
+            .map(|e| (e.sequence.clone(), e.track_id))
+            .collect();
+        let here = tracks.keys().map(|&id| (seq.name.clone(), id)).collect();
+        let only = [seq.name.clone()].into_iter().collect();
+        if let Some(n) = crate::shapes::mismatch_note(dir, &listed, &here, &only) {
+            errln!("{n}");
+        }
     }
     let (mut meshes, mut boxes, mut skipped) = (0usize, 0usize, 0usize);
     let mut objects = Vec::new();
     for (&id, rows) in &tracks {
-        // The shape (NOCS units) needs every row's scale; else the box,
-        // the unit cube scaled by each row's extent.
+        // The shape (NOCS units) is placed by each row's scale (a row
+        // without one is hidden); else the box: the unit cube scaled by
+        // the row's extent, or the NOCS cube of its scale.
         let shape = shapes
             .get(&id)
-            .filter(|_| rows.iter().all(|r| r.scale.is_some()));
+            .filter(|_| rows.iter().any(|r| r.scale.is_some()));
         let uses_shape = shape.is_some();
         let mut frames = vec![None; seq.num_frames];
         for r in rows {
             let scale = if uses_shape {
                 r.scale.map(|s| [s; 3])
             } else {
-                r.extent
+                r.extent.or(r.scale.map(|s| [s; 3]))
             };
             frames[r.frame as usize] = scale.map(|scale| Trs {
                 translation: r.position,
@@ -196,18 +214,25 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         objects,
         camera: Some(AnimatedCamera {
             yfov: 2.0 * (f64::from(k.height) / (2.0 * k.fy)).atan(),
-            aspect_ratio: f64::from(k.width) / f64::from(k.height),
+            // The field of view's width over its height (fx and fy may
+            // differ).
+            aspect_ratio: f64::from(k.width) * k.fy / (f64::from(k.height) * k.fx),
             frames: camera,
         }),
     };
-    let bytes = encode_glb(&scene)?;
+    let bytes = encode_glb(&scene).with_context(|| format!("encoding {}", a.out.display()))?;
     write_atomic(&a.out, &bytes).with_context(|| format!("writing {}", a.out.display()))?;
     outln!(
-        "{} of `{}` ({} as reconstructions, {} as boxes{}), the camera and {} at {} frames/s -> {}",
+        "{} of `{}` ({} as reconstructions, {} as boxes{}{}), the camera and {} at {} frames/s -> {}",
         crate::count(meshes + boxes, "track"),
         seq.name,
         meshes,
         boxes,
+        if empty > 0 {
+            format!(", {empty} of them for an empty shape")
+        } else {
+            String::new()
+        },
         if skipped > 0 {
             format!("; {skipped} without a box or shape left out")
         } else {

@@ -46,14 +46,20 @@ pub fn check_folder(dir: &Path, outputs: &[(&str, &Path)]) -> anyhow::Result<()>
             }
         }
     }
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return Ok(());
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e).with_context(|| format!("--shapes: reading {}", dir.display())),
     };
     let mut any = false;
     for e in entries.flatten() {
         any = true;
         let p = e.path();
-        if p.join("scene.json").is_file() || motfront::io::is_dataset_root(&p) {
+        // A link to a scene's or dataset's folder counts as one: writes
+        // and removals would land there.
+        let inside = motfront::io::resolve_path(&p)
+            .is_some_and(|r| crate::enclosing_dataset(&r, true).is_some());
+        if inside || p.join("scene.json").is_file() || motfront::io::is_dataset_root(&p) {
             anyhow::bail!(
                 "--shapes {} holds the scene or dataset {}, whose files the shapes would mix \
                  with; give a folder of its own (nothing was changed)",
@@ -109,10 +115,11 @@ pub fn mismatch_note(
     let extra = listed.iter().filter(|k| !tracks.contains(k)).count();
     (without + extra > 0).then(|| {
         format!(
-            "note: --shapes {}: {} of the tracks have no shape there, and {} there are of tracks \
-             the tracks file does not have (written by another mot track run?)",
+            "note: --shapes {} does not match the tracks: {} of their {} without a shape there, \
+             {} there of tracks they do not have (written by another mot track run?)",
             dir.display(),
             without,
+            crate::count(tracks.len(), "track"),
             crate::count(extra, "shape")
         )
     })
@@ -133,7 +140,9 @@ pub fn write(dir: &Path, scenes: &SceneShapes, made_by: &str) -> anyhow::Result<
     };
     // One folder per sequence; two names that map to one folder get a
     // numbered suffix.
-    let mut folders: BTreeSet<String> = BTreeSet::new();
+    // Compared without case, for case-insensitive file systems; the
+    // index's name is not a sequence folder's.
+    let mut folders: BTreeSet<String> = [SHAPES_FILE.to_lowercase()].into();
     let mut entries = Vec::new();
     let mut sorted: Vec<&(String, Vec<TrackShape>)> = scenes.iter().collect();
     sorted.sort_by(|a, b| a.0.cmp(&b.0));
@@ -144,7 +153,7 @@ pub fn write(dir: &Path, scenes: &SceneShapes, made_by: &str) -> anyhow::Result<
         let base = sequence_folder(seq);
         let mut folder = base.clone();
         let mut n = 2;
-        while !folders.insert(folder.clone()) {
+        while !folders.insert(folder.to_lowercase()) {
             folder = format!("{base}_{n}");
             n += 1;
         }
@@ -308,9 +317,12 @@ mod tests {
             ("a_b".into(), vec![shape(1, 0.9)]),
             ("a b".into(), vec![shape(1, 0.2), shape(4, 0.6)]),
             ("empty".into(), Vec::new()),
+            // Not the index's name, nor another's folder in another case.
+            ("shapes.json".into(), vec![shape(2, 0.9)]),
+            ("A_B".into(), vec![shape(3, 0.9)]),
         ];
         check_folder(&out, &[])?;
-        assert_eq!(write(&out, &scenes, "test")?, 3);
+        assert_eq!(write(&out, &scenes, "test")?, 5);
         let idx = read_shapes_index(&out)?;
         let files: Vec<(&str, u64, String)> = idx
             .shapes
@@ -320,16 +332,18 @@ mod tests {
         assert_eq!(
             files,
             vec![
-                ("a b", 1, "a_b/1.npy".to_string()),
-                ("a b", 4, "a_b/4.npy".to_string()),
-                ("a_b", 1, "a_b_2/1.npy".to_string()),
+                ("A_B", 3, "A_B/3.npy".to_string()),
+                ("a b", 1, "a_b_2/1.npy".to_string()),
+                ("a b", 4, "a_b_2/4.npy".to_string()),
+                ("a_b", 1, "a_b_3/1.npy".to_string()),
+                ("shapes.json", 2, "shapes.json_2/2.npy".to_string()),
             ]
         );
         // Occupancy at 0.5: 0.2 is empty, 0.6 and 0.9 full.
         let back = read(&out)?;
         let full = |k: (&str, u64)| back[&(k.0.to_string(), k.1)].iter().all(|&v| v == 1.0);
         assert!(!full(("a b", 1)) && full(("a b", 4)) && full(("a_b", 1)));
-        assert_eq!(idx.shapes[0].occupied, 0);
+        assert_eq!(idx.shapes[1].occupied, 0);
         // The folder it wrote is accepted again.
         check_folder(&out, &[])?;
         Ok(())
@@ -346,8 +360,7 @@ mod tests {
         let other: BTreeSet<_> = [k("a", 2), k("a", 3), k("a", 4)].into();
         let n = mismatch_note(Path::new("d"), &other, &tracks, &seqs).expect("a note");
         assert!(
-            n.contains("1 of the tracks have no shape")
-                && n.contains("2 shapes there are of tracks"),
+            n.contains("1 of their 2 tracks without a shape") && n.contains("2 shapes there of"),
             "{n}"
         );
     }

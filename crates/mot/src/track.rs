@@ -651,12 +651,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         };
         crate::shapes::check_folder(d, out)?;
     }
-    if to_file {
-        motfront::io::check_writable(&a.out).context("--out")?;
-    }
-    if let Some(d) = &a.shapes {
-        crate::shapes::check_writable(d)?;
-    }
+
     let kind: TrackerKind = a.tracker.parse()?;
     let tracker = load_tracker(
         kind,
@@ -701,6 +696,14 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         check_annotated(&scenes)?;
     }
     let t0 = std::time::Instant::now();
+    // After the dataset is read, as they create folders; before the
+    // detector is loaded (seconds) and run (minutes).
+    if to_file {
+        motfront::io::check_writable(&a.out).context("--out")?;
+    }
+    if let Some(d) = &a.shapes {
+        crate::shapes::check_writable(d)?;
+    }
     let source = a.det.scene_source()?;
     let post = a.post.apply(&tracker, a.det.detections)?;
     let (tracks, shapes) = track_scenes(
@@ -738,9 +741,21 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 a.det
                     .settings
                     .detector_model
-                    .as_deref()
+                    .clone()
+                    .or_else(detector::default_model_dir)
                     .map_or_else(|| "(the default)".to_string(), |p| p.display().to_string())
             ),
+        };
+        let made_by = if kind == TrackerKind::Graph {
+            let dir = model_dir(
+                a.model.as_deref(),
+                a.no_geometry,
+                a.no_pose,
+                a.det.detections,
+            )?;
+            format!("{made_by} --model {}", dir.display())
+        } else {
+            made_by
         };
         let n = crate::shapes::write(d, &shapes, &made_by)
             .with_context(|| format!("writing the track shapes into {}", d.display()))?;

@@ -3,8 +3,9 @@
 //! (`mot export-glb`).
 //!
 //! Every animated node has a key at every frame, with step interpolation,
-//! so that a viewer shows frame `f` at time `f / fps`. A track absent from
-//! a frame keeps its nearest pose there with scale 0 (hidden). The nodes
+//! so that a viewer shows frame `f` at time `f / fps`, and its first
+//! frame's transform as its rest pose. A track absent from a frame keeps
+//! its nearest pose there with scale 0 (hidden). The nodes
 //! hang under one root node that turns the dataset's Z-up world into
 //! glTF's Y-up (a −90° rotation about x). Cameras in this dataset look
 //! along −Z with +Y up, as glTF's do, so the camera node's transform is
@@ -237,7 +238,28 @@ pub fn encode_glb(scene: &GlbScene) -> Result<Vec<u8>> {
             return bad(&o.name, "a transform that is not finite".into());
         }
     }
+    for o in &scene.objects {
+        let n = o.mesh.positions.len();
+        if !o.mesh.positions.iter().flatten().all(|v| v.is_finite())
+            || o.mesh.triangles.iter().flatten().any(|&i| i as usize >= n)
+        {
+            return bad(
+                &o.name,
+                format!("a mesh vertex that is not finite, or an index not below {n}"),
+            );
+        }
+    }
     if let Some(c) = &scene.camera {
+        let lens = |v: f64| v.is_finite() && v > 0.0;
+        if !(lens(c.yfov) && c.yfov < std::f64::consts::PI && lens(c.aspect_ratio)) {
+            return bad(
+                "camera",
+                format!(
+                    "field of view {} rad and aspect ratio {}: need 0 < fov < π and a positive ratio",
+                    c.yfov, c.aspect_ratio
+                ),
+            );
+        }
         if c.frames.len() != scene.num_frames || !c.frames.iter().all(finite) {
             return bad(
                 "camera",
@@ -288,7 +310,21 @@ pub fn encode_glb(scene: &GlbScene) -> Result<Vec<u8>> {
             continue;
         };
         let node = nodes.len();
-        let mut n = json!({"name": o.name});
+        // The rest pose, for a viewer that does not play the animation:
+        // the first frame the object is in.
+        let rest = o
+            .frames
+            .iter()
+            .flatten()
+            .next()
+            .copied()
+            .unwrap_or(frames[0]);
+        let mut n = json!({
+            "name": o.name,
+            "translation": rest.translation,
+            "rotation": rest.rotation,
+            "scale": rest.scale,
+        });
         if !o.mesh.triangles.is_empty() {
             let pos: Vec<f32> = o.mesh.positions.iter().flatten().copied().collect();
             let position = b.floats(&pos, 3, "VEC3", Some(34962));
@@ -322,10 +358,21 @@ pub fn encode_glb(scene: &GlbScene) -> Result<Vec<u8>> {
             "perspective": {"yfov": c.yfov, "aspectRatio": c.aspect_ratio, "znear": 0.05, "zfar": 100.0},
         }));
         let node = nodes.len();
-        nodes.push(json!({"name": "camera", "camera": 0}));
+        let rest = c.frames[0];
+        nodes.push(json!({
+            "name": "camera",
+            "camera": 0,
+            "translation": rest.translation,
+            "rotation": rest.rotation,
+        }));
         animate(&mut b, node, &c.frames);
     }
-    nodes[0]["children"] = json!((1..nodes.len()).collect::<Vec<_>>());
+    if nodes.len() > 1 {
+        nodes[0]["children"] = json!((1..nodes.len()).collect::<Vec<_>>());
+    } else if let Some(root) = nodes[0].as_object_mut() {
+        // glTF wants no empty list.
+        root.remove("children");
+    }
     while b.bin.len() % 4 != 0 {
         b.bin.push(0);
     }
@@ -357,14 +404,22 @@ pub fn encode_glb(scene: &GlbScene) -> Result<Vec<u8>> {
         text.push(b' ');
     }
     let total = 12 + 8 + text.len() + 8 + b.bin.len();
+    let len32 = |n: usize| {
+        u32::try_from(n).map_err(|_| Error::Invalid {
+            path: "<glb>".into(),
+            field: "size".into(),
+            message: format!("{total} bytes: a .glb holds at most 4 GiB"),
+        })
+    };
+    let (total32, text32, bin32) = (len32(total)?, len32(text.len())?, len32(b.bin.len())?);
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(b"glTF");
     out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(&total32.to_le_bytes());
+    out.extend_from_slice(&text32.to_le_bytes());
     out.extend_from_slice(b"JSON");
     out.extend_from_slice(&text);
-    out.extend_from_slice(&(b.bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(&bin32.to_le_bytes());
     out.extend_from_slice(b"BIN\0");
     out.extend_from_slice(&b.bin);
     Ok(out)
@@ -427,6 +482,16 @@ mod tests {
             .map(|n| n.name().unwrap_or("").to_string())
             .collect();
         assert_eq!(names, ["s (Z-up world)", "track_1", "camera"]);
+        // The rest pose is the first frame's.
+        let (t, _, s) = doc.nodes().nth(1).expect("track").transform().decomposed();
+        assert_eq!((t, s), ([0.0, 1.0, 2.0], [1.0; 3]));
+        // No objects and no camera: no empty list of children.
+        let bare = GlbScene {
+            objects: Vec::new(),
+            camera: None,
+            ..scene.clone()
+        };
+        gltf::import_slice(&encode_glb(&bare)?)?;
         let mesh = doc.meshes().next().expect("a mesh");
         let prim = mesh.primitives().next().expect("a primitive");
         let reader = prim.reader(|b| Some(&buffers[b.index()]));
