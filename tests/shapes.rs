@@ -172,6 +172,25 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
     assert!(doc.meshes().all(|m| m.primitives().all(|p| p
         .get(&gltf::Semantic::Positions)
         .is_some_and(|a| a.count() == 8))));
+    // A tracks file without boxes or scales (the 7 required columns):
+    // nothing to draw, an error naming the columns.
+    let bare = dir.path().join("bare.csv");
+    let text = std::fs::read_to_string(&gt_csv)?;
+    let cut: String = text
+        .lines()
+        .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(",") + "\n")
+        .collect();
+    std::fs::write(&bare, cut)?;
+    let e = err(mot(&[
+        "mot",
+        "export-glb",
+        s(&scene0),
+        "--tracks",
+        s(&bare),
+        "--out",
+        s(&gt_glb),
+    ]));
+    assert!(e.contains("sx,sy,sz") && e.contains("scale"), "{e}");
     // Not a .glb name, and a scene the file has no row of: refused.
     let bad = dir.path().join("scene.gltf");
     let e = err(mot(&[

@@ -343,12 +343,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             let mut grids = crate::shapes::gt_grids(&gt_dirs)?;
             grids.retain(|(seq, _), _| names.contains(seq));
             let scored = crate::shapes::read(d)?;
-            let tracks: BTreeSet<(String, u64)> = pred
-                .iter()
-                .filter(|r| names.contains(&r.sequence))
-                .map(|r| (r.sequence.clone(), r.id))
-                .collect();
-            let listed: BTreeSet<(String, u64)> = scored.keys().cloned().collect();
+            let tracks =
+                crate::shapes::track_classes(pred.iter().filter(|r| names.contains(&r.sequence)));
+            let listed = crate::shapes::index_classes(&motfront::shapes::read_shapes_index(d)?);
             if let Some(n) = crate::shapes::mismatch_note(d, &listed, &tracks, names) {
                 errln!("{n}");
             }

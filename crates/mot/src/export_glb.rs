@@ -72,6 +72,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             a.out.display()
         );
     }
+    if !a.scene.exists() {
+        anyhow::bail!("{}: no such scene folder", a.scene.display());
+    }
     if motfront::io::is_dataset_root(&a.scene) || !a.scene.join("scene.json").is_file() {
         anyhow::bail!(
             "{}: not a scene folder (no scene.json); export-glb exports one scene at a time",
@@ -79,6 +82,19 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     crate::check_output_file("--out", &a.out, &[&a.tracks])?;
+    if let Some(d) = &a.shapes {
+        let (rd, ro) = (
+            motfront::io::resolve_path(d),
+            motfront::io::resolve_path(&a.out),
+        );
+        if rd.is_some_and(|d| ro.is_some_and(|o| o.starts_with(&d))) {
+            anyhow::bail!(
+                "--out {} lies in the --shapes folder {}; write it elsewhere",
+                a.out.display(),
+                d.display()
+            );
+        }
+    }
     let sd = SceneDir::new(&a.scene);
     let seq = sd
         .read_sequence()
@@ -138,18 +154,14 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 seq.name
             );
         }
-        let listed = idx
-            .shapes
-            .iter()
-            .map(|e| (e.sequence.clone(), e.track_id))
-            .collect();
-        let here = tracks.keys().map(|&id| (seq.name.clone(), id)).collect();
+        let listed = crate::shapes::index_classes(&idx);
+        let here = crate::shapes::track_classes(tracks.values().flatten().copied());
         let only = [seq.name.clone()].into_iter().collect();
         if let Some(n) = crate::shapes::mismatch_note(dir, &listed, &here, &only) {
             errln!("{n}");
         }
     }
-    let (mut meshes, mut boxes, mut skipped) = (0usize, 0usize, 0usize);
+    let (mut meshes, mut boxes, mut skipped, mut unscaled) = (0usize, 0usize, 0usize, 0usize);
     let mut objects = Vec::new();
     for (&id, rows) in &tracks {
         // The shape (NOCS units) is placed by each row's scale (a row
@@ -159,6 +171,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             .get(&id)
             .filter(|_| rows.iter().any(|r| r.scale.is_some()));
         let uses_shape = shape.is_some();
+        unscaled += usize::from(shapes.contains_key(&id) && !uses_shape);
         let mut frames = vec![None; seq.num_frames];
         for r in rows {
             let scale = if uses_shape {
@@ -193,6 +206,25 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             colour: linear(motfront::draw::palette(id)),
             frames,
         });
+    }
+    if objects.is_empty() {
+        anyhow::bail!(
+            "{}: none of the {} of `{}` has a box (columns sx,sy,sz) or a scale (column scale), \
+             so there is nothing to draw",
+            crate::shown_in(&a.tracks),
+            crate::count(tracks.len(), "track"),
+            seq.name
+        );
+    }
+    if unscaled > 0 {
+        errln!(
+            "note: {} with a shape in --shapes {} drawn as boxes: their rows have no `scale` \
+             (the column mot track writes), which places a shape",
+            crate::count(unscaled, "track"),
+            a.shapes
+                .as_deref()
+                .map_or_else(String::new, |d| d.display().to_string())
+        );
     }
     let k = seq.intrinsics;
     let camera = (0..seq.num_frames)

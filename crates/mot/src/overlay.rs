@@ -270,6 +270,7 @@ fn read_shapes(
     dir: &std::path::Path,
     name: &str,
     tracks: &BTreeMap<u64, BTreeMap<u32, [f64; 3]>>,
+    rows: &[&TrackRecord],
 ) -> anyhow::Result<BTreeMap<u64, Vec<Point3<f64>>>> {
     let idx = motfront::shapes::read_shapes_index(dir)
         .with_context(|| format!("--shapes {}", dir.display()))?;
@@ -287,12 +288,8 @@ fn read_shapes(
         })?;
         out.insert(e.track_id, surface_points(&g));
     }
-    let listed = idx
-        .shapes
-        .iter()
-        .map(|e| (e.sequence.clone(), e.track_id))
-        .collect();
-    let drawn = tracks.keys().map(|&id| (name.to_string(), id)).collect();
+    let listed = crate::shapes::index_classes(&idx);
+    let drawn = crate::shapes::track_classes(rows.iter().copied());
     let only = [name.to_string()].into_iter().collect();
     if let Some(n) = crate::shapes::mismatch_note(dir, &listed, &drawn, &only) {
         errln!("{n}");
@@ -395,7 +392,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         gt_by_frame.entry(r.frame).or_default().push(r);
     }
     let shapes = match &a.shapes {
-        Some(d) => read_shapes(d, &seq.name, &centres)?,
+        Some(d) => read_shapes(d, &seq.name, &centres, &rows)?,
         None => BTreeMap::new(),
     };
     let style = Style {

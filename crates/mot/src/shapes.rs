@@ -97,30 +97,80 @@ pub fn check_writable(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A note when the shapes of `index` do not match the tracks `tracks`
-/// (`(sequence, id)` of the rows scored or drawn) of `sequences`: tracks
-/// without a shape, and shapes of tracks the rows do not have, as when
-/// the shapes folder is another run's.
+/// (sequence, track id) to a class.
+pub type ShapeClasses = BTreeMap<(String, u64), Class>;
+
+/// (sequence, track id) to the classes of the track's rows.
+pub type TrackClasses = BTreeMap<(String, u64), BTreeSet<Class>>;
+
+/// The classes of an index's shapes.
+pub fn index_classes(idx: &ShapesIndex) -> ShapeClasses {
+    idx.shapes
+        .iter()
+        .map(|e| ((e.sequence.clone(), e.track_id), e.class))
+        .collect()
+}
+
+/// The classes of each track of `rows`.
+pub fn track_classes<'a>(rows: impl IntoIterator<Item = &'a metrics::TrackRecord>) -> TrackClasses {
+    let mut out = TrackClasses::new();
+    for r in rows {
+        out.entry((r.sequence.clone(), r.id))
+            .or_default()
+            .insert(r.class);
+    }
+    out
+}
+
+/// A note when the shapes (`shapes`, with their classes) do not match the
+/// tracks (`tracks`: the rows scored or drawn, with their classes) of
+/// `sequences`: tracks without a shape, shapes of tracks the rows do not
+/// have, and shapes whose class none of their track's rows has. Track
+/// ids restart in every run, so another run's folder often has the same
+/// ids; the classes tell it apart.
 pub fn mismatch_note(
     dir: &Path,
-    shapes: &BTreeSet<(String, u64)>,
-    tracks: &BTreeSet<(String, u64)>,
+    shapes: &ShapeClasses,
+    tracks: &TrackClasses,
     sequences: &BTreeSet<String>,
 ) -> Option<String> {
-    let listed: BTreeSet<&(String, u64)> = shapes
+    let listed: BTreeMap<&(String, u64), Class> = shapes
         .iter()
-        .filter(|(seq, _)| sequences.contains(seq))
+        .filter(|((seq, _), _)| sequences.contains(seq))
+        .map(|(k, &c)| (k, c))
         .collect();
-    let without = tracks.iter().filter(|k| !listed.contains(k)).count();
-    let extra = listed.iter().filter(|k| !tracks.contains(k)).count();
-    (without + extra > 0).then(|| {
+    let without = tracks.keys().filter(|k| !listed.contains_key(k)).count();
+    let extra = listed.keys().filter(|k| !tracks.contains_key(*k)).count();
+    let other = listed
+        .iter()
+        .filter(|(k, c)| tracks.get(**k).is_some_and(|cs| !cs.contains(c)))
+        .count();
+    let mut parts = Vec::new();
+    if without > 0 {
+        parts.push(format!(
+            "{without} of the {} have no shape there",
+            crate::count(tracks.len(), "track")
+        ));
+    }
+    if extra > 0 {
+        parts.push(format!(
+            "{} there {} of tracks the tracks file does not have",
+            crate::count(extra, "shape"),
+            if extra == 1 { "is" } else { "are" }
+        ));
+    }
+    if other > 0 {
+        parts.push(format!(
+            "{} of another class than {} track",
+            crate::count(other, "shape"),
+            if other == 1 { "its" } else { "their" }
+        ));
+    }
+    (!parts.is_empty()).then(|| {
         format!(
-            "note: --shapes {} does not match the tracks: {} of their {} without a shape there, \
-             {} there of tracks they do not have (written by another mot track run?)",
+            "note: --shapes {} does not match the tracks ({}): written by another mot track run?",
             dir.display(),
-            without,
-            crate::count(tracks.len(), "track"),
-            crate::count(extra, "shape")
+            parts.join("; ")
         )
     })
 }
@@ -353,15 +403,32 @@ mod tests {
     fn a_mismatch_between_shapes_and_tracks_is_noted() {
         let k = |s: &str, id: u64| (s.to_string(), id);
         let seqs: BTreeSet<String> = ["a".to_string()].into();
-        let tracks: BTreeSet<_> = [k("a", 1), k("a", 2)].into();
+        let chair: BTreeSet<Class> = [Class::Chair].into();
+        let tracks: TrackClasses = [(k("a", 1), chair.clone()), (k("a", 2), chair)].into();
         // Shapes of another sequence do not count.
-        let same: BTreeSet<_> = [k("a", 1), k("a", 2), k("b", 9)].into();
+        let same: ShapeClasses = [
+            (k("a", 1), Class::Chair),
+            (k("a", 2), Class::Chair),
+            (k("b", 9), Class::Bed),
+        ]
+        .into();
         assert_eq!(mismatch_note(Path::new("d"), &same, &tracks, &seqs), None);
-        let other: BTreeSet<_> = [k("a", 2), k("a", 3), k("a", 4)].into();
+        let other: ShapeClasses = [
+            (k("a", 2), Class::Table),
+            (k("a", 3), Class::Chair),
+            (k("a", 4), Class::Chair),
+        ]
+        .into();
         let n = mismatch_note(Path::new("d"), &other, &tracks, &seqs).expect("a note");
-        assert!(
-            n.contains("1 of their 2 tracks without a shape") && n.contains("2 shapes there of"),
-            "{n}"
+        assert_eq!(
+            n,
+            "note: --shapes d does not match the tracks (1 of the 2 tracks have no shape there; \
+             2 shapes there are of tracks the tracks file does not have; 1 shape of another \
+             class than its track): written by another mot track run?"
         );
+        // The same ids, other classes: another run's folder.
+        let swapped: ShapeClasses = [(k("a", 1), Class::Sofa), (k("a", 2), Class::Chair)].into();
+        let n = mismatch_note(Path::new("d"), &swapped, &tracks, &seqs).expect("a note");
+        assert!(n.contains("1 shape of another class than its track"), "{n}");
     }
 }

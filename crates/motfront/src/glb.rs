@@ -220,13 +220,26 @@ pub fn encode_glb(scene: &GlbScene) -> Result<Vec<u8>> {
             ),
         );
     }
+    // Finite as the f32 the file stores.
     let finite = |t: &Trs| {
         t.translation
             .iter()
             .chain(&t.rotation)
             .chain(&t.scale)
-            .all(|v| v.is_finite())
+            .all(|&v| (v as f32).is_finite())
     };
+    let times: Vec<f32> = (0..scene.num_frames)
+        .map(|f| (f as f64 / scene.fps) as f32)
+        .collect();
+    if !times.iter().all(|t| t.is_finite()) || times.windows(2).any(|w| w[1] <= w[0]) {
+        return bad(
+            "fps",
+            format!(
+                "{} frames/s: the frame times do not stay finite and increasing as 32-bit floats",
+                scene.fps
+            ),
+        );
+    }
     for o in &scene.objects {
         if o.frames.len() != scene.num_frames {
             return bad(
@@ -276,9 +289,6 @@ pub fn encode_glb(scene: &GlbScene) -> Result<Vec<u8>> {
         views: Vec::new(),
         accessors: Vec::new(),
     };
-    let times: Vec<f32> = (0..scene.num_frames)
-        .map(|f| (f as f64 / scene.fps) as f32)
-        .collect();
     let time = b.floats(&times, 1, "SCALAR", None);
     let mut nodes = vec![json!({
         "name": format!("{} (Z-up world)", scene.name),
@@ -521,10 +531,21 @@ mod tests {
         // place.
         assert_eq!(scales, [1.0, 0.0, 0.5]);
         assert_eq!(xs, [0.0, 0.0, 2.0]);
-        // Frame lists of the wrong length are refused.
+        // Frame lists of the wrong length are refused, and values that are
+        // not finite as 32-bit floats, and frame times that are not.
         let mut bad = scene.clone();
         bad.objects[0].frames.pop();
         assert!(encode_glb(&bad).is_err());
+        let mut bad = scene.clone();
+        bad.objects[0].frames[0] = Some(trs(1e39, 1.0));
+        assert!(encode_glb(&bad).is_err());
+        for fps in [1e-40, 1e50] {
+            let bad = GlbScene {
+                fps,
+                ..scene.clone()
+            };
+            assert!(encode_glb(&bad).is_err(), "{fps}");
+        }
         Ok(())
     }
 
