@@ -660,16 +660,20 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         a.no_pose,
         a.det.detections,
     )?;
-    if kind == TrackerKind::Graph {
-        // Which weights: --model is the folder itself, the default (or
-        // $MOT_TRACKER_MODEL) a folder whose subfolders serve model
-        // detections and the ablations.
-        let dir = model_dir(
+    // Which weights: --model is the folder itself, the default (or
+    // $MOT_TRACKER_MODEL) a folder whose subfolders serve model detections
+    // and the ablations.
+    let graph_dir = if kind == TrackerKind::Graph {
+        Some(model_dir(
             a.model.as_deref(),
             a.no_geometry,
             a.no_pose,
             a.det.detections,
-        )?;
+        )?)
+    } else {
+        None
+    };
+    if let Some(dir) = &graph_dir {
         let what = match (&a.model, std::env::var_os("MOT_TRACKER_MODEL")) {
             (Some(_), _) => "--model",
             (None, Some(v)) if !v.is_empty() => "from $MOT_TRACKER_MODEL",
@@ -746,16 +750,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                     .map_or_else(|| "(the default)".to_string(), |p| p.display().to_string())
             ),
         };
-        let made_by = if kind == TrackerKind::Graph {
-            let dir = model_dir(
-                a.model.as_deref(),
-                a.no_geometry,
-                a.no_pose,
-                a.det.detections,
-            )?;
-            format!("{made_by} --model {}", dir.display())
-        } else {
-            made_by
+        let made_by = match &graph_dir {
+            Some(dir) => format!("{made_by} --model {}", dir.display()),
+            None => made_by,
         };
         let n = crate::shapes::write(d, &shapes, &made_by)
             .with_context(|| format!("writing the track shapes into {}", d.display()))?;

@@ -69,29 +69,24 @@ pub fn is_stdout_path(path: &Path) -> bool {
 /// Parses a command-line flag that names a folder, refusing `-`: a user
 /// may expect standard output, and would get a folder named `-`.
 pub fn parse_folder_arg(s: &str) -> std::result::Result<PathBuf, String> {
-    if s == "-" {
-        return Err("a folder cannot be standard output; give a folder path \
-                    (./- if that is really its name)"
-            .into());
-    }
-    if s.is_empty() {
-        return Err("an empty path; give a folder path (. for the current folder)".into());
-    }
-    Ok(s.into())
+    folder_arg(s, "a folder cannot be standard output")
 }
 
 /// Parses a command-line flag that names a folder to read, refusing `-`
 /// (standard input cannot hold a folder) and the empty path.
 pub fn parse_input_folder_arg(s: &str) -> std::result::Result<PathBuf, String> {
-    if s == "-" {
-        return Err("standard input cannot hold a folder; give a folder path \
-                    (./- if that is really its name)"
-            .into());
+    folder_arg(s, "standard input cannot hold a folder")
+}
+
+/// A folder flag's value: not `-` (`dash` says why) nor empty.
+fn folder_arg(s: &str, dash: &str) -> std::result::Result<PathBuf, String> {
+    match s {
+        "-" => Err(format!(
+            "{dash}; give a folder path (./- if that is really its name)"
+        )),
+        "" => Err("an empty path; give a folder path (. for the current folder)".into()),
+        _ => Ok(s.into()),
     }
-    if s.is_empty() {
-        return Err("an empty path; give a folder path (. for the current folder)".into());
-    }
-    Ok(s.into())
 }
 
 /// This process's standard output or error.
