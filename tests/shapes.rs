@@ -361,6 +361,20 @@ fn track_shapes_are_written_replaced_and_scored() -> anyhow::Result<()> {
         ]));
         assert!(e.contains("holds the scene or dataset"), "{e}");
     }
+    // A model folder's files are not mixed with.
+    let model = dir.path().join("model");
+    std::fs::create_dir_all(&model)?;
+    std::fs::write(model.join(detector::WEIGHTS_FILE), b"weights")?;
+    let e = err(mot(&[
+        "mot",
+        "track",
+        s(&data),
+        "--out",
+        s(&csv),
+        "--shapes",
+        s(&model),
+    ]));
+    assert!(e.contains("model folder"), "{e}");
     let damaged = dir.path().join("damaged");
     std::fs::create_dir_all(&damaged)?;
     std::fs::write(damaged.join(motfront::shapes::SHAPES_FILE), "{oops")?;

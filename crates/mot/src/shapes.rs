@@ -25,7 +25,8 @@ pub type ShapeMap = BTreeMap<(String, u64), Vec<f32>>;
 pub type GtGrids = BTreeMap<(String, u64), (Class, VoxelGrid)>;
 
 /// Refuses a `--shapes` folder before any work, creating nothing: one in
-/// a dataset or a scene, or one holding one; one holding files but no
+/// a dataset, a scene or a model folder, or one holding a dataset or a
+/// scene; one holding files but no
 /// `shapes.json`, or a `shapes.json` that is not a valid index (another
 /// tool's, or a damaged one), whose files this run would mix with; and
 /// one that holds or is one of `outputs` (the command's other output
@@ -34,6 +35,17 @@ pub type GtGrids = BTreeMap<(String, u64), (Class, VoxelGrid)>;
 pub fn check_folder(dir: &Path, outputs: &[(&str, &Path)]) -> anyhow::Result<()> {
     crate::check_output_folder("--shapes", dir)?;
     let real = motfront::io::resolve_path(dir);
+    if let Some(model) = real.as_deref().and_then(|r| {
+        r.ancestors()
+            .find(|p| p.join(detector::WEIGHTS_FILE).is_file())
+    }) {
+        anyhow::bail!(
+            "--shapes {} is or lies in the model folder {}, whose files the shapes would mix \
+             with; give a folder of its own (nothing was changed)",
+            dir.display(),
+            model.display()
+        );
+    }
     for (flag, out) in outputs {
         if let (Some(d), Some(o)) = (&real, motfront::io::resolve_path(out)) {
             if o.starts_with(d) {
