@@ -327,38 +327,59 @@ pub fn check_frames(
     max_frames: Option<usize>,
     reads: FrameReads,
 ) -> Result<usize> {
-    use rayon::prelude::*;
     let mut n = 0usize;
     for dir in dirs {
         if max_frames.is_some_and(|m| n >= m) {
             break;
         }
-        let (scene, seq) = match reads {
-            FrameReads::Annotated => {
-                let s = OpenScene::open(dir)?;
-                let seq = s.seq.clone();
-                (Some(s), seq)
+        // Every `stride`-th of a scene's frames, within the budget left.
+        let mut pick = |num_frames: usize| {
+            let mut frames: Vec<usize> = (0..num_frames).step_by(stride.max(1)).collect();
+            if let Some(m) = max_frames {
+                frames.truncate(m - n);
             }
-            FrameReads::Rgbd => (None, SceneDir::new(dir).read_sequence()?),
+            n += frames.len();
+            frames
         };
-        let mut frames: Vec<usize> = (0..seq.num_frames).step_by(stride.max(1)).collect();
-        if let Some(m) = max_frames {
-            frames.truncate(m - n);
-        }
-        n += frames.len();
-        let sd = SceneDir::new(dir);
-        let failed = frames.par_iter().find_map_first(|&f| {
-            let r = match &scene {
-                Some(s) => s.frame(f).map(drop),
-                None => sd.read_rgbd(&seq, f).map(drop).map_err(Error::from),
-            };
-            r.err()
-        });
-        if let Some(e) = failed {
-            return Err(e);
+        match reads {
+            FrameReads::Annotated => {
+                let scene = OpenScene::open(dir)?;
+                let frames = pick(scene.seq.num_frames);
+                first_error(&frames, |f| scene.frame(f).map(drop))?;
+            }
+            FrameReads::Rgbd => {
+                let sd = SceneDir::new(dir);
+                let seq = sd.read_sequence()?;
+                let frames = pick(seq.num_frames);
+                first_error(&frames, |f| {
+                    sd.read_rgbd(&seq, f).map(drop).map_err(Error::from)
+                })?;
+            }
         }
     }
     Ok(n)
+}
+
+/// [`check_frames`] with [`FrameReads::Annotated`] on scenes already open
+/// (a trainer's), every `stride`-th frame of each.
+pub fn check_open_frames(scenes: &[OpenScene], stride: usize) -> Result<usize> {
+    let mut n = 0;
+    for scene in scenes {
+        let frames: Vec<usize> = (0..scene.seq.num_frames).step_by(stride.max(1)).collect();
+        first_error(&frames, |f| scene.frame(f).map(drop))?;
+        n += frames.len();
+    }
+    Ok(n)
+}
+
+/// Runs `read` on `frames` in parallel: the first error in `frames`'
+/// order, whatever the thread count.
+fn first_error(frames: &[usize], read: impl Fn(usize) -> Result<()> + Sync) -> Result<()> {
+    use rayon::prelude::*;
+    match frames.par_iter().find_map_first(|&f| read(f).err()) {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// The scene folders of a dataset split (`train`, `val`, `test`), in
@@ -506,6 +527,17 @@ mod tests {
             .unwrap_or_default();
         assert!(e.contains("instance") && e.contains("0004.png"), "{e}");
         assert_eq!(check_frames(&dirs, 1, Some(5), all)?, 5);
+        // On scenes already open: the same frames, the same first error.
+        let open = dirs
+            .iter()
+            .map(|d| OpenScene::open(d))
+            .collect::<Result<Vec<_>>>()?;
+        let e = check_open_frames(&open, 2)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("instance") && e.contains("0004.png"), "{e}");
+        assert_eq!(check_open_frames(&open[..1], 1)?, 5);
         // The rescorer's reads (RGB and depth) do not include the mask.
         assert_eq!(check_frames(&dirs, 2, None, FrameReads::Rgbd)?, 9);
         assert!(check_frames(&dirs, 1, None, FrameReads::Rgbd).is_err());

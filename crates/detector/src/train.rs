@@ -19,7 +19,8 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{
-    augment, check_frames, split_dirs, targets, AugmentConfig, FrameReads, OpenScene,
+    augment, check_frames, check_open_frames, split_dirs, targets, AugmentConfig, FrameReads,
+    OpenScene,
 };
 use crate::eval::{evaluate, EvalConfig, ValMetrics};
 use crate::forward::{training_losses, LossValues};
@@ -503,7 +504,7 @@ impl Trainer {
         // Every frame training and validation will read, read once now: a
         // corrupt file or a contradicting mask stops the run here, not at
         // the step or the validation pass that first reads it.
-        check_frames(&train_dirs, cfg.frame_stride, None, FrameReads::Annotated)?;
+        check_open_frames(&scenes, cfg.frame_stride)?;
         if cfg.eval.max_frames > 0 {
             check_frames(
                 &val_dirs,

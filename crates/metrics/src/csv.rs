@@ -64,6 +64,14 @@ impl TrackRecord {
         }
     }
 
+    /// The row's rotation (`qw..qz`, normalised), the identity without one.
+    pub fn unit_rotation(&self) -> nalgebra::UnitQuaternion<f64> {
+        self.rotation
+            .map_or_else(nalgebra::UnitQuaternion::identity, |[w, x, y, z]| {
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z))
+            })
+    }
+
     /// The record of a tracker output: position, rotation and scale from the
     /// pose, and the score.
     pub fn from_track(t: &Track) -> Self {

@@ -274,14 +274,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         }
     }
     if let (Some(d), Some(j)) = (&a.shapes, &a.json) {
-        let (rd, rj) = (motfront::io::resolve_path(d), motfront::io::resolve_path(j));
-        if !crate::is_stdout(j) && rd.is_some_and(|d| rj.is_some_and(|j| j.starts_with(&d))) {
-            bail!(
-                "--json {} lies in the --shapes folder {}, whose files it would replace; write \
-                 it elsewhere",
-                j.display(),
-                d.display()
-            );
+        if !crate::is_stdout(j) {
+            crate::shapes::refuse_inside("--json", j, d)?;
         }
     }
     if let Some(d) = &a.shapes {
@@ -342,10 +336,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             let (GtSequences::Dataset(names) | GtSequences::Csv(names)) = &sequences;
             let mut grids = crate::shapes::gt_grids(&gt_dirs)?;
             grids.retain(|(seq, _), _| names.contains(seq));
-            let scored = crate::shapes::read(d)?;
+            let (scored, idx) = crate::shapes::read(d)?;
             let tracks =
                 crate::shapes::track_classes(pred.iter().filter(|r| names.contains(&r.sequence)));
-            let listed = crate::shapes::index_classes(&motfront::shapes::read_shapes_index(d)?);
+            let listed = crate::shapes::index_classes(&idx);
             if let Some(n) = crate::shapes::mismatch_note(d, &listed, &tracks, names) {
                 errln!("{n}");
             }

@@ -10,7 +10,6 @@ use anyhow::Context;
 use metrics::TrackRecord;
 use motfront::glb::{encode_glb, AnimatedCamera, AnimatedMesh, GlbScene, Mesh, Trs};
 use motfront::io::{write_atomic, SceneDir};
-use nalgebra::{Quaternion, UnitQuaternion};
 
 /// Arguments of `mot export-glb`.
 #[derive(Debug, clap::Args)]
@@ -52,11 +51,7 @@ fn linear(c: [u8; 3]) -> [f32; 4] {
 
 /// The row's rotation, glTF's `[x, y, z, w]` (identity without one).
 fn rotation(r: &TrackRecord) -> [f64; 4] {
-    let q = r
-        .rotation
-        .map_or_else(UnitQuaternion::identity, |[w, x, y, z]| {
-            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
-        });
+    let q = r.unit_rotation();
     [q.i, q.j, q.k, q.w]
 }
 
@@ -83,17 +78,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     crate::check_output_file("--out", &a.out, &[&a.tracks])?;
     if let Some(d) = &a.shapes {
-        let (rd, ro) = (
-            motfront::io::resolve_path(d),
-            motfront::io::resolve_path(&a.out),
-        );
-        if rd.is_some_and(|d| ro.is_some_and(|o| o.starts_with(&d))) {
-            anyhow::bail!(
-                "--out {} lies in the --shapes folder {}; write it elsewhere",
-                a.out.display(),
-                d.display()
-            );
-        }
+        crate::shapes::refuse_inside("--out", &a.out, d)?;
     }
     let sd = SceneDir::new(&a.scene);
     let seq = sd
@@ -125,19 +110,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let mut shapes: BTreeMap<u64, Mesh> = BTreeMap::new();
     let mut empty = 0usize;
     if let Some(dir) = &a.shapes {
-        let idx = motfront::shapes::read_shapes_index(dir)
-            .with_context(|| format!("--shapes {}", dir.display()))?;
-        for (i, e) in idx.shapes.iter().enumerate() {
-            if e.sequence != seq.name || !tracks.contains_key(&e.track_id) {
-                continue;
-            }
-            let g = motfront::io::read_voxels_npy(&dir.join(&e.npy)).with_context(|| {
-                format!(
-                    "--shapes {}: {}'s shapes[{i}].npy",
-                    dir.display(),
-                    motfront::shapes::SHAPES_FILE
-                )
-            })?;
+        let (idx, grids) = crate::shapes::read_grids(dir, |e| {
+            e.sequence == seq.name && tracks.contains_key(&e.track_id)
+        })?;
+        for ((_, id), g) in grids {
             let s = motfront::shapes::voxel_surface(&g);
             if s.quads.is_empty() {
                 // An empty grid: the track is drawn as its box.
@@ -145,7 +121,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 continue;
             }
             let pos = s.vertices.iter().map(|v| v.map(|x| x as f32)).collect();
-            shapes.insert(e.track_id, Mesh::from_quads(pos, &s.quads));
+            shapes.insert(id, Mesh::from_quads(pos, &s.quads));
         }
         if shapes.is_empty() && empty == 0 {
             anyhow::bail!(

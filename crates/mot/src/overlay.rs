@@ -10,7 +10,7 @@ use metrics::TrackRecord;
 use motfront::draw::{palette, project_segment, Canvas};
 use motfront::io::{encode_rgb8, read_rgb8, write_atomic, SceneDir};
 use motfront::{Camera, Pose};
-use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 /// Segments closer to the camera than this (metres) are cut off.
@@ -103,11 +103,7 @@ fn edges() -> impl Iterator<Item = (usize, usize)> {
 /// one (ground truth, and `mot track`'s rows), else the NOCS cube of its
 /// scale (side = the longest side). `None` without either.
 fn corners(r: &TrackRecord) -> Option<[[f64; 3]; 8]> {
-    let rot = r
-        .rotation
-        .map_or_else(UnitQuaternion::identity, |[w, x, y, z]| {
-            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
-        });
+    let rot = r.unit_rotation();
     let t = Vector3::from(r.position);
     let (pose, half) = match (r.extent, r.scale) {
         (Some(e), _) => (Pose::new(t, rot, 1.0), Vector3::from(e) * 0.5),
@@ -131,9 +127,7 @@ struct Style<'a> {
 fn surface_points(g: &motfront::VoxelGrid) -> Vec<Point3<f64>> {
     let n = motfront::VOXEL_RES;
     let occ = |i: usize, j: usize, k: usize, d: [isize; 3]| {
-        let (a, b, c) = (i as isize + d[0], j as isize + d[1], k as isize + d[2]);
-        let inside = |v: isize| (0..n as isize).contains(&v);
-        inside(a) && inside(b) && inside(c) && g.get(a as usize, b as usize, c as usize)
+        g.occupied(i as isize + d[0], j as isize + d[1], k as isize + d[2])
     };
     let dirs = [
         [1, 0, 0],
@@ -171,12 +165,7 @@ fn draw_shape(
     c: [u8; 3],
 ) {
     let Some(s) = r.scale else { return };
-    let rot = r
-        .rotation
-        .map_or_else(UnitQuaternion::identity, |[w, x, y, z]| {
-            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
-        });
-    let pose = Pose::new(Vector3::from(r.position), rot, s);
+    let pose = Pose::new(Vector3::from(r.position), r.unit_rotation(), s);
     let k = &cam.intrinsics;
     for p in pts {
         let w = pose.transform_point(p);
@@ -272,22 +261,13 @@ fn read_shapes(
     tracks: &BTreeMap<u64, BTreeMap<u32, [f64; 3]>>,
     rows: &[&TrackRecord],
 ) -> anyhow::Result<BTreeMap<u64, Vec<Point3<f64>>>> {
-    let idx = motfront::shapes::read_shapes_index(dir)
-        .with_context(|| format!("--shapes {}", dir.display()))?;
-    let mut out = BTreeMap::new();
-    for (i, e) in idx.shapes.iter().enumerate() {
-        if e.sequence != name || !tracks.contains_key(&e.track_id) {
-            continue;
-        }
-        let g = motfront::io::read_voxels_npy(&dir.join(&e.npy)).with_context(|| {
-            format!(
-                "--shapes {}: {}'s shapes[{i}].npy",
-                dir.display(),
-                motfront::shapes::SHAPES_FILE
-            )
-        })?;
-        out.insert(e.track_id, surface_points(&g));
-    }
+    let (idx, grids) = crate::shapes::read_grids(dir, |e| {
+        e.sequence == name && tracks.contains_key(&e.track_id)
+    })?;
+    let out: BTreeMap<u64, Vec<Point3<f64>>> = grids
+        .iter()
+        .map(|((_, id), g)| (*id, surface_points(g)))
+        .collect();
     let listed = crate::shapes::index_classes(&idx);
     let drawn = crate::shapes::track_classes(rows.iter().copied());
     let only = [name.to_string()].into_iter().collect();

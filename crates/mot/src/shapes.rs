@@ -47,16 +47,7 @@ pub fn check_folder(dir: &Path, outputs: &[(&str, &Path)]) -> anyhow::Result<()>
         );
     }
     for (flag, out) in outputs {
-        if let (Some(d), Some(o)) = (&real, motfront::io::resolve_path(out)) {
-            if o.starts_with(d) {
-                anyhow::bail!(
-                    "{flag} {} lies in the --shapes folder {}, whose files it would replace or \
-                     be replaced by; write it elsewhere (nothing was changed)",
-                    out.display(),
-                    dir.display()
-                );
-            }
-        }
+        refuse_inside(flag, out, dir)?;
     }
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
@@ -95,6 +86,25 @@ pub fn check_folder(dir: &Path, outputs: &[(&str, &Path)]) -> anyhow::Result<()>
              an earlier --shapes run wrote (nothing was changed)",
             dir.display()
         );
+    }
+    Ok(())
+}
+
+/// Refuses an output file `out` (of flag `flag`) that is or lies in the
+/// shapes folder `dir`, whose files it would replace or be replaced by.
+pub fn refuse_inside(flag: &str, out: &Path, dir: &Path) -> anyhow::Result<()> {
+    if let (Some(d), Some(o)) = (
+        motfront::io::resolve_path(dir),
+        motfront::io::resolve_path(out),
+    ) {
+        if o.starts_with(&d) {
+            anyhow::bail!(
+                "{flag} {} lies in the --shapes folder {}, whose files it would replace or be \
+                 replaced by; write it elsewhere (nothing was changed)",
+                out.display(),
+                dir.display()
+            );
+        }
     }
     Ok(())
 }
@@ -289,23 +299,39 @@ pub fn write(dir: &Path, scenes: &SceneShapes, made_by: &str) -> anyhow::Result<
     Ok(n)
 }
 
-/// Reads the shapes of `dir/shapes.json`, each grid's occupancy as 0 or 1.
-pub fn read(dir: &Path) -> anyhow::Result<ShapeMap> {
+/// Grids by (sequence, track id), in index order.
+pub type ShapeGrids = Vec<((String, u64), VoxelGrid)>;
+
+/// The index of the shapes folder `dir` and the grids of the entries
+/// `keep` selects, in index order with their track ids; errors name the
+/// folder and the entry.
+pub fn read_grids(
+    dir: &Path,
+    keep: impl Fn(&ShapeEntry) -> bool,
+) -> anyhow::Result<(ShapesIndex, ShapeGrids)> {
     let idx = read_shapes_index(dir).with_context(|| format!("--shapes {}", dir.display()))?;
-    let mut out = ShapeMap::new();
-    for (i, e) in idx.shapes.iter().enumerate() {
+    let mut out = Vec::new();
+    for (i, e) in idx.shapes.iter().enumerate().filter(|(_, e)| keep(e)) {
         let g = motfront::io::read_voxels_npy(&dir.join(&e.npy)).with_context(|| {
             format!(
                 "--shapes {}: {SHAPES_FILE}'s shapes[{i}].npy",
                 dir.display()
             )
         })?;
-        out.insert(
-            (e.sequence.clone(), e.track_id),
-            g.data.iter().map(|&v| f32::from(v)).collect(),
-        );
+        out.push(((e.sequence.clone(), e.track_id), g));
     }
-    Ok(out)
+    Ok((idx, out))
+}
+
+/// Reads the shapes of `dir/shapes.json`, each grid's occupancy as 0 or 1,
+/// and the index.
+pub fn read(dir: &Path) -> anyhow::Result<(ShapeMap, ShapesIndex)> {
+    let (idx, grids) = read_grids(dir, |_| true)?;
+    let map = grids
+        .into_iter()
+        .map(|(k, g)| (k, g.data.iter().map(|&v| f32::from(v)).collect()))
+        .collect();
+    Ok((map, idx))
 }
 
 /// In-memory shapes by (sequence, track id).
@@ -402,7 +428,7 @@ mod tests {
             ]
         );
         // Occupancy at 0.5: 0.2 is empty, 0.6 and 0.9 full.
-        let back = read(&out)?;
+        let (back, _) = read(&out)?;
         let full = |k: (&str, u64)| back[&(k.0.to_string(), k.1)].iter().all(|&v| v == 1.0);
         assert!(!full(("a b", 1)) && full(("a b", 4)) && full(("a_b", 1)));
         assert_eq!(idx.shapes[1].occupied, 0);

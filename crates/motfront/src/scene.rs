@@ -340,6 +340,13 @@ impl VoxelGrid {
         self.data[Self::index(i, j, k)] != 0
     }
 
+    /// Occupancy of voxel `(i, j, k)`, `false` outside the grid (a
+    /// neighbour past its border).
+    pub fn occupied(&self, i: isize, j: isize, k: isize) -> bool {
+        let inside = |v: isize| (0..VOXEL_RES as isize).contains(&v);
+        inside(i) && inside(j) && inside(k) && self.get(i as usize, j as usize, k as usize)
+    }
+
     /// Number of occupied voxels.
     pub fn count(&self) -> usize {
         self.data.iter().filter(|&&v| v != 0).count()

@@ -213,10 +213,6 @@ pub fn voxel_surface(grid: &VoxelGrid) -> VoxelSurface {
     let mut out = VoxelSurface::default();
     // Vertex numbers (1-based; 0 = not yet used) of the lattice points.
     let mut vid = vec![0u32; lattice * lattice * lattice];
-    let occupied = |i: isize, j: isize, k: isize| {
-        let inside = |v: isize| (0..n as isize).contains(&v);
-        inside(i) && inside(j) && inside(k) && grid.get(i as usize, j as usize, k as usize)
-    };
     let coord = |x: usize| -0.5 + x as f64 / n as f64;
     for i in 0..n {
         for j in 0..n {
@@ -229,7 +225,7 @@ pub fn voxel_surface(grid: &VoxelGrid) -> VoxelSurface {
                     for side in [1isize, -1] {
                         let mut nb = v.map(|x| x as isize);
                         nb[a] += side;
-                        if occupied(nb[0], nb[1], nb[2]) {
+                        if grid.occupied(nb[0], nb[1], nb[2]) {
                             continue;
                         }
                         // The face's plane along axis a, its square over
